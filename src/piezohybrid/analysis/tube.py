@@ -1,0 +1,109 @@
+"""Closed forms of the tube rig's displacement loop and complementary filter (ch6).
+
+The grounded-load digital charge-based displacement estimator (GDCDE) gives
+``d = (K / Rs) integral(V_s)`` (ch6 eq 2); a proportional controller
+``V_i = Kc (d_r - d)`` (ch6 eq 16) closes the loop around the capacitor model
+of the electrode (ch6 eq 13), giving the first-order loop of ch6 eq 19 whose
+pole is ch6 eq 20. The complementary filter blends the GDCDE (high-pass) and
+the ANN (low-pass) with ``s / (s + wc)`` and ``wc / (s + wc)`` (ch6 eqs 4-6).
+
+Thesis check: for C_L = 8.5 nF and Rs = 50 kOhm with K = Kc = 0, eq 20 gives
+``1 / (Rs C_L) = 2352.9 rad/s = 374.5 Hz``. The thesis labels the rad/s
+figure "f_critical"; the expression is an angular frequency.
+"""
+from __future__ import annotations
+
+import math
+
+import control
+
+from piezohybrid.errors import require_positive
+
+__all__ = [
+    "THESIS_WC_RAD_S",
+    "loop_corner_rad_s",
+    "gdcde_loop_tf",
+    "complementary_filters",
+]
+
+THESIS_WC_RAD_S = math.pi
+"""Cross-over of the thesis's complementary filter, pi rad/s = 0.5 Hz (ch6 eq 5)."""
+
+
+def _validate_loop(rs, c_load, kc, k):
+    rs = require_positive("rs", rs)
+    c_load = require_positive("c_load", c_load)
+    kc = require_positive("kc", kc, allow_zero=True)
+    k = require_positive("k", k, allow_zero=True)
+    return rs, c_load, kc, k
+
+
+def loop_corner_rad_s(rs: float, c_load: float, kc: float = 0.0, k: float = 0.0) -> float:
+    """Corner of the GDCDE displacement loop, ``(1 + Kc K C_L) / (Rs C_L)`` (ch6 eq 20).
+
+    Parameters
+    ----------
+    rs : float
+        Sensing resistor [Ohm].
+    c_load : float
+        Electrode capacitance C_L [F].
+    kc : float
+        Proportional controller gain Kc [V/m], >= 0 (thesis: 230 V/um = 2.3e8 V/m).
+    k : float
+        Charge-to-displacement gain K of ch6 eq 1 [m/C], >= 0.
+
+    Returns
+    -------
+    float
+        Corner [rad/s]; divide by 2 pi for Hz.
+    """
+    rs, c_load, kc, k = _validate_loop(rs, c_load, kc, k)
+    return (1.0 + kc * k * c_load) / (rs * c_load)
+
+
+def gdcde_loop_tf(rs: float, c_load: float, kc: float, k: float) -> control.TransferFunction:
+    """``d_GDCDE / d_r = Kc K C_L / (Rs C_L s + 1 + Kc K C_L)`` (ch6 eq 19), continuous.
+
+    Parameters
+    ----------
+    rs : float
+        Sensing resistor [Ohm].
+    c_load : float
+        Electrode capacitance C_L [F].
+    kc : float
+        Proportional controller gain Kc [V/m], >= 0.
+    k : float
+        Charge-to-displacement gain K [m/C], >= 0.
+
+    Returns
+    -------
+    control.TransferFunction
+        From reference displacement [m] to estimated displacement [m]; its
+        pole is ``-loop_corner_rad_s(rs, c_load, kc, k)``.
+    """
+    rs, c_load, kc, k = _validate_loop(rs, c_load, kc, k)
+    g = kc * k * c_load
+    return control.tf([g], [rs * c_load, 1.0 + g])
+
+
+def complementary_filters(wc: float) -> tuple[control.TransferFunction, control.TransferFunction]:
+    """High-pass and low-pass of the complementary filter (ch6 eqs 4-5).
+
+    ``W_GDCDE = s / (s + wc)`` on the charge-based estimate and
+    ``W_ANN = wc / (s + wc)`` on the model estimate; they sum to exactly 1
+    (ch6 eq 6).
+
+    Parameters
+    ----------
+    wc : float
+        Cross-over frequency [rad/s], > 0 (thesis: pi rad/s, THESIS_WC_RAD_S).
+
+    Returns
+    -------
+    (hpf, lpf) : tuple of control.TransferFunction
+        Continuous-time filters [-].
+    """
+    wc = require_positive("wc", wc)
+    hpf = control.tf([1.0, 0.0], [1.0, wc])
+    lpf = control.tf([wc], [1.0, wc])
+    return hpf, lpf

@@ -1,0 +1,30 @@
+"""Shared layout of every drive step function.
+
+A drive is ``step(state, params, ref, vs, disp, t, out)``: ``state`` and
+``params`` are flat float64 arrays (layouts in each drive's module), ``ref`` is
+the reference sample, ``vs`` the sensing voltage reconstructed from the ADC [V],
+``disp`` the displacement-sensor sample [m], ``t`` the time [s]. It writes:
+
+- ``out[OUT_DAC]``: DAC voltage [V] (voltage-source drives);
+- ``out[OUT_IINJ]``: current injected by a current-source drive [A];
+- ``out[OUT_VSENSE]``: voltage across the drive's own sensing element [V]
+  (the voltage drop, e.g. the sensing capacitor of a charge amplifier);
+- ``out[OUT_AUX]``: the drive's internal estimate (measured charge [C],
+  integrator state, ...) for the result.
+"""
+OUT_DAC = 0
+OUT_IINJ = 1
+OUT_VSENSE = 2
+OUT_AUX = 3
+N_OUT = 4
+
+#: Integer codes of the built-in drives (the engine's dispatch).
+VOLTAGE = 0
+DCA = 1
+CHARGE_AMP = 2
+COMSTOCK = 3
+PID = 4
+INVERSE_PI = 5
+
+CODES = {"voltage": VOLTAGE, "dca": DCA, "charge_amp": CHARGE_AMP, "comstock": COMSTOCK,
+         "pid": PID, "inverse_pi": INVERSE_PI}

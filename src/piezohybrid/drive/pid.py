@@ -1,0 +1,57 @@
+"""Displacement-feedback PID on the (simulated) sensor, with anti-windup (ch2 section 2.3.1).
+
+u = kp e + ki * integral e + kd * filtered de/dt, e = ref - disp [m]; u is the
+amplifier output voltage [V], limited to [u_min, u_max] (normally the rails).
+Anti-windup by conditional integration: the integrator holds while the output
+is saturated and the error would push it further into saturation.
+
+params: [0] kp [V/m], [1] ki [V/(m s)], [2] kd [V s/m], [3] Ts [s], [4] u_min [V],
+[5] u_max [V], [6] derivative filter time constant [s], [7] amplifier gain [V/V].
+state: [0] integrator [V], [1] previous error [m], [2] filtered derivative [m/s].
+"""
+import numpy as np
+from numba import njit
+
+from ..errors import PiezoValueError, require_finite, require_positive
+from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_VSENSE
+
+P_KP, P_KI, P_KD, P_TS, P_UMIN, P_UMAX, P_TF, P_GAIN = range(8)
+S_I, S_EPREV, S_D = 0, 1, 2
+
+
+def pid_params(kp: float, ki: float, kd: float, ts: float, u_min: float, u_max: float,
+               amp_gain: float, t_filter: float | None = None) -> np.ndarray:
+    """Flat params for :func:`pid_step` (units in the module docstring)."""
+    for name, v in (("kp", kp), ("ki", ki), ("kd", kd)):
+        if require_finite(name, v) < 0:
+            raise PiezoValueError(f"{name}: expected a gain >= 0, got {v}")
+    if require_finite("u_min", u_min) >= require_finite("u_max", u_max):
+        raise PiezoValueError(f"u_min: expected a value below u_max={u_max}, got {u_min}")
+    ts = require_positive("ts", ts)
+    tf = 10 * ts if t_filter is None else require_positive("t_filter", t_filter)
+    return np.array([kp, ki, kd, ts, u_min, u_max, tf, require_positive("amp_gain", amp_gain)])
+
+
+@njit(cache=True)
+def pid_step(state, params, ref, vs, disp, t, out):
+    """One sample of the PID with conditional-integration anti-windup."""
+    e = ref - disp
+    ts = params[P_TS]
+    a = ts / (params[P_TF] + ts)
+    state[S_D] += a * ((e - state[S_EPREV]) / ts - state[S_D])
+    state[S_EPREV] = e
+    u_unsat = params[P_KP] * e + state[S_I] + params[P_KD] * state[S_D]
+    trial = state[S_I] + params[P_KI] * ts * e
+    u = params[P_KP] * e + trial + params[P_KD] * state[S_D]
+    if (u > params[P_UMAX] and e > 0.0) or (u < params[P_UMIN] and e < 0.0):
+        u = u_unsat  # hold the integrator
+    else:
+        state[S_I] = trial
+    if u > params[P_UMAX]:
+        u = params[P_UMAX]
+    elif u < params[P_UMIN]:
+        u = params[P_UMIN]
+    out[OUT_DAC] = u / params[P_GAIN]
+    out[OUT_IINJ] = 0.0
+    out[OUT_VSENSE] = 0.0
+    out[OUT_AUX] = state[S_I]

@@ -1,0 +1,201 @@
+"""The compiled closed loop: ADC -> drive step -> DAC -> amplifier -> plant sub-steps -> sensor.
+
+One call runs a whole simulation with no Python call per sample. Per
+controller sample n (time t_n = n Ts):
+
+1. measure: the sensing voltage V_s = R_T i (ADC: channel gain, offset, noise,
+   clipping, quantisation) and the displacement sensor (low-pass, noise,
+   resolution), sampled at the end of the previous interval; with
+   ``EL_TIMING = TIMING_AFTER_UPDATE`` the V_s sample is taken just after the
+   DAC update and used at the next sample (the timing of thesis ch3 eqs 7-8);
+2. the drive computes the DAC voltage (or, for current-source drives, the load current);
+3. DAC range and resolution, amplifier input range, output noise and rails;
+4. the plant advances ``nsub`` exact sub-steps; a step whose current would
+   exceed the amplifier's peak (or, once the running average exceeds it, the
+   average) limit is re-solved with the command that meets the limit;
+5. the row n of ``rec`` is written with the state at t_n and the command applied over [t_n, t_n+1).
+
+Every clamp is counted in ``ev_count`` with the time of its first occurrence
+(``ev_first``) and the most extreme value it met (``ev_extreme``).
+"""
+import numpy as np
+from numba import njit
+
+from ..drive.dispatch import drive_step
+from ..plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_ADC_NOISE,
+                                 EL_ADC_OFFSET, EL_ADC_RANGE, EL_AMP_NOISE, EL_AVG_ALPHA,
+                                 EL_CURRENT_MODE, EL_DAC_LSB, EL_DAC_RANGE, EL_GAIN, EL_IAVG,
+                                 EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL, EL_NSUB,
+                                 EL_RAIL_HI, EL_RAIL_LO, EL_ROW_X, EL_RT, EL_SEN_NOISE,
+                                 EL_SEN_RES, EL_SENSE_E, EL_TIMING, EL_TS, EV_ADC_CLIP,
+                                 EV_AMP_INPUT, EV_CURRENT_AVG, EV_CURRENT_PEAK, EV_DAC_CLIP,
+                                 EV_NEAR_RAIL, EV_RAIL, REC_AUX, REC_CURRENT, REC_DAC, REC_QCORE,
+                                 REC_QDEL, REC_REF, REC_VAMP, REC_VPIEZO, REC_VS, REC_VS_MEAS,
+                                 REC_VSENSE, REC_X, REC_XSENSOR, N_REC_BASE)
+from ..plant.kernels import (EI_Q, EI_UCMD, EI_UIINJ, EI_VSRC_STATE, outputs, plant_commit,
+                             plant_substep, quantize, sensor_step)
+
+
+@njit(cache=True)
+def _event(ev_count, ev_first, ev_extreme, kind, t, value):
+    if ev_count[kind] == 0:
+        ev_first[kind] = t
+    ev_count[kind] += 1
+    if abs(value) > abs(ev_extreme[kind]):
+        ev_extreme[kind] = value
+
+
+@njit(cache=True)
+def _clip(v, lo, hi, ev_count, ev_first, ev_extreme, kind, t):
+    if v > hi:
+        _event(ev_count, ev_first, ev_extreme, kind, t, v)
+        return hi
+    if v < lo:
+        _event(ev_count, ev_first, ev_extreme, kind, t, v)
+        return lo
+    return v
+
+
+@njit(cache=True)
+def _adc(vs_true, elec, ev_count, ev_first, ev_extreme, t, noisy):
+    v = vs_true * elec[EL_ADC_GAIN] + elec[EL_ADC_OFFSET]
+    if noisy and elec[EL_ADC_NOISE] > 0.0:
+        v += elec[EL_ADC_NOISE] * np.random.standard_normal()
+    r = elec[EL_ADC_RANGE]
+    v = _clip(v, -r, r, ev_count, ev_first, ev_extreme, EV_ADC_CLIP, t)
+    return quantize(v, elec[EL_ADC_LSB]) / elec[EL_ADC_GAIN_NOM]
+
+
+@njit(cache=True)
+def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, hk, hf, hs, hmax,
+                shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seed, rec,
+                ev_count, ev_first, ev_extreme):
+    """Run the closed loop over ``ref`` (one reference sample per controller sample).
+
+    Arrays are built by ``Twin.compile`` and the drive's params functions; the
+    state arrays (``dstate``, ``hs``, ``shs``, ``xs``, ``z``, ``u``) are updated in
+    place and hold the final state on return, so a run can be continued.
+    ``CrT``/``DrT`` are the transposed reduced output matrices (rows: the current
+    of each electrode, then terminal voltage, source voltage and delivered charge
+    of the sensing electrode, then each mode's displacement).
+    ``seed`` < 0 disables every noise source. ``rec`` has one row per sample,
+    columns ``REC_*`` then the displacement of every mechanical mode.
+    """
+    noisy = seed >= 0
+    if noisy:
+        np.random.seed(seed)
+    n_samples = ref.shape[0]
+    ts = elec[EL_TS]
+    nsub = int(elec[EL_NSUB])
+    E = eidx.shape[0]
+    se = int(elec[EL_SENSE_E])
+    y_vpz = E
+    y_vsrc = E + 1
+    y_qint = E + 2
+    y_x = E + 3
+    current_mode = elec[EL_CURRENT_MODE] > 0.0
+    after_update = elec[EL_TIMING] > 0.0
+    gain = elec[EL_GAIN]
+    rail_lo = elec[EL_RAIL_LO]
+    rail_hi = elec[EL_RAIL_HI]
+    near_hi = rail_hi - (1.0 - elec[EL_NEAR_RAIL]) * (rail_hi - rail_lo)
+    near_lo = rail_lo + (1.0 - elec[EL_NEAR_RAIL]) * (rail_hi - rail_lo)
+    n_modes = rec.shape[1] - N_REC_BASE
+    rt = elec[EL_RT]
+    amp_noise = elec[EL_AMP_NOISE] / gain if noisy else 0.0
+    sen_noise = elec[EL_SEN_NOISE] if noisy else 0.0
+    CiT = CrT[:, :E]
+    DiT = DrT[:, :E]
+    znew = np.empty_like(z)
+    qsol = np.zeros(E)
+    avg = np.zeros(E)
+    lim = np.full(E, elec[EL_IPEAK])
+    dout = np.zeros(4)
+    y = np.zeros(CrT.shape[1])
+    yi = np.zeros(E)
+    vs_hold = 0.0
+    for n in range(n_samples):
+        t = n * ts
+        outputs(CrT, DrT, z, u, y)
+        i_now = y[se]
+        vs_now = _adc(i_now * rt, elec, ev_count, ev_first, ev_extreme, t, noisy)
+        disp = xs[0]
+        if sen_noise > 0.0:
+            disp += sen_noise * np.random.standard_normal()
+        disp = quantize(disp, elec[EL_SEN_RES])
+        drive_step(kind, dstate, dparams, ref[n], vs_hold if after_update else vs_now, disp, t, dout)
+        # DAC, amplifier input range, output noise, rails (static amplifier)
+        r = elec[EL_DAC_RANGE]
+        dac = quantize(_clip(dout[0], -r, r, ev_count, ev_first, ev_extreme, EV_DAC_CLIP, t), elec[EL_DAC_LSB])
+        amp_in = _clip(dac, elec[EL_IN_LO], elec[EL_IN_HI], ev_count, ev_first, ev_extreme, EV_AMP_INPUT, t)
+        for e in range(E):
+            cmd = signs[e] * amp_in
+            if amp_noise > 0.0:
+                cmd += amp_noise * np.random.standard_normal()
+            if eidx[e, EI_VSRC_STATE] < 0 and not current_mode:
+                cmd = _clip(cmd * gain, rail_lo, rail_hi, ev_count, ev_first, ev_extreme, EV_RAIL, t) / gain
+            u[eidx[e, EI_UCMD]] = cmd
+            if current_mode:
+                iinj = signs[e] * dout[1]
+                if abs(iinj) > lim[e]:
+                    _event(ev_count, ev_first, ev_extreme,
+                           EV_CURRENT_PEAK if avg[e] <= elec[EL_IAVG] else EV_CURRENT_AVG, t, iinj)
+                    iinj = lim[e] if iinj > 0 else -lim[e]
+                v_out = y[y_vpz] + signs[e] * dout[2] if e == se else signs[e] * dout[2]
+                if (v_out >= rail_hi and iinj > 0.0) or (v_out <= rail_lo and iinj < 0.0):
+                    _event(ev_count, ev_first, ev_extreme, EV_RAIL, t, v_out)
+                    iinj = 0.0
+                u[eidx[e, EI_UIINJ]] = iinj
+        if after_update:
+            outputs(CiT, DiT, z, u, yi)
+            vs_hold = _adc(yi[se] * rt, elec, ev_count, ev_first, ev_extreme, t, noisy)
+        # record the state at t_n and the command held over [t_n, t_n+1)
+        if current_mode:
+            v_amp = y[y_vpz] + signs[se] * dout[2]
+        elif eidx[se, EI_VSRC_STATE] >= 0:
+            v_amp = z[eidx[se, EI_VSRC_STATE]]
+        else:
+            v_amp = gain * u[eidx[se, EI_UCMD]]
+        if v_amp > near_hi or v_amp < near_lo:
+            _event(ev_count, ev_first, ev_extreme, EV_NEAR_RAIL, t, v_amp)
+        rec[n, REC_REF] = ref[n]
+        rec[n, REC_DAC] = dac
+        rec[n, REC_VAMP] = v_amp
+        rec[n, REC_VPIEZO] = y[y_vpz]
+        rec[n, REC_CURRENT] = i_now
+        rec[n, REC_VS] = i_now * rt
+        rec[n, REC_VS_MEAS] = vs_now
+        rec[n, REC_QCORE] = z[eidx[se, EI_Q]]
+        rec[n, REC_QDEL] = y[y_qint]
+        rec[n, REC_X] = y[y_x]
+        rec[n, REC_XSENSOR] = disp
+        rec[n, REC_AUX] = dout[3]
+        rec[n, REC_VSENSE] = dout[2]
+        for j in range(n_modes):
+            rec[n, N_REC_BASE + j] = y[y_x + j]
+        # plant sub-steps with current limits
+        for s in range(nsub):
+            plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol)
+            outputs(CiT, DiT, znew, u, yi)
+            if not current_mode:
+                for e in range(E):
+                    if abs(yi[e]) > lim[e]:
+                        _event(ev_count, ev_first, ev_extreme,
+                               EV_CURRENT_PEAK if avg[e] <= elec[EL_IAVG] else EV_CURRENT_AVG, t, yi[e])
+                        target = lim[e] if yi[e] > 0 else -lim[e]
+                        u[eidx[e, EI_UCMD]] += (target - yi[e]) / isens[e]
+                        plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol)
+                        outputs(CiT, DiT, znew, u, yi)
+            plant_commit(eidx, hk, hf, hs, z, znew, qsol)
+            for e in range(E):
+                iv = eidx[e, EI_VSRC_STATE]
+                if iv >= 0 and not current_mode:
+                    if z[iv] > rail_hi:
+                        _event(ev_count, ev_first, ev_extreme, EV_RAIL, t, z[iv])
+                        z[iv] = rail_hi
+                    elif z[iv] < rail_lo:
+                        _event(ev_count, ev_first, ev_extreme, EV_RAIL, t, z[iv])
+                        z[iv] = rail_lo
+                avg[e] += elec[EL_AVG_ALPHA] * (abs(yi[e]) - avg[e])
+                lim[e] = elec[EL_IPEAK] if avg[e] <= elec[EL_IAVG] else elec[EL_IAVG]
+        sensor_step(phis, gams, xs, y[y_x])

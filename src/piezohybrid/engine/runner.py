@@ -1,0 +1,122 @@
+"""Run a drive on a twin: validate once, then call the compiled loop; return a SimulationResult.
+
+    >>> from piezohybrid import Twin, drives, simulate, signals
+    >>> twin = Twin("nec-ae0505d44h40")
+    >>> ref = signals.sine(0.5, twin.sample_time, 10.0, 3e-6)        # metres
+    >>> res = simulate(twin, drives.DCA(), ref, reference="displacement")
+    >>> res["x"]                                                     # true displacement [m]
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..drive.base import Drive
+from ..errors import LimitError, PiezoValueError, require_choice, require_int, require_signal
+from ..plant import electronics as el
+from ..plant.twin import CompiledPlant, Twin
+from .loop import closed_loop
+from .result import Event, SimulationResult
+
+_REFERENCE_KINDS = ("native", "displacement")
+
+
+def _events(ev_count, ev_first, ev_extreme, cp: CompiledPlant) -> list[Event]:
+    out = []
+    limits = {el.EV_RAIL: cp.elec[el.EL_RAIL_HI], el.EV_AMP_INPUT: cp.elec[el.EL_IN_HI],
+              el.EV_DAC_CLIP: cp.elec[el.EL_DAC_RANGE], el.EV_ADC_CLIP: cp.elec[el.EL_ADC_RANGE],
+              el.EV_CURRENT_PEAK: cp.elec[el.EL_IPEAK], el.EV_CURRENT_AVG: cp.elec[el.EL_IAVG],
+              el.EV_NEAR_RAIL: cp.elec[el.EL_RAIL_HI]}
+    for k in range(el.N_EV):
+        if ev_count[k] == 0:
+            continue
+        kind = el.EVENT_KINDS[k]
+        lim = float(limits[k])
+        if k in (el.EV_RAIL, el.EV_NEAR_RAIL) and ev_extreme[k] < 0:
+            lim = float(cp.elec[el.EL_RAIL_LO])
+        if k == el.EV_AMP_INPUT and ev_extreme[k] < 0:
+            lim = float(cp.elec[el.EL_IN_LO])
+        out.append(Event(kind=kind, signal=el.EVENT_SIGNALS[k], time_first=float(ev_first[k]),
+                         count=int(ev_count[k]), extreme=float(ev_extreme[k]), limit=lim,
+                         message=f"{kind}: {int(ev_count[k])} samples from t = {ev_first[k]:.6g} s, "
+                                 f"extreme {ev_extreme[k]:.6g} against limit {lim:.6g}"))
+    return out
+
+
+def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "native", ts: float | None = None,
+             seed: int | None = 0, on_limit: str = "record", params: Mapping[str, Any] | None = None,
+             compiled: CompiledPlant | None = None) -> SimulationResult:
+    """Simulate ``drive`` on ``twin`` following ``reference``.
+
+    Parameters
+    ----------
+    twin : Twin
+    drive : Drive  e.g. ``VoltageDrive()``, ``DCA()``, ``ChargeAmplifier(...)``.
+    reference : 1-D array  One sample per controller period. In the drive's
+        native unit (volts at the amplifier output for voltage drive, coulombs
+        for the DCA, ...) or, with ``reference_kind="displacement"``, metres
+        (converted with the twin's charge per metre or the drive's own map).
+    ts : float, optional  Controller period [s] (default: the preset's).
+    seed : int or None  Noise seed; ``None`` switches every noise source off.
+    on_limit : "record" or "raise"  With "raise", a rail, ADC or current-limit
+        event raises :class:`LimitError` after the run, naming the first one.
+    params : mapping, optional  Extra metadata stored in the result.
+    """
+    require_choice("reference_kind", reference_kind, _REFERENCE_KINDS)
+    require_choice("on_limit", on_limit, ("record", "raise"))
+    if not isinstance(twin, Twin):
+        raise PiezoValueError(f"twin: expected a Twin, got {type(twin).__name__}")
+    if not isinstance(drive, Drive):
+        raise PiezoValueError(f"drive: expected a Drive, got {type(drive).__name__}")
+    ref = require_signal("reference", reference, min_length=2)
+    if seed is not None:
+        seed = require_int("seed", seed, minimum=0)
+    cp = compiled if compiled is not None else twin.compile(ts, drive.plant_config())
+    ts = cp.ts
+    native = drive.reference_from_displacement(twin, ref) if reference_kind == "displacement" else ref
+    dparams = drive.params(twin, ts)
+    dstate = drive.init_state(dparams)
+    st = cp.init_state()
+    n_modes = len(cp.mode_names)
+    rec = np.zeros((ref.size, el.N_REC_BASE + n_modes))
+    evc = np.zeros(el.N_EV, dtype=np.int64)
+    evf = np.zeros(el.N_EV)
+    eve = np.zeros(el.N_EV)
+    closed_loop(np.ascontiguousarray(native, dtype=np.float64), drive.code, dstate, dparams, cp.PhiT, cp.GamT,
+                cp.CrT, cp.DrT, cp.eidx, cp.signs, cp.hk, cp.hf, st["hs"], cp.hmax, cp.shr, cp.shw, st["shs"],
+                cp.shfrac, cp.isens, cp.elec, cp.phis, cp.gams, st["xs"], st["z"], st["u"],
+                -1 if seed is None else seed, rec, evc, evf, eve)
+    events = _events(evc, evf, eve, cp)
+    result = _result(rec, ts, twin, drive, cp, events, ref, reference_kind, seed, params)
+    if on_limit == "raise":
+        hard = [e for e in events if e.kind != "near_rail"]
+        if hard:
+            first = min(hard, key=lambda e: e.time_first)
+            raise LimitError(f"simulate: {first.message}")
+    return result
+
+
+def _result(rec, ts, twin, drive, cp, events, ref, reference_kind, seed, params) -> SimulationResult:
+    n = rec.shape[0]
+    time = np.arange(n) * ts
+    signals: dict[str, np.ndarray] = {}
+    units: dict[str, str] = {}
+    ref_unit = "m" if reference_kind == "displacement" else drive.reference_unit
+    for k, name in enumerate(el.REC_NAMES):
+        signals[name] = rec[:, k].copy()
+        units[name] = el.REC_UNITS[k] or drive.aux_unit
+    signals["reference"] = ref.copy()
+    units["reference"] = ref_unit
+    signals["native_reference"] = rec[:, el.REC_REF].copy()
+    units["native_reference"] = drive.reference_unit
+    units["drive_aux"] = drive.aux_unit
+    for j, mode in enumerate(cp.mode_names):
+        if j == 0:
+            continue
+        signals[mode] = rec[:, el.N_REC_BASE + j].copy()
+        units[mode] = "m"
+    meta = {"preset": twin.preset.name, "drive": drive.describe(), "ts": ts, "seed": seed,
+            "mechanisms": dict(twin.mechanisms), "reference_kind": reference_kind}
+    meta.update(dict(params or {}))
+    return SimulationResult(time, signals, units, meta, events)

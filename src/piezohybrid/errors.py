@@ -1,0 +1,105 @@
+"""Exceptions and input validation shared by every module.
+
+Every error names the field, the expected value and the received value, so a
+user who passes a bad argument sees at once what to change.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+
+class PiezoValueError(ValueError):
+    """A value is outside its valid domain (negative resistance, NaN, ...)."""
+
+
+class PiezoTypeError(TypeError):
+    """A value has the wrong type or shape."""
+
+
+class LimitError(RuntimeError):
+    """A drive cannot continue because a physical limit was reached (rails, ADC)."""
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, np.ndarray):
+        return f"array of shape {value.shape} and dtype {value.dtype}"
+    return repr(value)
+
+
+def require_finite(name: str, value: Any) -> float:
+    """Return ``value`` as float; raise if it is not a finite real number."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise PiezoTypeError(f"{name}: expected a real number, got {_describe(value)}") from None
+    if not math.isfinite(v):
+        raise PiezoValueError(f"{name}: expected a finite number, got {v!r}")
+    return v
+
+
+def require_positive(name: str, value: Any, *, allow_zero: bool = False, allow_inf: bool = False) -> float:
+    """Return ``value`` as float; raise unless it is finite (or +inf if allowed) and > 0 (or >= 0)."""
+    if allow_inf:
+        try:
+            if float(value) == math.inf:
+                return math.inf
+        except (TypeError, ValueError):
+            pass
+    v = require_finite(name, value)
+    if allow_zero and v < 0:
+        raise PiezoValueError(f"{name}: expected a value >= 0, got {v!r}")
+    if not allow_zero and v <= 0:
+        raise PiezoValueError(f"{name}: expected a value > 0, got {v!r}")
+    return v
+
+
+def require_in_range(name: str, value: Any, lo: float, hi: float) -> float:
+    """Return ``value`` as float; raise unless lo <= value <= hi."""
+    v = require_finite(name, value)
+    if not (lo <= v <= hi):
+        raise PiezoValueError(f"{name}: expected a value in [{lo}, {hi}], got {v!r}")
+    return v
+
+
+def require_int(name: str, value: Any, *, minimum: int | None = None) -> int:
+    """Return ``value`` as int; raise unless it is an integer (>= minimum)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        else:
+            raise PiezoTypeError(f"{name}: expected an integer, got {_describe(value)}")
+    v = int(value)
+    if minimum is not None and v < minimum:
+        raise PiezoValueError(f"{name}: expected an integer >= {minimum}, got {v}")
+    return v
+
+
+def require_signal(name: str, value: Any, *, min_length: int = 1) -> np.ndarray:
+    """Return ``value`` as a 1-D float64 array of finite samples.
+
+    Raises with the field name if it is not 1-D, is shorter than
+    ``min_length`` or contains NaN or inf (the first bad index is named).
+    """
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise PiezoTypeError(f"{name}: expected a 1-D array of numbers, got {_describe(value)}") from None
+    if arr.ndim != 1:
+        raise PiezoTypeError(f"{name}: expected a 1-D array, got shape {arr.shape}")
+    if arr.size < min_length:
+        raise PiezoValueError(f"{name}: expected at least {min_length} samples, got {arr.size}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise PiezoValueError(f"{name}: expected finite samples, got {arr[i]!r} at index {i}")
+    return np.ascontiguousarray(arr)
+
+
+def require_choice(name: str, value: Any, choices) -> str:
+    """Return ``value`` unless it is not one of ``choices``."""
+    if value not in choices:
+        raise PiezoValueError(f"{name}: expected one of {sorted(choices)}, got {value!r}")
+    return value

@@ -1,0 +1,296 @@
+"""A small Levenberg-Marquardt solver for nonlinear least squares.
+
+Minimises ``cost(p) = 0.5 * sum(r(p)**2)`` (the same cost convention as
+``scipy.optimize.least_squares``) for a residual vector ``r(p)`` of length m and
+parameters ``p`` of length n, given the Jacobian ``J = dr/dp`` of shape (m, n).
+
+Each iteration forms the normal equations once, ``A = J^T J`` and ``g = J^T r``,
+then solves the damped system
+
+    (A + mu * D) dp = -g
+
+for increasing damping ``mu`` until a step lowers the cost (Marquardt 1963):
+
+* ``damping="marquardt"`` (default): ``D = diag(A)`` (floored at ``1e-12 * max(diag(A))``
+  so that a parameter with a zero Jacobian column cannot make the system singular),
+  which makes the step invariant to the scaling of each parameter;
+* ``damping="levenberg"``: ``D = I``, the form MATLAB's ``trainlm`` uses for networks
+  (the batch training of ch6 section 5.2 of the thesis).
+
+A step is accepted only when the cost falls; then ``mu *= mu_decrease``. A rejected step
+sets ``mu *= mu_increase`` and re-solves with the same ``A`` and ``g`` (no new Jacobian).
+The damped system is solved by a Cholesky factorisation; should that fail (a numerically
+indefinite matrix), by ``numpy.linalg.lstsq``.
+
+Iteration ``k`` (1-based) is one Jacobian evaluation plus the trial steps until one is
+accepted; it is what neural-network training calls an epoch. The solver stops when
+
+* the gradient is small: ``max|g| <= tol``, or the cost is exactly zero (converged);
+* an accepted step lowers the cost by less than ``tol * cost`` (converged);
+* an accepted step is small: ``||dp|| <= tol * (||p|| + tol)`` (converged);
+* ``mu`` would exceed ``mu_max``: no step lowers the cost any more (not converged);
+* ``max_iter`` iterations were run (not converged);
+* ``callback(k, p, cost)`` returned True (not converged; used for early stopping).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import scipy.linalg
+
+from piezohybrid.errors import (
+    PiezoTypeError,
+    PiezoValueError,
+    require_choice,
+    require_finite,
+    require_int,
+    require_positive,
+)
+
+__all__ = ["LMResult", "levenberg_marquardt", "DAMPING_MODES"]
+
+DAMPING_MODES = ("marquardt", "levenberg")
+
+_DIAG_FLOOR = 1e-12
+
+
+@dataclass(frozen=True)
+class LMResult:
+    """Outcome of :func:`levenberg_marquardt`.
+
+    Attributes
+    ----------
+    p : numpy.ndarray
+        Parameters at the lowest cost found [units of p0].
+    cost : float
+        ``0.5 * sum(r(p)**2)`` at ``p`` [units of r squared].
+    n_iter : int
+        Iterations (Jacobian evaluations) completed.
+    converged : bool
+        True when a convergence test (gradient, cost reduction, step size) stopped it.
+    history : numpy.ndarray
+        Cost before the first iteration and after each one, length ``n_iter + 1``;
+        non-increasing, since only steps that lower the cost are accepted.
+    message : str
+        Why it stopped.
+    mu : float
+        Damping at the end [1 for "levenberg", dimensionless for "marquardt"].
+    n_fev : int
+        Residual evaluations.
+    n_jev : int
+        Jacobian evaluations.
+    """
+
+    p: np.ndarray
+    cost: float
+    n_iter: int
+    converged: bool
+    history: np.ndarray
+    message: str
+    mu: float
+    n_fev: int
+    n_jev: int
+
+
+def _as_params(p0) -> np.ndarray:
+    try:
+        p = np.array(p0, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise PiezoTypeError(f"p0: expected a 1-D array of numbers, got {p0!r}") from None
+    if p.ndim != 1 or p.size == 0:
+        raise PiezoTypeError(f"p0: expected a non-empty 1-D array, got shape {p.shape}")
+    bad = ~np.isfinite(p)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise PiezoValueError(f"p0: expected finite values, got {float(p[i])!r} at index {i}")
+    return p
+
+
+def _eval_residual(residual_fn, p: np.ndarray, m_expected: int | None) -> np.ndarray:
+    r = np.asarray(residual_fn(p), dtype=np.float64)
+    if r.ndim != 1 or r.size == 0:
+        raise PiezoValueError(f"residual_fn: expected a non-empty 1-D array, got shape {r.shape}")
+    if m_expected is not None and r.size != m_expected:
+        raise PiezoValueError(
+            f"residual_fn: expected {m_expected} residuals (as at p0), got {r.size}"
+        )
+    return r
+
+
+def _eval_jacobian(jacobian_fn, p: np.ndarray, m: int) -> np.ndarray:
+    J = np.asarray(jacobian_fn(p), dtype=np.float64)
+    if J.shape != (m, p.size):
+        raise PiezoValueError(
+            f"jacobian_fn: expected shape ({m}, {p.size}) (residuals, parameters), got {J.shape}"
+        )
+    bad = ~np.isfinite(J)
+    if bad.any():
+        i, j = (int(v) for v in np.argwhere(bad)[0])
+        raise PiezoValueError(
+            f"jacobian_fn: expected finite entries, got {float(J[i, j])!r} at row {i}, column {j}"
+        )
+    return J
+
+
+def _damping_diagonal(A: np.ndarray, damping: str) -> np.ndarray:
+    if damping == "levenberg":
+        return np.ones(A.shape[0])
+    d = np.diag(A).copy()
+    dmax = float(d.max()) if d.size else 0.0
+    floor = _DIAG_FLOOR * dmax if dmax > 0.0 else 1.0
+    return np.maximum(d, floor)
+
+
+def _solve_damped(A: np.ndarray, g: np.ndarray, mu: float, d: np.ndarray) -> np.ndarray:
+    """Solve ``(A + mu diag(d)) dp = -g`` (Cholesky, falling back to lstsq)."""
+    M = A + np.diag(mu * d)
+    try:
+        c = scipy.linalg.cho_factor(M, lower=False, check_finite=False)
+        step = scipy.linalg.cho_solve(c, -g, check_finite=False)
+    except np.linalg.LinAlgError:
+        step = np.linalg.lstsq(M, -g, rcond=None)[0]
+    if not np.all(np.isfinite(step)):
+        step = np.linalg.lstsq(M, -g, rcond=None)[0]
+    return step
+
+
+def _validate_options(max_iter, mu0, mu_increase, mu_decrease, tol, callback, mu_max, damping):
+    max_iter = require_int("max_iter", max_iter, minimum=0)
+    mu0 = require_positive("mu0", mu0)
+    mu_increase = require_finite("mu_increase", mu_increase)
+    if mu_increase <= 1.0:
+        raise PiezoValueError(f"mu_increase: expected a value > 1, got {mu_increase!r}")
+    mu_decrease = require_finite("mu_decrease", mu_decrease)
+    if not 0.0 < mu_decrease < 1.0:
+        raise PiezoValueError(f"mu_decrease: expected a value in (0, 1), got {mu_decrease!r}")
+    tol = require_positive("tol", tol, allow_zero=True)
+    mu_max = require_positive("mu_max", mu_max)
+    if mu_max < mu0:
+        raise PiezoValueError(f"mu_max: expected a value >= mu0 = {mu0!r}, got {mu_max!r}")
+    if callback is not None and not callable(callback):
+        raise PiezoTypeError(f"callback: expected a callable or None, got {callback!r}")
+    damping = require_choice("damping", damping, DAMPING_MODES)
+    return max_iter, mu0, mu_increase, mu_decrease, tol, mu_max, damping
+
+
+def levenberg_marquardt(
+    residual_fn: Callable[[np.ndarray], np.ndarray],
+    jacobian_fn: Callable[[np.ndarray], np.ndarray],
+    p0,
+    max_iter: int = 200,
+    mu0: float = 1e-3,
+    mu_increase: float = 10.0,
+    mu_decrease: float = 0.1,
+    tol: float = 1e-10,
+    callback: Callable[[int, np.ndarray, float], bool | None] | None = None,
+    *,
+    mu_max: float = 1e10,
+    damping: str = "marquardt",
+) -> LMResult:
+    """Minimise ``0.5 * sum(residual_fn(p)**2)`` by Levenberg-Marquardt.
+
+    Parameters
+    ----------
+    residual_fn : callable
+        ``residual_fn(p) -> r``, a 1-D array of m residuals [any unit]. Its length must
+        not change between calls. Non-finite residuals at a trial point reject the step.
+    jacobian_fn : callable
+        ``jacobian_fn(p) -> J``, the (m, n) matrix ``dr_i/dp_j`` [unit of r / unit of p].
+        Always called at a point where ``residual_fn`` was just called.
+    p0 : array_like
+        Start parameters, 1-D of length n [any unit].
+    max_iter : int
+        Maximum iterations (Jacobian evaluations) [1].
+    mu0 : float
+        Initial damping [1].
+    mu_increase : float
+        Factor (> 1) applied to ``mu`` after a rejected step [1].
+    mu_decrease : float
+        Factor in (0, 1) applied to ``mu`` after an accepted step [1].
+    tol : float
+        Tolerance of the gradient, relative-cost-reduction and step tests (module
+        docstring) [1].
+    callback : callable, optional
+        ``callback(k, p, cost)`` after each iteration k (1-based) with the current
+        parameters (a copy) and cost; return True to stop.
+    mu_max : float
+        Largest damping tried before giving up [1].
+    damping : {"marquardt", "levenberg"}
+        Damping matrix ``diag(J^T J)`` or the identity.
+
+    Returns
+    -------
+    LMResult
+    """
+    max_iter, mu0, mu_increase, mu_decrease, tol, mu_max, damping = _validate_options(
+        max_iter, mu0, mu_increase, mu_decrease, tol, callback, mu_max, damping
+    )
+    p = _as_params(p0)
+    r = _eval_residual(residual_fn, p, None)
+    bad = ~np.isfinite(r)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise PiezoValueError(f"residual_fn: expected finite residuals at p0, got {float(r[i])!r} at index {i}")
+    m = r.size
+    cost = 0.5 * float(r @ r)
+    history = [cost]
+    mu = mu0
+    n_fev, n_jev = 1, 0
+    converged = False
+    message = f"max_iter = {max_iter} iterations reached"
+    n_iter = 0
+    for k in range(1, max_iter + 1):
+        if cost == 0.0:
+            converged, message = True, "cost is zero"
+            break
+        J = _eval_jacobian(jacobian_fn, p, m)
+        n_jev += 1
+        g = J.T @ r
+        if float(np.max(np.abs(g))) <= tol:
+            converged, message = True, f"gradient max|J^T r| <= tol = {tol!r}"
+            break
+        A = J.T @ J
+        d = _damping_diagonal(A, damping)
+        accepted = False
+        while mu <= mu_max:
+            step = _solve_damped(A, g, mu, d)
+            p_new = p + step
+            r_new = _eval_residual(residual_fn, p_new, m)
+            n_fev += 1
+            cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
+            if cost_new < cost:
+                accepted = True
+                break
+            mu *= mu_increase
+        if not accepted:
+            message = f"no step lowers the cost with mu <= mu_max = {mu_max!r}"
+            break
+        reduction = cost - cost_new
+        step_norm = float(np.linalg.norm(step))
+        p_norm = float(np.linalg.norm(p))
+        p, r, cost = p_new, r_new, cost_new
+        mu = max(mu * mu_decrease, np.finfo(float).tiny)
+        n_iter = k
+        history.append(cost)
+        if callback is not None and callback(k, p.copy(), cost):
+            message = f"stopped by callback at iteration {k}"
+            break
+        if reduction <= tol * (cost + reduction):
+            converged, message = True, f"relative cost reduction <= tol = {tol!r}"
+            break
+        if step_norm <= tol * (p_norm + tol):
+            converged, message = True, f"step norm <= tol * (|p| + tol), tol = {tol!r}"
+            break
+    return LMResult(
+        p=p,
+        cost=cost,
+        n_iter=n_iter,
+        converged=converged,
+        history=np.asarray(history),
+        message=message,
+        mu=float(mu),
+        n_fev=n_fev,
+        n_jev=n_jev,
+    )

@@ -1,0 +1,637 @@
+"""The semi-linear neural network of thesis ch6 section 5 (eq 23), trained by Levenberg-Marquardt.
+
+Model (ch6 eq 23)
+-----------------
+One hidden layer with ``n_linear`` linear neurons and ``n_sigmoid`` sigmoid neurons in
+parallel, both fed by the whole (normalised) regressor row ``x``, and one linear output
+neuron. With ``x`` the regressor row mapped to [-1, 1] and ``y_n`` the normalised output:
+
+    z_L = W_L x + b_L                      (n_linear linear neurons)
+    z_N = W_N x + b_N                      (n_sigmoid sigmoid neurons)
+    y_n = R . z_L + S . tanh(z_N) + b      (linear output neuron)
+
+which is eq 23, ``d(k) = R (W_L V + T_L d + b_L) + S N(W_N V + T_N d + b_N) + b``, with the
+voltage and displacement weights (W, T) of the thesis gathered into one weight matrix per
+neuron type acting on the full regressor row (the row's content, e.g. the lags of
+ch6 eq 22, is the regressor module's business).
+
+Activation: the thesis prints the logistic ``N(x) = 1 / (1 + exp(-x))`` (ch6 eq 24); this
+module uses the tanh sigmoid. The two give the same family of models, since
+``tanh(x) = 2 N(2x) - 1``: a tanh network equals a logistic one with ``W_N`` and ``b_N``
+doubled, ``S`` doubled and ``sum(S)`` subtracted from ``b``. tanh is centred on zero,
+which suits inputs scaled to [-1, 1] and the Nguyen-Widrow rule (derived for a sigmoid
+whose active region is [-1, 1]).
+
+Note that the linear neurons only contribute the linear map ``(R W_L) x + R . b_L``, so
+one linear neuron already spans every linear function of x; more add parameters
+(redundant directions the Levenberg-Marquardt damping handles), not expressive power.
+
+Normalisation (ch6 section 5.2, as MATLAB's ``mapminmax``), kept with the model:
+
+    x_n,i = x_gain_i (x_i - x_min_i) - 1,   x_gain_i = 2 / (max_i - min_i)  (1 if max = min)
+    y     = y_min + y_half (y_n + 1),        y_half = (max(y) - min(y)) / 2  (1 if constant)
+
+Initialisation: the sigmoid layer by Nguyen and Widrow (1990) (:func:`nguyen_widrow`); the
+linear-neuron weights and the output weights uniformly in [-0.5, 0.5]; output bias 0.
+
+Training: Levenberg-Marquardt batch training on the normalised mean-square error with an
+analytic Jacobian (:func:`semilinear_jacobian`), ``damping="levenberg"`` (``mu I``, as
+MATLAB's ``trainlm``). One LM iteration is one epoch. With validation data, training stops
+after ``patience`` epochs without a new best validation error and the best-validation
+weights are kept (early stopping).
+
+Training parameter layout ``theta`` (``params_``), float64, with n = n_features, nL =
+n_linear, nS = n_sigmoid:
+
+    W_L (nL * n, row j = neuron j) | b_L (nL) | W_N (nS * n, row-major) | b_N (nS) |
+    R (nL) | S (nS) | b (1)
+
+Flat layout for :func:`semilinear_eval` (``SemiLinearANN.to_flat()``), float64:
+
+    ====================================  =============================================
+    index                                 content
+    ====================================  =============================================
+    0                                     model kind code, ``SEMILINEAR_KIND`` = 2.0
+    1                                     n, number of regressors
+    2                                     nL, number of linear hidden neurons
+    3                                     nS, number of tanh hidden neurons
+    4 .. 4 + n - 1                        x_min [units of the regressors]
+    4 + n .. 4 + 2n - 1                   x_gain [1 / units of the regressors]
+    4 + 2n                                y_min [unit of y]
+    4 + 2n + 1                            y_half [unit of y]
+    4 + 2n + 2 ..                         theta, in the training layout above
+    ====================================  =============================================
+
+Total length ``4 + 2n + 2 + nL (n + 2) + nS (n + 2) + 1``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from piezohybrid.errors import (
+    PiezoTypeError,
+    PiezoValueError,
+    require_int,
+    require_positive,
+)
+from piezohybrid.ident.arx import check_matrix, check_target
+from piezohybrid.ident.lm import levenberg_marquardt
+
+__all__ = [
+    "SEMILINEAR_KIND",
+    "EarlyStopping",
+    "SemiLinearANN",
+    "nguyen_widrow",
+    "semilinear_eval",
+    "semilinear_eval_rows",
+    "semilinear_forward",
+    "semilinear_jacobian",
+]
+
+#: Code in ``params_flat[0]`` that marks a semi-linear ANN flat parameter array.
+SEMILINEAR_KIND = 2.0
+_FORMAT_VERSION = 1
+_HEADER = 4
+#: Nguyen-Widrow scale constant (Nguyen and Widrow 1990).
+NW_FACTOR = 0.7
+
+
+# ----------------------------------------------------------------------------- layout
+
+@dataclass(frozen=True)
+class _Layout:
+    """Slices of the training parameter vector theta."""
+
+    n_in: int
+    n_linear: int
+    n_sigmoid: int
+
+    @property
+    def sizes(self):
+        n, nl, ns = self.n_in, self.n_linear, self.n_sigmoid
+        return (("W_L", nl * n), ("b_L", nl), ("W_N", ns * n), ("b_N", ns), ("R", nl), ("S", ns), ("b", 1))
+
+    @property
+    def size(self) -> int:
+        return sum(s for _, s in self.sizes)
+
+    def slices(self) -> dict:
+        out, o = {}, 0
+        for name, s in self.sizes:
+            out[name] = slice(o, o + s)
+            o += s
+        return out
+
+    def unpack(self, theta: np.ndarray) -> dict:
+        sl = self.slices()
+        n, nl, ns = self.n_in, self.n_linear, self.n_sigmoid
+        return {
+            "W_L": theta[sl["W_L"]].reshape(nl, n),
+            "b_L": theta[sl["b_L"]],
+            "W_N": theta[sl["W_N"]].reshape(ns, n),
+            "b_N": theta[sl["b_N"]],
+            "R": theta[sl["R"]],
+            "S": theta[sl["S"]],
+            "b": float(theta[sl["b"]][0]),
+        }
+
+
+def _layout_for(theta: np.ndarray, n_in: int, n_linear: int, n_sigmoid: int) -> _Layout:
+    lay = _Layout(n_in, n_linear, n_sigmoid)
+    if theta.shape != (lay.size,):
+        raise PiezoValueError(
+            f"theta: expected {lay.size} parameters for n_in={n_in}, n_linear={n_linear}, "
+            f"n_sigmoid={n_sigmoid}, got shape {theta.shape}"
+        )
+    return lay
+
+
+# ----------------------------------------------------------------------------- functions
+
+def nguyen_widrow(n_inputs: int, n_hidden: int, rng: np.random.Generator):
+    """Nguyen-Widrow initial weights and biases of a layer of sigmoid neurons.
+
+    The rule of Nguyen and Widrow (1990) for inputs in [-1, 1]: draw each weight uniformly
+    in [-0.5, 0.5], rescale each neuron's weight vector to the norm
+    ``beta = 0.7 * n_hidden ** (1 / n_inputs)``, and draw each bias uniformly in
+    [-beta, beta]. The active regions of the neurons then tile the input hypercube.
+    Used by the thesis for the semi-linear ANN (ch6 section 5.2).
+
+    Parameters
+    ----------
+    n_inputs : int
+        Inputs per neuron [1].
+    n_hidden : int
+        Sigmoid neurons [1].
+    rng : numpy.random.Generator
+        Source of randomness.
+
+    Returns
+    -------
+    W : numpy.ndarray
+        (n_hidden, n_inputs) weights [1, inputs normalised].
+    b : numpy.ndarray
+        (n_hidden,) biases [1].
+    """
+    n_inputs = require_int("n_inputs", n_inputs, minimum=1)
+    n_hidden = require_int("n_hidden", n_hidden, minimum=0)
+    if not isinstance(rng, np.random.Generator):
+        raise PiezoTypeError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+    beta = NW_FACTOR * n_hidden ** (1.0 / n_inputs)
+    W = rng.uniform(-0.5, 0.5, size=(n_hidden, n_inputs))
+    norms = np.linalg.norm(W, axis=1)
+    norms[norms == 0.0] = 1.0
+    W *= (beta / norms)[:, None]
+    b = rng.uniform(-beta, beta, size=n_hidden)
+    return W, b
+
+
+def semilinear_forward(theta: np.ndarray, Xn: np.ndarray, n_linear: int, n_sigmoid: int):
+    """Normalised network output for every row of the normalised regressors ``Xn``.
+
+    Parameters
+    ----------
+    theta : numpy.ndarray
+        Parameters in the training layout (module docstring).
+    Xn : numpy.ndarray
+        (n_samples, n_in) regressors scaled to [-1, 1] [1].
+    n_linear, n_sigmoid : int
+        Hidden neurons of each kind [1].
+
+    Returns
+    -------
+    y_n : numpy.ndarray
+        (n_samples,) normalised outputs [1].
+    z_L : numpy.ndarray
+        (n_samples, n_linear) linear-neuron outputs [1].
+    h : numpy.ndarray
+        (n_samples, n_sigmoid) tanh-neuron outputs [1].
+    """
+    lay = _layout_for(theta, Xn.shape[1], n_linear, n_sigmoid)
+    P = lay.unpack(theta)
+    z_L = Xn @ P["W_L"].T + P["b_L"]
+    h = np.tanh(Xn @ P["W_N"].T + P["b_N"])
+    y_n = z_L @ P["R"] + h @ P["S"] + P["b"]
+    return y_n, z_L, h
+
+
+def semilinear_jacobian(theta: np.ndarray, Xn: np.ndarray, n_linear: int, n_sigmoid: int,
+                        z_L: np.ndarray | None = None, h: np.ndarray | None = None) -> np.ndarray:
+    """Analytic Jacobian d y_n / d theta, shape (n_samples, len(theta)).
+
+    ``dy/dW_L[j,i] = R_j x_i``, ``dy/db_L[j] = R_j``, ``dy/dW_N[j,i] = S_j (1 - h_j^2) x_i``,
+    ``dy/db_N[j] = S_j (1 - h_j^2)``, ``dy/dR_j = z_L,j``, ``dy/dS_j = h_j``, ``dy/db = 1``.
+
+    Parameters
+    ----------
+    theta, Xn, n_linear, n_sigmoid
+        As :func:`semilinear_forward`.
+    z_L, h : numpy.ndarray, optional
+        The hidden outputs from :func:`semilinear_forward` at the same theta (recomputed
+        when not given).
+    """
+    if z_L is None or h is None:
+        _, z_L, h = semilinear_forward(theta, Xn, n_linear, n_sigmoid)
+    lay = _layout_for(theta, Xn.shape[1], n_linear, n_sigmoid)
+    P = lay.unpack(theta)
+    sl = lay.slices()
+    N, n = Xn.shape
+    J = np.empty((N, lay.size))
+    J[:, sl["W_L"]] = (P["R"][None, :, None] * Xn[:, None, :]).reshape(N, n_linear * n)
+    J[:, sl["b_L"]] = P["R"][None, :]
+    dh = (1.0 - h * h) * P["S"][None, :]
+    J[:, sl["W_N"]] = (dh[:, :, None] * Xn[:, None, :]).reshape(N, n_sigmoid * n)
+    J[:, sl["b_N"]] = dh
+    J[:, sl["R"]] = z_L
+    J[:, sl["S"]] = h
+    J[:, sl["b"]] = 1.0
+    return J
+
+
+@njit(cache=True)
+def semilinear_eval(params_flat, phi):
+    """One network output for one raw regressor row (normalisation included).
+
+    Parameters
+    ----------
+    params_flat : numpy.ndarray
+        Flat parameters in the module's layout (``SemiLinearANN.to_flat()``).
+    phi : numpy.ndarray
+        Regressor row of length n, in the units seen at fit [units of the regressors].
+
+    Returns
+    -------
+    float
+        Output [unit of y]. No validation, no allocation (hot-loop kernel).
+    """
+    n = int(params_flat[1])
+    nl = int(params_flat[2])
+    ns = int(params_flat[3])
+    xm = 4
+    xg = 4 + n
+    yo = 4 + 2 * n
+    wl = yo + 2
+    bl = wl + nl * n
+    wn = bl + nl
+    bn = wn + ns * n
+    r = bn + ns
+    s = r + nl
+    b = s + ns
+    acc = params_flat[b]
+    for j in range(nl):
+        z = params_flat[bl + j]
+        for i in range(n):
+            xi = params_flat[xg + i] * (phi[i] - params_flat[xm + i]) - 1.0
+            z += params_flat[wl + j * n + i] * xi
+        acc += params_flat[r + j] * z
+    for j in range(ns):
+        z = params_flat[bn + j]
+        for i in range(n):
+            xi = params_flat[xg + i] * (phi[i] - params_flat[xm + i]) - 1.0
+            z += params_flat[wn + j * n + i] * xi
+        acc += params_flat[s + j] * math.tanh(z)
+    return params_flat[yo] + params_flat[yo + 1] * (acc + 1.0)
+
+
+@njit(cache=True)
+def semilinear_eval_rows(params_flat, X, out):
+    """Apply :func:`semilinear_eval` to every row of ``X`` (n_samples, n) into ``out``."""
+    for k in range(X.shape[0]):
+        out[k] = semilinear_eval(params_flat, X[k])
+    return out
+
+
+# ----------------------------------------------------------------------------- early stopping
+
+class EarlyStopping:
+    """Track the best validation error; say when ``patience`` epochs passed without a new best.
+
+    Parameters
+    ----------
+    patience : int
+        Epochs without a strictly lower validation error before stopping [1].
+    """
+
+    def __init__(self, patience: int):
+        self.patience = require_int("patience", patience, minimum=1)
+        self.best_value = math.inf
+        self.best_epoch = -1
+        self.best_params: np.ndarray | None = None
+        self.wait = 0
+
+    def update(self, epoch: int, value: float, params: np.ndarray) -> bool:
+        """Record epoch ``epoch``'s validation error ``value``; return True to stop."""
+        if value < self.best_value:
+            self.best_value = float(value)
+            self.best_epoch = int(epoch)
+            self.best_params = np.array(params, dtype=np.float64, copy=True)
+            self.wait = 0
+        else:
+            self.wait += 1
+        return self.wait >= self.patience
+
+
+# ----------------------------------------------------------------------------- estimator
+
+def _minmax(A: np.ndarray):
+    lo = A.min(axis=0)
+    span = A.max(axis=0) - lo
+    return lo, span
+
+
+def _make_rng(seed) -> np.random.Generator:
+    if isinstance(seed, np.random.Generator):
+        return seed
+    if seed is None:
+        return np.random.default_rng()
+    return np.random.default_rng(require_int("seed", seed, minimum=0))
+
+
+class SemiLinearANN:
+    """Semi-linear ANN (ch6 eq 23): linear and tanh hidden neurons in parallel, linear output.
+
+    Parameters
+    ----------
+    n_sigmoid : int
+        Tanh hidden neurons, >= 0 [1].
+    n_linear : int
+        Linear hidden neurons, >= 0 (n_sigmoid + n_linear >= 1) [1].
+    max_epochs : int
+        Maximum Levenberg-Marquardt iterations [1].
+    patience : int
+        Epochs without a better validation error before stopping (used only with
+        validation data) [1].
+    mu0 : float
+        Initial Levenberg-Marquardt damping [1].
+    seed : int, numpy.random.Generator or None
+        Randomness of the initial weights.
+
+    Attributes
+    ----------
+    params_ : numpy.ndarray
+        Trained parameters in the training layout (module docstring).
+    n_features_in_ : int
+        Regressor columns seen at fit.
+    n_linear_, n_sigmoid_ : int
+        Hidden neurons of each kind at fit [1].
+    x_min_, x_gain_ : numpy.ndarray
+        Input normalisation [units of the regressors], [1 / units of the regressors].
+    y_min_, y_half_ : float
+        Output normalisation [unit of y].
+    train_error_ : numpy.ndarray
+        RMSE on the training data per epoch, index 0 = initial weights [unit of y].
+    val_error_ : numpy.ndarray
+        RMSE on the validation data per epoch (empty without validation data) [unit of y].
+    best_epoch_ : int
+        Epoch whose weights were kept (best validation, or the last epoch) [1].
+    n_epochs_ : int
+        Epochs run [1].
+    stop_reason_ : str
+        Why training stopped.
+    """
+
+    def __init__(self, n_sigmoid: int = 5, n_linear: int = 1, max_epochs: int = 200,
+                 patience: int = 10, mu0: float = 1e-3, seed=None):
+        self.n_sigmoid = n_sigmoid
+        self.n_linear = n_linear
+        self.max_epochs = max_epochs
+        self.patience = patience
+        self.mu0 = mu0
+        self.seed = seed
+
+    # -- validation helpers
+    def _check_hyper(self):
+        ns = require_int("n_sigmoid", self.n_sigmoid, minimum=0)
+        nl = require_int("n_linear", self.n_linear, minimum=0)
+        if ns + nl < 1:
+            raise PiezoValueError(
+                f"n_sigmoid + n_linear: expected at least one hidden neuron, got {ns} + {nl}"
+            )
+        max_epochs = require_int("max_epochs", self.max_epochs, minimum=0)
+        patience = require_int("patience", self.patience, minimum=1)
+        mu0 = require_positive("mu0", self.mu0)
+        if not (self.seed is None or isinstance(self.seed, np.random.Generator)):
+            require_int("seed", self.seed, minimum=0)
+        return ns, nl, max_epochs, patience, mu0
+
+    def _check_fitted(self):
+        if not hasattr(self, "params_"):
+            raise PiezoValueError(
+                "SemiLinearANN: expected a fitted model (call fit or from_dict first), got an unfitted one"
+            )
+
+    def _normalise(self, X: np.ndarray) -> np.ndarray:
+        return self.x_gain_ * (X - self.x_min_) - 1.0
+
+    # -- fitting
+    def fit(self, X, y, X_val=None, y_val=None) -> "SemiLinearANN":
+        """Train on regressors X (n_samples, n_features) and target y.
+
+        Parameters
+        ----------
+        X : array_like
+            Training regressors [their own units].
+        y : array_like
+            Training target [unit of y].
+        X_val, y_val : array_like, optional
+            Validation data for early stopping (both or neither) [same units].
+        """
+        ns, nl, max_epochs, patience, mu0 = self._check_hyper()
+        X = check_matrix("X", X)
+        y = check_target("y", y, X.shape[0])
+        if (X_val is None) != (y_val is None):
+            raise PiezoValueError(
+                "X_val, y_val: expected both or neither, got "
+                f"X_val={'None' if X_val is None else 'an array'}, y_val={'None' if y_val is None else 'an array'}"
+            )
+        has_val = X_val is not None
+        if has_val:
+            X_val = check_matrix("X_val", X_val, X.shape[1])
+            y_val = check_target("y_val", y_val, X_val.shape[0])
+
+        n = X.shape[1]
+        self._fit_normalisation(X, y)
+        self.n_features_in_ = n
+        self.n_linear_, self.n_sigmoid_ = nl, ns
+
+        Xn = self._normalise(X)
+        yn = (y - self.y_min_) / self.y_half_ - 1.0
+        Xn_val = self._normalise(X_val) if has_val else None
+
+        theta0 = self._initial_theta(n, nl, ns, _make_rng(self.seed))
+        cache = {}
+
+        def residual(theta):
+            y_hat, z_L, h = semilinear_forward(theta, Xn, nl, ns)
+            cache["theta"], cache["z_L"], cache["h"] = theta.copy(), z_L, h
+            return y_hat - yn
+
+        def jacobian(theta):
+            if "theta" in cache and np.array_equal(cache["theta"], theta):
+                return semilinear_jacobian(theta, Xn, nl, ns, cache["z_L"], cache["h"])
+            return semilinear_jacobian(theta, Xn, nl, ns)
+
+        def val_rmse(theta):
+            y_hat = semilinear_forward(theta, Xn_val, nl, ns)[0]
+            e = (y_hat + 1.0) * self.y_half_ + self.y_min_ - y_val
+            return float(math.sqrt(float(e @ e) / e.size))
+
+        n_train = X.shape[0]
+        r0 = residual(theta0)
+        train_err = [self.y_half_ * math.sqrt(float(r0 @ r0) / n_train)]
+        val_err: list[float] = []
+        stopper = EarlyStopping(patience) if has_val else None
+        if has_val:
+            val_err.append(val_rmse(theta0))
+            stopper.update(0, val_err[0], theta0)
+        stopped = {"patience": False}
+
+        def callback(k, theta, cost):
+            train_err.append(self.y_half_ * math.sqrt(2.0 * cost / n_train))
+            if not has_val:
+                return False
+            val_err.append(val_rmse(theta))
+            if stopper.update(k, val_err[-1], theta):
+                stopped["patience"] = True
+                return True
+            return False
+
+        res = levenberg_marquardt(residual, jacobian, theta0, max_iter=max_epochs, mu0=mu0,
+                                  callback=callback, damping="levenberg")
+        self.n_epochs_ = res.n_iter
+        if has_val:
+            self.params_ = stopper.best_params
+            self.best_epoch_ = stopper.best_epoch
+        else:
+            self.params_ = res.p
+            self.best_epoch_ = res.n_iter
+        self.stop_reason_ = (
+            f"patience: {patience} epochs without a better validation error" if stopped["patience"]
+            else res.message
+        )
+        self.train_error_ = np.asarray(train_err)
+        self.val_error_ = np.asarray(val_err)
+        return self
+
+    def _fit_normalisation(self, X: np.ndarray, y: np.ndarray) -> None:
+        """Min-max scaling of each regressor and of the target to [-1, 1] (module docstring)."""
+        x_min, x_span = _minmax(X)
+        self.x_min_ = x_min
+        self.x_gain_ = np.where(x_span > 0.0, 2.0 / np.where(x_span > 0.0, x_span, 1.0), 1.0)
+        y_span = float(y.max() - y.min())
+        self.y_min_ = float(y.min())
+        self.y_half_ = y_span / 2.0 if y_span > 0.0 else 1.0
+
+    def _initial_theta(self, n: int, nl: int, ns: int, rng: np.random.Generator) -> np.ndarray:
+        lay = _Layout(n, nl, ns)
+        sl = lay.slices()
+        theta = np.zeros(lay.size)
+        W_N, b_N = nguyen_widrow(n, ns, rng)
+        theta[sl["W_N"]] = W_N.ravel()
+        theta[sl["b_N"]] = b_N
+        theta[sl["W_L"]] = rng.uniform(-0.5, 0.5, size=nl * n)
+        theta[sl["b_L"]] = rng.uniform(-0.5, 0.5, size=nl)
+        theta[sl["R"]] = rng.uniform(-0.5, 0.5, size=nl)
+        theta[sl["S"]] = rng.uniform(-0.5, 0.5, size=ns)
+        theta[sl["b"]] = 0.0
+        return theta
+
+    # -- prediction
+    def predict(self, X) -> np.ndarray:
+        """Outputs for the regressor rows of X [unit of y] (one-step prediction)."""
+        self._check_fitted()
+        X = check_matrix("X", X, self.n_features_in_)
+        y_n = semilinear_forward(self.params_, self._normalise(X), self.n_linear_, self.n_sigmoid_)[0]
+        return self.y_min_ + self.y_half_ * (y_n + 1.0)
+
+    @property
+    def weights_(self) -> dict:
+        """The trained weights by name (W_L, b_L, W_N, b_N, R, S, b), normalised units [1]."""
+        self._check_fitted()
+        return _Layout(self.n_features_in_, self.n_linear_, self.n_sigmoid_).unpack(self.params_.copy())
+
+    def to_flat(self) -> np.ndarray:
+        """Flat float64 parameters for :func:`semilinear_eval` (layout in the module docstring)."""
+        self._check_fitted()
+        n = self.n_features_in_
+        head = np.array([SEMILINEAR_KIND, n, self.n_linear_, self.n_sigmoid_], dtype=np.float64)
+        return np.concatenate([head, self.x_min_, self.x_gain_, [self.y_min_, self.y_half_], self.params_])
+
+    # -- serialisation
+    def to_dict(self) -> dict:
+        """JSON-safe description: hyperparameters, normalisation, weights, training history."""
+        self._check_fitted()
+        ns, nl, max_epochs, patience, mu0 = self._check_hyper()
+        seed = self.seed if (self.seed is None or isinstance(self.seed, (int, np.integer))) else None
+        return {
+            "model": "SemiLinearANN",
+            "format_version": _FORMAT_VERSION,
+            "hyperparameters": {
+                "n_sigmoid": ns, "n_linear": nl, "max_epochs": max_epochs,
+                "patience": patience, "mu0": mu0, "seed": None if seed is None else int(seed),
+            },
+            "activation": "tanh",
+            "n_features_in": int(self.n_features_in_),
+            "n_linear_fitted": int(self.n_linear_),
+            "n_sigmoid_fitted": int(self.n_sigmoid_),
+            "x_min": [float(v) for v in self.x_min_],
+            "x_gain": [float(v) for v in self.x_gain_],
+            "y_min": float(self.y_min_),
+            "y_half": float(self.y_half_),
+            "params": [float(v) for v in self.params_],
+            "train_error": [float(v) for v in self.train_error_],
+            "val_error": [float(v) for v in self.val_error_],
+            "best_epoch": int(self.best_epoch_),
+            "n_epochs": int(self.n_epochs_),
+            "stop_reason": str(self.stop_reason_),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SemiLinearANN":
+        """Rebuild a fitted model from :meth:`to_dict` output."""
+        if not isinstance(d, dict):
+            raise PiezoTypeError(f"d: expected a dict from SemiLinearANN.to_dict(), got {type(d).__name__}")
+        if d.get("model") != "SemiLinearANN":
+            raise PiezoValueError(f"d['model']: expected 'SemiLinearANN', got {d.get('model')!r}")
+        if d.get("format_version") != _FORMAT_VERSION:
+            raise PiezoValueError(
+                f"d['format_version']: expected {_FORMAT_VERSION}, got {d.get('format_version')!r}"
+            )
+        if d.get("activation", "tanh") != "tanh":
+            raise PiezoValueError(f"d['activation']: expected 'tanh', got {d.get('activation')!r}")
+        try:
+            model = cls(**d["hyperparameters"])
+            model._check_hyper()
+            n = int(d["n_features_in"])
+            nl, ns = int(d["n_linear_fitted"]), int(d["n_sigmoid_fitted"])
+            if n < 1 or nl < 0 or ns < 0:
+                raise ValueError(f"negative sizes n={n}, n_linear={nl}, n_sigmoid={ns}")
+            arrays = {k: np.asarray(d[k], dtype=np.float64) for k in ("x_min", "x_gain", "params")}
+            y_min, y_half = float(d["y_min"]), float(d["y_half"])
+            train_error = np.asarray(d.get("train_error", []), dtype=np.float64)
+            val_error = np.asarray(d.get("val_error", []), dtype=np.float64)
+            best_epoch, n_epochs = int(d.get("best_epoch", 0)), int(d.get("n_epochs", 0))
+            stop_reason = str(d.get("stop_reason", ""))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PiezoValueError(
+                f"d: expected a complete SemiLinearANN description, got an error reading it: {exc!r}"
+            ) from None
+        expected = {"x_min": (n,), "x_gain": (n,), "params": (_Layout(n, nl, ns).size,)}
+        for k, shape in expected.items():
+            if arrays[k].shape != shape or not np.all(np.isfinite(arrays[k])):
+                raise PiezoValueError(
+                    f"d['{k}']: expected {shape[0]} finite values, got shape {arrays[k].shape}"
+                )
+        if not (math.isfinite(y_min) and math.isfinite(y_half) and y_half > 0.0):
+            raise PiezoValueError(f"d['y_min'], d['y_half']: expected finite values, y_half > 0, got {y_min!r}, {y_half!r}")
+        model.n_features_in_ = n
+        model.n_linear_, model.n_sigmoid_ = nl, ns
+        model.x_min_, model.x_gain_, model.params_ = arrays["x_min"], arrays["x_gain"], arrays["params"]
+        model.y_min_, model.y_half_ = y_min, y_half
+        model.train_error_, model.val_error_ = train_error, val_error
+        model.best_epoch_, model.n_epochs_, model.stop_reason_ = best_epoch, n_epochs, stop_reason
+        return model

@@ -1,0 +1,148 @@
+"""Compiled step of the twin's plant: exact linear network plus implicit hysteresis.
+
+Each plant step advances the zero-order-hold network (``network.py``) by one
+sub-step h: z+ = Phi z + Gamma u. The Maxwell-slip hysteresis voltage v_h of
+each electrode (a function of its core charge) is an input held over the step
+and solved implicitly at the end of the step (backward Euler on the only
+non-linear element): q = q_free + g v_h(q), g = Gamma[q, v_h] < 0, which has a
+unique root because v_h is non-decreasing in q. The root is found by a
+bracketed Newton iteration on the piecewise-linear operator. The strain
+hysteresis h2 (a play-type PI on q) is explicit: it only drives the mechanics.
+
+Index table ``eidx`` (one row per electrode, int64), columns ``EI_*``: state
+index of the core charge, input indices (command, v_h, h2, injected current),
+output rows (current, terminal voltage, source voltage, charge, delivered
+charge, series-capacitor voltage), the amplifier state index (-1 if static),
+and the numbers of Maxwell-slip elements and strain-hysteresis operators.
+"""
+import numpy as np
+from numba import njit
+
+from .hysteresis import maxwell_slip_commit, maxwell_slip_trial, pi_step
+
+#: Magnitude below which states are flushed to zero (avoids subnormal arithmetic).
+TINY = 1e-200
+
+# columns of eidx
+EI_Q, EI_UCMD, EI_UVH, EI_UH2, EI_UIINJ, EI_ROW_I, EI_ROW_VPZ, EI_ROW_VSRC, EI_ROW_Q, EI_ROW_QINT, \
+    EI_ROW_VCSER, EI_VSRC_STATE, EI_NHYST, EI_NSH = range(14)
+N_EI = 14
+
+
+@njit(cache=True)
+def outputs(CT, DT, z, u, y):
+    """y = C z + D u with C, D stored transposed (column-major), so the inner loop is contiguous."""
+    ny = y.shape[0]
+    for r in range(ny):
+        y[r] = 0.0
+    for c in range(z.shape[0]):
+        zc = z[c]
+        if zc != 0.0:
+            for r in range(ny):
+                y[r] += CT[c, r] * zc
+    for c in range(u.shape[0]):
+        uc = u[c]
+        if uc != 0.0:
+            for r in range(ny):
+                y[r] += DT[c, r] * uc
+
+
+@njit(cache=True)
+def _solve_hysteresis(q_free, g, k, f, s, hmax):
+    """Root of q = q_free + g * H(q) for the Maxwell-slip H (g <= 0). Returns (q, v_h)."""
+    if k.shape[0] == 0 or g == 0.0:
+        return q_free, 0.0
+    lo = q_free + g * hmax
+    hi = q_free - g * hmax
+    v, dv = maxwell_slip_trial(q_free, k, f, s)
+    q = q_free + g * v
+    for _ in range(60):
+        v, dv = maxwell_slip_trial(q, k, f, s)
+        r = q - q_free - g * v
+        if r > 0.0:
+            hi = q
+        else:
+            lo = q
+        if abs(r) <= 1e-13 * (abs(q) + abs(q_free) + 1e-18):
+            break
+        qn = q - r / (1.0 - g * dv)
+        if qn <= lo or qn >= hi:
+            qn = 0.5 * (lo + hi)
+        q = qn
+    return q, v
+
+
+@njit(cache=True)
+def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol):
+    """Trial step: advance the plant state ``z`` by one sub-step into ``znew``.
+
+    ``u`` holds the inputs (commands, injected currents, external forces); the
+    v_h and h2 entries are written here. The hysteresis sliders are not moved
+    (``hs`` untouched) and ``z`` is not changed: call :func:`plant_commit` to
+    accept the step. The strain-hysteresis plays are advanced (idempotent for a
+    repeated trial from the same state). ``qsol`` receives each electrode's solved charge.
+    """
+    nz = z.shape[0]
+    nu = u.shape[0]
+    E = eidx.shape[0]
+    for e in range(E):
+        u[eidx[e, EI_UVH]] = 0.0
+        nsh = eidx[e, EI_NSH]
+        if nsh > 0:
+            q0 = z[eidx[e, EI_Q]]
+            u[eidx[e, EI_UH2]] = shfrac[e] * (pi_step(q0, shr[e, :nsh], shw[e, :nsh], shs[e, :nsh]) - q0)
+    for r in range(nz):
+        znew[r] = 0.0
+    for c in range(nz):
+        zc = z[c]
+        for r in range(nz):
+            znew[r] += PhiT[c, r] * zc
+    for c in range(nu):
+        uc = u[c]
+        if uc != 0.0:
+            for r in range(nz):
+                znew[r] += GamT[c, r] * uc
+    for e in range(E):
+        nh = eidx[e, EI_NHYST]
+        iq = eidx[e, EI_Q]
+        if nh == 0:
+            qsol[e] = znew[iq]
+            continue
+        ivh = eidx[e, EI_UVH]
+        q, vh = _solve_hysteresis(znew[iq], GamT[ivh, iq], hk[e, :nh], hf[e, :nh], hs[e, :nh], hmax[e])
+        for r in range(nz):
+            znew[r] += GamT[ivh, r] * vh
+        u[ivh] = vh
+        qsol[e] = q
+
+
+@njit(cache=True)
+def plant_commit(eidx, hk, hf, hs, z, znew, qsol):
+    """Accept a trial step: move the hysteresis sliders to the solved charges and copy znew into z."""
+    for e in range(eidx.shape[0]):
+        nh = eidx[e, EI_NHYST]
+        if nh > 0:
+            maxwell_slip_commit(qsol[e], hk[e, :nh], hf[e, :nh], hs[e, :nh])
+    for r in range(z.shape[0]):
+        v = znew[r]
+        # flush values far below any physical scale to zero: decaying modes would
+        # otherwise reach subnormal numbers, which are ~100x slower to compute with
+        z[r] = v if abs(v) > TINY else 0.0
+
+
+@njit(cache=True)
+def sensor_step(phis, gams, xs, x_true):
+    """Advance the displacement sensor's second-order low-pass (exact ZOH) and return its output [m]."""
+    a0 = phis[0] * xs[0] + phis[1] * xs[1] + gams[0] * x_true
+    a1 = phis[2] * xs[0] + phis[3] * xs[1] + gams[1] * x_true
+    xs[0] = a0 if abs(a0) > TINY else 0.0
+    xs[1] = a1 if abs(a1) > TINY else 0.0
+    return a0
+
+
+@njit(cache=True)
+def quantize(v, lsb):
+    """Round ``v`` to the nearest multiple of ``lsb`` (no quantisation if lsb <= 0)."""
+    if lsb <= 0.0:
+        return v
+    return np.floor(v / lsb + 0.5) * lsb

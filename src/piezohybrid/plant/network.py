@@ -1,0 +1,207 @@
+"""Linear part of the twin: electrodes, creep branches, leakage, amplifier and mechanics.
+
+The Goldfarb-Celanovic structure (thesis ch2 eqs 2.3-2.7, Fig 2.10) with the
+hysteresis voltage v_h kept as an *input*, so the linear network can be
+discretised exactly (zero-order hold) once, outside the loop. Per electrode e:
+
+    v_p   = (q - sum_k q_k - T_e * sum_j M[j, e] x_j) / C_p          [V]
+    v_pz  = v_h + v_p                                                [V] terminal voltage
+    i     = (v_src - v_pz - q_int / C_ser) / R_ser + i_inj            [A] terminal current
+    dq/dt     = i - v_pz / R_L            (core charge; R_L = leakage)
+    dq_int/dt = i                         (charge delivered through the sensing element)
+    dq_k/dt   = (v_p - q_k / C_k) / R_k   (dielectric-absorption / creep branches)
+    dv_src/dt = w_a (G u_cmd - v_src)     (amplifier bandwidth; static if w_a is inf)
+
+and per mechanical mode j:
+
+    m_j x'' + b_j x' + k_j x = sum_e M[j, e] T_e (v_p + sum_k eta_k q_k / C_p + h2 / C_p) + F_ext
+
+where h2 [C] is the strain-hysteresis input (a small second mechanism that charge
+drive cannot remove). With eta_k = 1 a creep branch moves charge without
+changing the strain at fixed terminal charge; eta_k < 1 lets charge drive creep a little.
+
+Inputs, in order: u_cmd (E) [V at the amplifier input], v_h (E) [V],
+h2 (E) [C], i_inj (E) [A], F_ext (J) [N].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import expm
+
+from ..errors import PiezoValueError, require_positive
+
+OUTPUT_NAMES = ("i", "v_pz", "v_p", "q", "q_int", "v_src", "v_cser")
+
+
+@dataclass
+class ElectrodeSpec:
+    """One electrode's linear electrical parameters (SI units).
+
+    c_p : clamped capacitance [F]; r_leak : leakage resistance [Ohm] (inf: none);
+    creep_c, creep_tau, creep_eta : branch capacitances [F], time constants [s]
+    and strain efficiencies [1]; t_p : electromechanical ratio [N/V];
+    r_series : resistance of the voltage-source path [Ohm] (inf: current source
+    only); c_series : capacitance inserted in series [F] (inf: none);
+    amp_gain : amplifier gain [V/V]; amp_bandwidth : [Hz] (inf: static).
+    """
+
+    c_p: float
+    r_leak: float
+    t_p: float
+    r_series: float
+    amp_gain: float
+    amp_bandwidth: float = np.inf
+    c_series: float = np.inf
+    creep_c: tuple = ()
+    creep_tau: tuple = ()
+    creep_eta: tuple = ()
+
+
+@dataclass
+class ModeSpec:
+    """One mechanical mode: mass [kg], damping [N s/m], stiffness [N/m]."""
+
+    mass: float
+    damping: float
+    stiffness: float
+
+
+@dataclass
+class Network:
+    """Continuous state-space model and the index maps the kernels need."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    n_electrodes: int
+    n_modes: int
+    state_q: np.ndarray        # state index of each electrode's core charge
+    state_vsrc: np.ndarray     # state index of the amplifier output (-1 if static)
+    input_cmd: np.ndarray
+    input_vh: np.ndarray
+    input_h2: np.ndarray
+    input_iinj: np.ndarray
+    input_fext: np.ndarray
+    output_row: dict = field(default_factory=dict)  # (name, electrode) -> row; ("x", j) -> row
+    state_names: list = field(default_factory=list)
+
+
+def build_network(electrodes: list[ElectrodeSpec], modes: list[ModeSpec], coupling: np.ndarray) -> Network:
+    """Assemble A, B, C, D of the linear network (see module docstring).
+
+    ``coupling`` is the (n_modes, n_electrodes) matrix M.
+    """
+    E, J = len(electrodes), len(modes)
+    M = np.asarray(coupling, dtype=float)
+    if M.shape != (J, E):
+        raise PiezoValueError(f"coupling: expected shape {(J, E)}, got {M.shape}")
+    names: list[str] = []
+    sq, sqi, sk, sv = [], [], [], []
+    for e, el in enumerate(electrodes):
+        _check_electrode(e, el)
+        sq.append(len(names)); names.append(f"q[{e}]")
+        sqi.append(len(names)); names.append(f"q_int[{e}]")
+        sk.append([]);
+        for k in range(len(el.creep_c)):
+            sk[e].append(len(names)); names.append(f"q_creep{k}[{e}]")
+        if np.isfinite(el.amp_bandwidth):
+            sv.append(len(names)); names.append(f"v_src[{e}]")
+        else:
+            sv.append(-1)
+    sx, sxd = [], []
+    for j in range(J):
+        sx.append(len(names)); names.append(f"x[{j}]")
+        sxd.append(len(names)); names.append(f"xd[{j}]")
+    nz = len(names)
+    u_cmd = np.arange(E); u_vh = E + np.arange(E); u_h2 = 2 * E + np.arange(E)
+    u_iinj = 3 * E + np.arange(E); u_fext = 4 * E + np.arange(J)
+    nu = 4 * E + J
+    n = nz + nu
+
+    def unit(i):
+        v = np.zeros(n); v[i] = 1.0; return v
+
+    A = np.zeros((nz, nz)); B = np.zeros((nz, nu))
+    rows: dict = {}
+    out_forms: list[np.ndarray] = []
+    vp_forms = []
+    for e, el in enumerate(electrodes):
+        vp = unit(sq[e]).copy()
+        for k in sk[e]:
+            vp -= unit(k)
+        for j in range(J):
+            vp -= el.t_p * M[j, e] * unit(sx[j])
+        vp /= el.c_p
+        vp_forms.append(vp)
+        vpz = vp + unit(nz + u_vh[e])
+        vsrc = unit(sv[e]) if sv[e] >= 0 else el.amp_gain * unit(nz + u_cmd[e])
+        g_ser = 0.0 if not np.isfinite(el.r_series) else 1.0 / el.r_series
+        vcser = unit(sqi[e]) / el.c_series if np.isfinite(el.c_series) else np.zeros(n)
+        i_form = g_ser * (vsrc - vpz - vcser) + unit(nz + u_iinj[e])
+        g_leak = 0.0 if not np.isfinite(el.r_leak) else 1.0 / el.r_leak
+        _set(A, B, nz, sq[e], i_form - g_leak * vpz)
+        _set(A, B, nz, sqi[e], i_form)
+        for k, idx in enumerate(sk[e]):
+            ck = el.creep_c[k]; rk = el.creep_tau[k] / ck
+            _set(A, B, nz, idx, (vp - unit(idx) / ck) / rk)
+        if sv[e] >= 0:
+            wa = 2 * np.pi * el.amp_bandwidth
+            _set(A, B, nz, sv[e], wa * (el.amp_gain * unit(nz + u_cmd[e]) - unit(sv[e])))
+        for name, form in (("i", i_form), ("v_pz", vpz), ("v_p", vp), ("q", unit(sq[e])),
+                           ("q_int", unit(sqi[e])), ("v_src", vsrc), ("v_cser", vcser)):
+            rows[(name, e)] = len(out_forms); out_forms.append(form)
+    for j, md in enumerate(modes):
+        require_positive(f"mode {j} mass", md.mass)
+        require_positive(f"mode {j} stiffness", md.stiffness)
+        force = unit(nz + u_fext[j])
+        for e, el in enumerate(electrodes):
+            if M[j, e] == 0.0:
+                continue
+            f_e = vp_forms[e].copy() + unit(nz + u_h2[e]) / el.c_p
+            for k, idx in enumerate(sk[e]):
+                f_e += el.creep_eta[k] * unit(idx) / el.c_p
+            force += M[j, e] * el.t_p * f_e
+        _set(A, B, nz, sx[j], unit(sxd[j]))
+        _set(A, B, nz, sxd[j], (force - md.stiffness * unit(sx[j]) - md.damping * unit(sxd[j])) / md.mass)
+        rows[("x", j)] = len(out_forms); out_forms.append(unit(sx[j]))
+    F = np.array(out_forms)
+    return Network(A, B, F[:, :nz].copy(), F[:, nz:].copy(), E, J, np.array(sq), np.array(sv),
+                   u_cmd, u_vh, u_h2, u_iinj, u_fext, rows, names)
+
+
+def _set(A, B, nz, row, form):
+    A[row, :] = form[:nz]
+    B[row, :] = form[nz:]
+
+
+def _check_electrode(e: int, el: ElectrodeSpec) -> None:
+    require_positive(f"electrode {e} c_p", el.c_p)
+    require_positive(f"electrode {e} r_leak", el.r_leak, allow_inf=True)
+    require_positive(f"electrode {e} r_series", el.r_series, allow_inf=True)
+    require_positive(f"electrode {e} c_series", el.c_series, allow_inf=True)
+    require_positive(f"electrode {e} amp_gain", el.amp_gain)
+    require_positive(f"electrode {e} amp_bandwidth", el.amp_bandwidth, allow_inf=True)
+    if el.t_p < 0:
+        raise PiezoValueError(f"electrode {e} t_p: expected a value >= 0, got {el.t_p}")
+    n = {len(el.creep_c), len(el.creep_tau), len(el.creep_eta)}
+    if len(n) != 1:
+        raise PiezoValueError(f"electrode {e} creep branches: expected equal lengths, got {n}")
+    for k, (c, tau) in enumerate(zip(el.creep_c, el.creep_tau)):
+        require_positive(f"electrode {e} creep_c[{k}]", c)
+        require_positive(f"electrode {e} creep_tau[{k}]", tau)
+    if not np.isfinite(el.r_series) and np.isfinite(el.c_series):
+        raise PiezoValueError(f"electrode {e} c_series: a series capacitor needs a voltage source (finite r_series)")
+
+
+def discretize_zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation over ``h`` [s]: returns (Phi, Gamma)."""
+    require_positive("h", h)
+    nz, nu = B.shape
+    aug = np.zeros((nz + nu, nz + nu))
+    aug[:nz, :nz] = A * h
+    aug[:nz, nz:] = B * h
+    ex = expm(aug)
+    return np.ascontiguousarray(ex[:nz, :nz]), np.ascontiguousarray(ex[:nz, nz:])

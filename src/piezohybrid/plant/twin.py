@@ -1,0 +1,395 @@
+"""The digital twin: a preset turned into the arrays the compiled loop runs.
+
+:class:`Twin` derives the physical model from a preset (datasheet values and
+calibrated mechanisms, each with its source in the preset file):
+
+- stack: k = F_b / stroke, T_p = F_b / V_rated, m = k / (2 pi f_r)^2,
+  b = 2 zeta sqrt(k m); the datasheet (small-signal) capacitance C is the
+  series combination of the elastic Maxwell-slip elements (total elastance
+  frac / C) and the core capacitance C_core = C_p + T_p^2 / k;
+- tube: four quadrant electrodes (x+, x-, y+, y-) with three modes (x, y
+  bending from the x+/x- and y+/y- differences, z axial from the sum);
+- hysteresis: Maxwell slip on each electrode's core charge; creep branches;
+  leakage; a small strain hysteresis (play-type PI) that charge drive cannot
+  remove; amplifier gain, rails, current limits, bandwidth, noise; the sensing
+  circuit R_T = R_s || (R_p + R_in) (ch5 eq 4); ADC, DAC; displacement sensor.
+
+Mechanisms can be switched off one by one (:meth:`Twin.with_mechanisms`), e.g.
+to compare with the closed forms that model the piezo as a capacitor.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..errors import PiezoValueError, require_positive
+from ..presets import Preset, load_preset
+from . import electronics as el
+from .kernels import (EI_NHYST, EI_NSH, EI_Q, EI_ROW_I, EI_ROW_Q, EI_ROW_QINT, EI_ROW_VCSER,
+                      EI_ROW_VPZ, EI_ROW_VSRC, EI_UCMD, EI_UH2, EI_UIINJ, EI_UVH, EI_VSRC_STATE,
+                      N_EI)
+from .network import ElectrodeSpec, ModeSpec, Network, build_network, discretize_zoh
+
+MECHANISMS = ("hysteresis", "creep", "strain_hysteresis", "leakage", "coupling", "amplifier_dynamics",
+              "noise", "quantization", "offset", "sensor_dynamics")
+N_STRAIN_PLAYS = 6
+
+
+@dataclass
+class PlantConfig:
+    """How a drive connects to the plant.
+
+    source : "voltage" (amplifier through the sensing resistor) or "current"
+    (an ideal current source, for the analog charge amplifiers);
+    c_series : capacitor inserted in series [F] (inf: none);
+    r_parallel : extra resistor across each driven electrode [Ohm] (inf: none),
+    e.g. the DC-feedback resistor R_1 of a charge amplifier;
+    adc_timing : "before_update" or "after_update" (see engine.loop).
+    """
+
+    source: str = "voltage"
+    c_series: float = np.inf
+    r_parallel: float = np.inf
+    adc_timing: str = "before_update"
+
+
+@dataclass
+class CompiledPlant:
+    """Everything the compiled loop needs for one (twin, drive, Ts) combination.
+
+    PhiT, GamT: transposed ZOH matrices; CrT, DrT: transposed reduced output
+    matrices (rows: current of each electrode, then v_pz, v_src, q_int of the
+    sensing electrode, then each mode's displacement).
+    """
+
+    PhiT: np.ndarray
+    GamT: np.ndarray
+    CrT: np.ndarray
+    DrT: np.ndarray
+    eidx: np.ndarray
+    signs: np.ndarray
+    hk: np.ndarray
+    hf: np.ndarray
+    hmax: np.ndarray
+    shr: np.ndarray
+    shw: np.ndarray
+    shfrac: np.ndarray
+    isens: np.ndarray
+    elec: np.ndarray
+    phis: np.ndarray
+    gams: np.ndarray
+    network: Network
+    ts: float
+    mode_names: tuple
+
+    def init_state(self) -> dict[str, np.ndarray]:
+        """Fresh plant state at rest: zero charge, virgin hysteresis, sensor at 0."""
+        nu, nz = self.GamT.shape
+        return {"z": np.zeros(nz), "u": np.zeros(nu), "hs": np.zeros_like(self.hk),
+                "shs": np.zeros_like(self.shr), "xs": np.zeros(2)}
+
+
+class Twin:
+    """A digital twin of a piezo rig built from a preset.
+
+    Parameters
+    ----------
+    preset : str, Path or Preset
+        Built-in name (``"nec-ae0505d44h40"``, ``"pi-pt130.24"``), a preset file, or a Preset.
+    overrides : mapping, optional
+        ``{"section.field": value}`` in SI units (or "value unit" strings).
+    """
+
+    def __init__(self, preset: str | Preset = "nec-ae0505d44h40", overrides: Mapping[str, Any] | None = None,
+                 mechanisms: Mapping[str, bool] | None = None):
+        self.preset = preset if isinstance(preset, Preset) else load_preset(preset)
+        if overrides:
+            self.preset = self.preset.with_overrides(overrides)
+        self.mechanisms = {m: True for m in MECHANISMS}
+        for name, on in (mechanisms or {}).items():
+            if name not in MECHANISMS:
+                raise PiezoValueError(f"mechanisms: unknown mechanism {name!r}; expected one of {list(MECHANISMS)}")
+            self.mechanisms[name] = bool(on)
+
+    # --- construction helpers -------------------------------------------------
+    def with_mechanisms(self, **flags: bool) -> "Twin":
+        """A copy with mechanisms switched on or off (names in ``MECHANISMS``)."""
+        mech = dict(self.mechanisms)
+        mech.update(flags)
+        return Twin(copy.deepcopy(self.preset), mechanisms=mech)
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> "Twin":
+        """A copy with preset fields overridden."""
+        return Twin(self.preset.with_overrides(overrides), mechanisms=self.mechanisms)
+
+    def ideal_capacitor(self) -> "Twin":
+        """The twin reduced to a linear capacitor behind an ideal amplifier, ADC and DAC."""
+        return self.with_mechanisms(**{m: False for m in MECHANISMS})
+
+    @property
+    def kind(self) -> str:
+        """"stack" or "tube"."""
+        return self.preset.kind
+
+    @property
+    def sample_time(self) -> float:
+        """Default controller sample time [s] (from the preset)."""
+        return 1.0 / self.preset.values["controller"]["sample_rate"]
+
+    def value(self, key: str) -> Any:
+        """A preset value in SI units, ``"section.field"``."""
+        return self.preset.get(key)
+
+    # --- derived physics ------------------------------------------------------
+    def derived(self) -> dict[str, float]:
+        """Derived lumped parameters (SI): k, T_p, m, b, C_p, C_core, k_h, R_T, ..."""
+        a = self.preset.values["actuator"]
+        s = self.preset.values["sensing"]
+        d: dict[str, float] = {}
+        c_free = a["capacitance"]
+        frac = a["hysteresis_elastance_fraction"] if self.mechanisms["hysteresis"] else 0.0
+        d["elastance_hysteresis"] = frac / c_free
+        if frac >= 1.0:
+            raise PiezoValueError(f"actuator.hysteresis_elastance_fraction: expected a value < 1, got {frac}")
+        c_core = c_free / (1.0 - frac)
+        if self.kind == "stack":
+            # the datasheet stroke is the quasi-static displacement at rated voltage with every slip
+            # element slipped (their voltage sum lost), before creep: k = T_p (V_rated - H_sat) / stroke
+            t_p = a["blocking_force"] / a["rated_voltage"]
+            h_sat = self._hysteresis_saturation_voltage()
+            k = t_p * (a["rated_voltage"] - h_sat) / a["stroke_at_rated_voltage"]
+            m = k / (2 * np.pi * a["resonance"]) ** 2
+            d.update(stiffness=k, t_p=t_p, mass=m, damping=2 * a["damping_ratio"] * np.sqrt(k * m))
+            coupling_c = t_p ** 2 / k
+        else:
+            k = a["modal_stiffness"]
+            gain = a["xy_deflection_at_rated_voltage"] / a["rated_voltage"]  # m per volt of (V+ - V-)
+            t_p = gain * k
+            d.update(stiffness=k, t_p=t_p, deflection_gain=gain)
+            coupling_c = t_p ** 2 / k
+        if not self.mechanisms["coupling"]:
+            coupling_c = 0.0
+        c_p = c_core - coupling_c
+        if c_p <= 0:
+            raise PiezoValueError(
+                f"actuator: the electromechanical capacitance T_p^2/k = {coupling_c:.3g} F exceeds the "
+                f"core capacitance {c_core:.3g} F; check capacitance, blocking_force and stroke")
+        d.update(c_free=c_free, c_core=c_core, c_p=c_p)
+        r_in = s["protection_resistor"] + s["adc_input_resistance"]
+        rs = s["sensing_resistor"]
+        d["r_total"] = rs * r_in / (rs + r_in)
+        if s["topology"] == "low_side":
+            d["adc_gain"] = s["adc_input_resistance"] / r_in * s["channel_gain"]
+        else:
+            d["adc_gain"] = s["channel_gain"]
+        amp = self.preset.values["amplifier"]
+        d["r_series"] = d["r_total"] + amp["output_resistance"]
+        d["charge_per_metre"] = self.charge_per_metre_from(d)
+        return d
+
+    def _hysteresis_saturation_voltage(self) -> float:
+        """Sum of the slip elements' breakaway voltages [V] (0 without hysteresis)."""
+        a = self.preset.values["actuator"]
+        n = int(a["hysteresis_elements"])
+        if not self.mechanisms["hysteresis"] or n == 0 or a["hysteresis_elastance_fraction"] == 0:
+            return 0.0
+        return a["hysteresis_max_breakaway"] * (n + 1) / 2.0
+
+    def charge_per_metre_from(self, d: Mapping[str, float]) -> float:
+        """Static charge per metre of displacement at small signal [C/m] (core charge, elastic elements)."""
+        if self.kind == "stack":
+            # x = T q / (C_p k + T^2)  (quasi-static, no creep)
+            return (d["c_p"] * d["stiffness"] + d["t_p"] ** 2) / d["t_p"]
+        # tube: x = g (V+ - V-) = 2 g V with +V on x+ and -V on x-; the x+ charge is C_core V
+        return d["c_core"] / (2.0 * d["deflection_gain"])
+
+    @property
+    def volts_per_metre(self) -> float:
+        """Amplifier output voltage per metre at small signal [V/m] (datasheet stroke / voltage)."""
+        a = self.preset.values["actuator"]
+        if self.kind == "stack":
+            return a["rated_voltage"] / a["stroke_at_rated_voltage"]
+        return 1.0 / (2.0 * self.derived()["deflection_gain"])
+
+    @property
+    def charge_per_metre(self) -> float:
+        """Charge per metre of displacement [C/m] used to turn displacement references into charge."""
+        return self.derived()["charge_per_metre"]
+
+    # --- compilation ----------------------------------------------------------
+    def electrode_specs(self, config: PlantConfig) -> tuple[list[ElectrodeSpec], list[ModeSpec], np.ndarray, list[str]]:
+        """The linear network's electrodes, modes and coupling for a drive configuration."""
+        d = self.derived()
+        a = self.preset.values["actuator"]
+        amp = self.preset.values["amplifier"]
+        r_leak = a["leakage_resistance"] if self.mechanisms["leakage"] else np.inf
+        if np.isfinite(config.r_parallel):
+            r_leak = 1.0 / (1.0 / r_leak + 1.0 / config.r_parallel)
+        creep = self.mechanisms["creep"]
+        cc = tuple(f * d["c_p"] for f in a["creep_capacitance_fraction"]) if creep else ()
+        ct = tuple(a["creep_time_constant"]) if creep else ()
+        ce = tuple(a["creep_strain_efficiency"]) if creep else ()
+        bw = amp["bandwidth"] if self.mechanisms["amplifier_dynamics"] else np.inf
+        r_ser = d["r_series"] if config.source == "voltage" else np.inf
+        t_p = d["t_p"] if self.mechanisms["coupling"] else 0.0
+        spec = ElectrodeSpec(c_p=d["c_p"], r_leak=r_leak, t_p=t_p, r_series=r_ser, amp_gain=amp["gain"],
+                             amp_bandwidth=bw, c_series=config.c_series, creep_c=cc, creep_tau=ct, creep_eta=ce)
+        if self.kind == "stack":
+            modes = [ModeSpec(d["mass"], d["damping"], d["stiffness"])]
+            return [spec], modes, np.ones((1, 1)), ["x"]
+        zeta = a["damping_ratio"]
+        kx = d["stiffness"]
+        mx = kx / (2 * np.pi * a["bending_resonance"]) ** 2
+        z_gain = a["axial_stroke_at_rated_voltage"] / a["rated_voltage"]
+        kz = 0.25 * 4 * d["t_p"] / z_gain if d["t_p"] > 0 else kx
+        mz = kz / (2 * np.pi * a["axial_resonance"]) ** 2
+        modes = [ModeSpec(mx, 2 * zeta * np.sqrt(kx * mx), kx), ModeSpec(mx, 2 * zeta * np.sqrt(kx * mx), kx),
+                 ModeSpec(mz, 2 * zeta * np.sqrt(kz * mz), kz)]
+        M = np.array([[1.0, -1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -1.0], [-0.25, -0.25, -0.25, -0.25]])
+        if not self.mechanisms["coupling"]:
+            # keep the displacement map without back-coupling: drive the modes with T_p but no back-EMF
+            spec.t_p = d["t_p"]
+        return [copy.deepcopy(spec) for _ in range(4)], modes, M, ["x", "y", "z"]
+
+    def compile(self, ts: float | None = None, config: PlantConfig | None = None) -> CompiledPlant:
+        """Discretise and pack the twin for the loop at controller period ``ts`` [s]."""
+        config = config or PlantConfig()
+        if config.source not in ("voltage", "current"):
+            raise PiezoValueError(f"config.source: expected 'voltage' or 'current', got {config.source!r}")
+        if config.adc_timing not in ("before_update", "after_update"):
+            raise PiezoValueError(
+                f"config.adc_timing: expected 'before_update' or 'after_update', got {config.adc_timing!r}")
+        ts = self.sample_time if ts is None else require_positive("ts", ts)
+        nsub = int(self.preset.values["controller"]["substeps"])
+        electrodes, modes, M, mode_names = self.electrode_specs(config)
+        net = build_network(electrodes, modes, M)
+        if self.kind == "tube" and not self.mechanisms["coupling"]:
+            _remove_back_coupling(net, electrodes, M)
+        h = ts / nsub
+        Phi, Gam = discretize_zoh(net.A, net.B, h)
+        E = len(electrodes)
+        hk, hf, hmax = self._hysteresis_arrays(E)
+        shr, shw, shfrac = self._strain_hysteresis_arrays(E)
+        eidx = np.zeros((E, N_EI), dtype=np.int64)
+        for e in range(E):
+            eidx[e, EI_Q] = net.state_q[e]
+            eidx[e, EI_UCMD] = net.input_cmd[e]
+            eidx[e, EI_UVH] = net.input_vh[e]
+            eidx[e, EI_UH2] = net.input_h2[e]
+            eidx[e, EI_UIINJ] = net.input_iinj[e]
+            eidx[e, EI_ROW_I] = net.output_row[("i", e)]
+            eidx[e, EI_ROW_VPZ] = net.output_row[("v_pz", e)]
+            eidx[e, EI_ROW_VSRC] = net.output_row[("v_src", e)]
+            eidx[e, EI_ROW_Q] = net.output_row[("q", e)]
+            eidx[e, EI_ROW_QINT] = net.output_row[("q_int", e)]
+            eidx[e, EI_ROW_VCSER] = net.output_row[("v_cser", e)]
+            eidx[e, EI_VSRC_STATE] = net.state_vsrc[e]
+            eidx[e, EI_NHYST] = hk.shape[1]
+            eidx[e, EI_NSH] = shr.shape[1] if shfrac[e] > 0 else 0
+        isens = np.array([net.C[eidx[e, EI_ROW_I]] @ Gam[:, eidx[e, EI_UCMD]] + net.D[eidx[e, EI_ROW_I], eidx[e, EI_UCMD]]
+                          for e in range(E)])
+        isens[isens == 0.0] = 1.0
+        signs = np.ones(E) if self.kind == "stack" else np.array([1.0, -1.0, 0.0, 0.0])
+        elec = self._electronics(ts, nsub, config, net)
+        phis, gams = self._sensor_arrays(ts)
+        rows = [net.output_row[("i", e)] for e in range(E)] + [net.output_row[(k, 0)] for k in ("v_pz", "v_src", "q_int")]
+        rows += [net.output_row[("x", j)] for j in range(len(mode_names))]
+        CrT = np.ascontiguousarray(net.C[rows].T)
+        DrT = np.ascontiguousarray(net.D[rows].T)
+        return CompiledPlant(np.ascontiguousarray(Phi.T), np.ascontiguousarray(Gam.T), CrT, DrT, eidx, signs,
+                             hk, hf, hmax, shr, shw, shfrac, isens, elec, phis, gams, net, ts, tuple(mode_names))
+
+    def _hysteresis_arrays(self, E: int):
+        a = self.preset.values["actuator"]
+        n = int(a["hysteresis_elements"]) if self.mechanisms["hysteresis"] else 0
+        if n == 0 or a["hysteresis_elastance_fraction"] == 0 or a["hysteresis_max_breakaway"] == 0:
+            return np.zeros((E, 0)), np.zeros((E, 0)), np.zeros(E)
+        i = np.arange(1, n + 1)
+        w = np.exp(-a["hysteresis_weight_decay"] * i)
+        w /= w.sum()
+        k = self.derived()["elastance_hysteresis"] * w
+        f = a["hysteresis_max_breakaway"] * i / n
+        return np.tile(k, (E, 1)), np.tile(f, (E, 1)), np.full(E, f.sum())
+
+    def _strain_hysteresis_arrays(self, E: int):
+        a = self.preset.values["actuator"]
+        frac = a["strain_hysteresis_fraction"] if self.mechanisms["strain_hysteresis"] else 0.0
+        j = np.arange(1, N_STRAIN_PLAYS + 1)
+        r = a["strain_hysteresis_charge_scale"] * j / N_STRAIN_PLAYS
+        w = np.full(N_STRAIN_PLAYS, 1.0 / N_STRAIN_PLAYS)
+        return np.tile(r, (E, 1)), np.tile(w, (E, 1)), np.full(E, frac)
+
+    def _electronics(self, ts: float, nsub: int, config: PlantConfig, net: Network) -> np.ndarray:
+        v = self.preset.values
+        amp, adc, dac, sen = v["amplifier"], v["adc"], v["dac"], v["sensor"]
+        d = self.derived()
+        m = self.mechanisms
+        e = np.zeros(el.N_EL)
+        e[el.EL_TS] = ts
+        e[el.EL_NSUB] = nsub
+        e[el.EL_GAIN] = amp["gain"]
+        e[el.EL_RAIL_LO], e[el.EL_RAIL_HI] = amp["rail_low"], amp["rail_high"]
+        e[el.EL_IN_LO], e[el.EL_IN_HI] = amp["input_low"], amp["input_high"]
+        e[el.EL_IPEAK], e[el.EL_IAVG] = amp["current_peak_max"], amp["current_average_max"]
+        e[el.EL_AVG_ALPHA] = 1.0 - np.exp(-ts / nsub / amp["current_average_window"])
+        e[el.EL_AMP_NOISE] = amp["output_noise"] if m["noise"] else 0.0
+        e[el.EL_RT] = d["r_total"]
+        e[el.EL_ADC_GAIN] = d["adc_gain"]
+        e[el.EL_ADC_GAIN_NOM] = d["adc_gain"]
+        e[el.EL_ADC_RANGE] = adc["range"]
+        e[el.EL_ADC_LSB] = 2 * adc["range"] / 2 ** adc["bits"] if (m["quantization"] and adc["bits"] > 0) else 0.0
+        e[el.EL_ADC_NOISE] = adc["noise"] if m["noise"] else 0.0
+        e[el.EL_ADC_OFFSET] = adc["offset"] if m["offset"] else 0.0
+        e[el.EL_DAC_RANGE] = dac["range"]
+        e[el.EL_DAC_LSB] = 2 * dac["range"] / 2 ** dac["bits"] if (m["quantization"] and dac["bits"] > 0) else 0.0
+        e[el.EL_SEN_NOISE] = sen["noise"] if m["noise"] else 0.0
+        e[el.EL_SEN_RES] = sen["resolution"] if m["quantization"] else 0.0
+        e[el.EL_TIMING] = 0.0 if config.adc_timing == "before_update" else 1.0
+        e[el.EL_SENSE_E] = 0
+        e[el.EL_ROW_X] = net.output_row[("x", 0)]
+        e[el.EL_CURRENT_MODE] = 1.0 if config.source == "current" else 0.0
+        e[el.EL_NEAR_RAIL] = 0.95
+        return e
+
+    def _sensor_arrays(self, ts: float) -> tuple[np.ndarray, np.ndarray]:
+        sen = self.preset.values["sensor"]
+        if not self.mechanisms["sensor_dynamics"]:
+            return np.array([0.0, 0.0, 0.0, 0.0]), np.array([1.0, 0.0])
+        w = 2 * np.pi * sen["bandwidth"]
+        zeta = np.sqrt(0.5)
+        A = np.array([[0.0, 1.0], [-w * w, -2 * zeta * w]])
+        B = np.array([[0.0], [w * w]])
+        Phi, Gam = discretize_zoh(A, B, ts)
+        return Phi.ravel().copy(), Gam.ravel().copy()
+
+
+def _remove_back_coupling(net: Network, electrodes, M) -> None:
+    """Tube without coupling: keep the force on the modes but drop the back-EMF terms."""
+    for e, _ in enumerate(electrodes):
+        iq = net.state_q[e]
+        for j in range(M.shape[0]):
+            ix = net.output_row[("x", j)]
+            xs = int(np.argmax(net.C[ix]))
+            for row in range(net.A.shape[0]):
+                pass
+    # The simple, exact way: rebuild the electrical rows with t_p = 0 and keep the mechanical rows.
+    from .network import build_network as _build
+    el0 = [copy.deepcopy(x) for x in electrodes]
+    for x in el0:
+        x.t_p = 0.0
+    n0 = _build(el0, [ModeSpec(1.0, 0.0, 1.0) for _ in range(M.shape[0])], M)
+    mech_rows = set()
+    for j in range(M.shape[0]):
+        xs = int(np.argmax(net.C[net.output_row[("x", j)]]))
+        mech_rows.update({xs, xs + 1})
+    for row in range(net.A.shape[0]):
+        if row not in mech_rows:
+            net.A[row] = n0.A[row]
+            net.B[row] = n0.B[row]
+    for key, row in net.output_row.items():
+        if key[0] != "x":
+            net.C[row] = n0.C[row]
+            net.D[row] = n0.D[row]
