@@ -163,15 +163,19 @@ def snr(quick: bool = False, seed: int = 0) -> ExperimentResult:
         twin = base.with_overrides({"sensing.sensing_resistor": float(rs)})
         for f in (0.01, 0.1, 1.0, 10.0):
             cycles = 1 if (quick or f < 0.1) else 2
-            shape = sg.sine(cycles / f, ts, f, 5e-6, offset=6e-6)
+            settle = max(np.ceil(8.0 * f) / f, 1.0 / f)  # whole periods, at least 8 s for the creep branches
+            shape = sg.sine(settle + cycles / f, ts, f, 5e-6, offset=5e-6, phase=-np.pi / 2)
             r = simulate(twin, VoltageDrive(), shape, reference_kind="displacement", ts=ts, seed=seed)
-            out[f"snr_db_rs{rs}_f{_fname(f)}"] = M.snr_db(r["vs_meas"], f, ts, n_harmonics=5)
+            vs = r["vs_meas"][window(r, settle)]
+            key = f"rs{rs}_f{_fname(f)}"
+            out[f"snr_db_{key}"] = M.snr_db(vs, f, ts, n_harmonics=10)
+            out[f"sinad_db_{key}"] = M.sinad_db(vs, f, ts)
     published = {"snr_db_rs10_f0p01": -20.91, "snr_db_rs10_f0p1": -18.94, "snr_db_rs10_f1": 3.92,
                  "snr_db_rs10_f10": 24.65, "snr_db_rs200_f0p01": -4.97, "snr_db_rs200_f0p1": 14.34,
                  "snr_db_rs200_f1": 34.27, "snr_db_rs200_f10": 40.98, "snr_db_rs400_f0p01": 0.15,
                  "snr_db_rs400_f0p1": 19.97, "snr_db_rs400_f1": 39.81, "snr_db_rs400_f10": 41.29}
-    notes = ["SNR: power of the fitted fundamental of the ADC's V_s over the power of the rest, harmonics 2-6 "
-             "excluded, at Ts = 0.1 ms, +/-5 um voltage-drive sines (whole periods)."]
+    notes = ["SNR: power of the fitted fundamental of the ADC's V_s over the power of the rest, harmonics 2-11 "
+             "excluded, at Ts = 0.1 ms, +/-5 um voltage-drive sines starting at rest (0 um, zero slope), whole periods."]
     return ExperimentResult("ch3-snr", "SNR of the sensing voltage", out, published, notes, {"ts_s": ts})
 
 
@@ -187,7 +191,7 @@ def voltage_drop(quick: bool = False, seed: int = 0) -> ExperimentResult:
     for f in (0.1, 1.0, 10.0, 75.0):
         ts = 1e-4 if f < 10 else base.sample_time
         cycles = 2
-        shape = sg.sine(cycles / f, ts, f, 5e-6, offset=6e-6)
+        shape = sg.sine(cycles / f, ts, f, 5e-6, offset=5e-6, phase=-np.pi / 2)
         runs = {"dca": simulate(dca_twin, dca_for(dca_twin, ts, seed), shape, reference_kind="displacement",
                                 ts=ts, seed=seed),
                 "capins": simulate(base, CapacitorInsertion(1e-6), shape, reference_kind="displacement", ts=ts,
@@ -199,11 +203,9 @@ def voltage_drop(quick: bool = False, seed: int = 0) -> ExperimentResult:
             m = window(r, (cycles - 1) / f)
             drop = r["v_amp"][m] - r["v_piezo"][m]
             swing = r["v_amp"][m]
-            if name == "dca":
-                drop = drop - np.mean(drop)
-            vd = float(np.max(np.abs(drop)))
+            vd = float(np.max(np.abs(drop - np.mean(drop))))
             out[f"drop_v_{name}_f{fn}"] = vd
-            out[f"drop_pct_{name}_f{fn}"] = vd / float(np.max(np.abs(swing - np.mean(swing)) + np.abs(np.mean(swing)))) * 100
+            out[f"drop_pct_{name}_f{fn}"] = vd / float(np.max(np.abs(swing - np.mean(swing)))) * 100
     published = {}
     for f, ca, ci, dc in ((0.1, (2.72, 12), (51.42, 72), (0.01, 0.05)), (1.0, (2.41, 11), (52.38, 72), (0.02, 0.1)),
                           (10.0, (2.48, 11), (53.28, 72), (0.25, 1.2)), (75.0, (2.32, 11), (53.53, 72), (1.93, 8.8))):
@@ -211,9 +213,10 @@ def voltage_drop(quick: bool = False, seed: int = 0) -> ExperimentResult:
         for name, (v, p) in (("chargeamp", ca), ("capins", ci), ("dca", dc)):
             published[f"drop_v_{name}_f{fn}"] = v
             published[f"drop_pct_{name}_f{fn}"] = p
-    notes = ["Drop: the largest |v_amp - v_piezo| over the last period (everything between the amplifier and "
-             "the piezo: sensing resistor, inserted capacitor, or sensing capacitor), % of the largest amplifier "
-             "output. +/-5 um sines about 6 um. DCA with Rs = 50 Ohm (ch3; ch5 prints 55 Ohm).",
+    notes = ["Drop: the largest AC part of v_amp - v_piezo over the last period (everything between the "
+             "amplifier and the piezo: sensing resistor, inserted capacitor, or sensing capacitor), % of the AC "
+             "amplitude of the amplifier output; the DC part (the offset a unipolar drive needs) is left out. "
+             "+/-5 um sines about 5 um, from rest. DCA with Rs = 50 Ohm (ch3; ch5 prints 55 Ohm).",
              "Charge amplifier: ideal op-amp, Cs = 30 uF; capacitor insertion: 1 uF in series."]
     return ExperimentResult("ch3-voltage-drop", "Voltage drop", out, published, notes, {})
 
@@ -223,7 +226,7 @@ def dca_bandwidth(quick: bool = False, seed: int = 0) -> ExperimentResult:
     c, r, ts = 3.4e-6, 100.0, 1 / 40e3
     twin = Twin(STACK, {"sensing.sensing_resistor": r, "sensing.protection_resistor": 0.0,
                         "sensing.adc_input_resistance": 1e15}).ideal_capacitor()
-    drive = DCA(adc_timing="after_update")
+    drive = DCA(adc_timing="after_update", gain_fraction=0.5)
     k = drive.gain(twin, ts)
     g, p = adca.frequency_response(c, r, ts, k, [10e3])
     bw = adca.bandwidth_hz(c, r, ts, k)
@@ -233,7 +236,8 @@ def dca_bandwidth(quick: bool = False, seed: int = 0) -> ExperimentResult:
     out = {"gain_db_f10000": float(g[0]), "phase_deg_f10000": float(p[0]), "dc_gain": dc, "k_v_per_c": k,
            "k_min_stable": k_min, "k_max_stable": k_max, "bandwidth_hz": bw, "sim_bandwidth_hz": sim_bw,
            "sim_vs_closed_form_pct": (sim_bw / bw - 1) * 100}
-    notes = ["k is half the deadbeat gain a R_T/Ts (the thesis does not give its k).",
+    notes = ["k is half the deadbeat gain a R_T/Ts (the thesis does not give its k; with k above the deadbeat "
+             "gain the pole is negative and the gain rises toward Nyquist, so there is no -3 dB bandwidth).",
              "The thesis's '0 dB and ~0 phase up to 10 kHz' cannot hold for eq 10: at fs/4 the phase of any "
              "stable first-order loop lies between -45 and -135 degrees (see phase_deg_f10000).",
              "sim_bandwidth_hz: -3 dB (relative to low frequency) of the twin's delivered charge against the "

@@ -302,17 +302,14 @@ class Anfis:
 # ---------------------------------------------------------------------------
 # NARX pipeline
 # ---------------------------------------------------------------------------
-def _segments(name, value):
-    if isinstance(value, np.ndarray) and value.ndim == 1:
-        return [value]
+def _segments(name, value) -> list:
+    """A signal or a list of signals (records) as a list of arrays (validated later)."""
     if isinstance(value, (list, tuple)) and value and all(np.ndim(v) == 1 for v in value):
-        if all(np.isscalar(v) for v in value):
-            return [np.asarray(value, dtype=np.float64)]
-        return [np.asarray(v, dtype=np.float64) for v in value]
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim != 1:
-        raise PiezoTypeError(f"{name}: expected a 1-D array or a list of 1-D arrays (segments), got shape {arr.shape}")
-    return [arr]
+        return list(value)
+    if np.ndim(value) != 1:
+        raise PiezoTypeError(
+            f"{name}: expected a 1-D array or a list of 1-D arrays (records), got shape {np.shape(value)}")
+    return [value]
 
 
 def _stack_regressors(spec, u, y, exog, label):

@@ -720,7 +720,7 @@ def normaliser_apply(params, x):
         x[i] = x[i] * params[1 + i] + params[1 + n + i]
 
 
-@dataclass
+@dataclass(eq=False)
 class Normaliser:
     """Per-feature affine scaling kept with a model: ``x_n = x * scale + offset``.
 

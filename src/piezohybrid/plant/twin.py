@@ -156,11 +156,11 @@ class Twin:
             raise PiezoValueError(f"actuator.hysteresis_elastance_fraction: expected a value < 1, got {frac}")
         c_core = c_free / (1.0 - frac)
         if self.kind == "stack":
-            # the datasheet stroke is the quasi-static displacement at rated voltage with every slip
-            # element slipped (their voltage sum lost), before creep: k = T_p (V_rated - H_sat) / stroke
+            # the datasheet stroke is the quasi-static displacement at rated voltage on the virgin curve,
+            # before creep: the slip elements take v_h, the rest v_p = V - v_h drives the stack, k = T_p v_p / stroke
             t_p = a["blocking_force"] / a["rated_voltage"]
-            h_sat = self._hysteresis_saturation_voltage()
-            k = t_p * (a["rated_voltage"] - h_sat) / a["stroke_at_rated_voltage"]
+            v_p = a["rated_voltage"] - self._virgin_hysteresis_voltage(a["rated_voltage"], c_core, frac / c_free)
+            k = t_p * v_p / a["stroke_at_rated_voltage"]
             m = k / (2 * np.pi * a["resonance"]) ** 2
             d.update(stiffness=k, t_p=t_p, mass=m, damping=2 * a["damping_ratio"] * np.sqrt(k * m))
             coupling_c = t_p ** 2 / k
@@ -190,13 +190,28 @@ class Twin:
         d["charge_per_metre"] = self.charge_per_metre_from(d)
         return d
 
-    def _hysteresis_saturation_voltage(self) -> float:
-        """Sum of the slip elements' breakaway voltages [V] (0 without hysteresis)."""
+    def _virgin_hysteresis_voltage(self, v: float, c_core: float, elastance: float) -> float:
+        """Slip-element voltage v_h [V] on the virgin curve at terminal voltage ``v`` [V] (quasi-static).
+
+        Solves q = C_core (v - H(q)) with H(q) = sum_i clip(k_i q, -f_i, f_i) by bisection.
+        """
         a = self.preset.values["actuator"]
         n = int(a["hysteresis_elements"])
-        if not self.mechanisms["hysteresis"] or n == 0 or a["hysteresis_elastance_fraction"] == 0:
+        if not self.mechanisms["hysteresis"] or n == 0 or elastance == 0:
             return 0.0
-        return a["hysteresis_max_breakaway"] * (n + 1) / 2.0
+        i = np.arange(1, n + 1)
+        w = np.exp(-a["hysteresis_weight_decay"] * i)
+        k = elastance * w / w.sum()
+        f = a["hysteresis_max_breakaway"] * i / n
+        lo, hi = 0.0, c_core * v
+        for _ in range(200):
+            q = 0.5 * (lo + hi)
+            if q - c_core * (v - np.clip(k * q, -f, f).sum()) > 0:
+                hi = q
+            else:
+                lo = q
+        q = 0.5 * (lo + hi)
+        return float(np.clip(k * q, -f, f).sum())
 
     def charge_per_metre_from(self, d: Mapping[str, float]) -> float:
         """Static charge per metre of displacement at small signal [C/m] (core charge, elastic elements)."""

@@ -1,1 +1,1 @@
-
+"""Figures and the HTML report of the reproduction."""

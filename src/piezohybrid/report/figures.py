@@ -1,0 +1,93 @@
+"""Figures of the experiments, drawn with matplotlib's object API (no global pyplot state).
+
+Each function returns a ``matplotlib.figure.Figure``; displacements are shown in micrometres.
+"""
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.figure import Figure
+
+UM = 1e6
+
+
+def _fig(ncols: int = 1, nrows: int = 1, width: float = 6.4, height: float = 4.0):
+    fig = Figure(figsize=(width * ncols, height * nrows), layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False)
+    return fig, axes.ravel()
+
+
+def creep_figure(t, x_voltage, x_dca) -> Figure:
+    """Displacement after a 40 V step under voltage drive and the DCA [t in s, x in m]."""
+    fig, (ax,) = _fig()
+    ax.plot(t, np.asarray(x_voltage) * UM, label="voltage drive")
+    ax.plot(t, np.asarray(x_dca) * UM, label="DCA")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("displacement [um]")
+    ax.set_title("Creep after a 40 V step (twin)")
+    ax.legend()
+    ax.grid(True, alpha=0.3)
+    return fig
+
+
+def loops_figure(loops) -> Figure:
+    """Hysteresis loops: ``loops`` is a list of (reference, displacement [m], label, reference unit)."""
+    fig, axes = _fig(ncols=len(loops), width=4.8)
+    for ax, (u, x, label, unit) in zip(axes, loops):
+        scale = UM if unit == "m" else 1.0
+        ax.plot(np.asarray(u) * scale, np.asarray(x) * UM, lw=0.8)
+        ax.set_xlabel(f"reference [{'um' if unit == 'm' else unit}]")
+        ax.set_ylabel("displacement [um]")
+        ax.set_title(label)
+        ax.grid(True, alpha=0.3)
+    return fig
+
+
+def triangle_figure(traces) -> Figure:
+    """Triangle tracking: ``traces[(drive, um)] = (t, reference, displacement)``; errors in % of range."""
+    ranges = sorted({um for _, um in traces})
+    fig, axes = _fig(ncols=len(ranges), width=4.5)
+    for ax, um in zip(axes, ranges):
+        for drive in ("voltage", "dca"):
+            if (drive, um) not in traces:
+                continue
+            t, ref, x = traces[(drive, um)]
+            a = np.vstack([ref, np.ones_like(ref)]).T
+            coef, *_ = np.linalg.lstsq(a, x, rcond=None)
+            err = (x - a @ coef) / np.ptp(x) * 100
+            ax.plot(t - t[0], err, label=drive)
+        ax.set_title(f"{um} um, 5 Hz")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("error [% of range]")
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+    return fig
+
+
+def xy_figure(curves, xlabel: str, ylabel: str) -> Figure:
+    """One panel per key of ``curves`` (key -> (x, y)), both normalised to their range."""
+    keys = list(curves)
+    fig, axes = _fig(ncols=len(keys), width=3.6)
+    for ax, key in zip(axes, keys):
+        x, y = curves[key]
+        ax.plot((x - np.mean(x)) / np.ptp(x), (y - np.mean(y)) / np.ptp(y), lw=0.8)
+        ax.set_title(f"{key} Hz")
+        ax.set_xlabel(f"{xlabel} (normalised)")
+        ax.set_ylabel(f"{ylabel} (normalised)")
+        ax.grid(True, alpha=0.3)
+    return fig
+
+
+def comparison_figure(metrics: dict, published: dict, title: str) -> Figure:
+    """Bar chart of the twin's metrics beside the published values (metrics with a published value only)."""
+    names = [k for k in metrics if k in published and published[k] is not None]
+    fig, (ax,) = _fig(width=max(6.4, 0.5 * len(names) + 2))
+    if names:
+        idx = np.arange(len(names))
+        ax.bar(idx - 0.2, [metrics[n] for n in names], 0.4, label="twin")
+        ax.bar(idx + 0.2, [published[n] for n in names], 0.4, label="thesis")
+        ax.set_xticks(idx)
+        ax.set_xticklabels(names, rotation=60, ha="right", fontsize=7)
+        ax.legend()
+    ax.set_title(title)
+    ax.grid(True, axis="y", alpha=0.3)
+    return fig
