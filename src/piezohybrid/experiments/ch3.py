@@ -88,7 +88,7 @@ def hysteresis_10hz(quick: bool = False, seed: int = 0) -> ExperimentResult:
     def figures():
         from ..report.figures import loops_figure
         mv, mq = window(rv, t_an), window(rq, t_an)
-        return {"loops": loops_figure([(rv["reference"][mv], rv["x_sensor"][mv], "voltage drive", "V"),
+        return {"loops": loops_figure([(rv["v_amp"][mv], rv["x_sensor"][mv], "voltage drive", "V"),
                                         (rq["reference"][mq], rq["x_sensor"][mq], "DCA", "m")])}
     return ExperimentResult("ch3-hysteresis-10hz", "Hysteresis at 10 Hz", out, published, notes,
                             {"freq_hz": f, "range_um": rng * UM, "cycles": cycles, "ts_s": ts}, figures)

@@ -11,7 +11,7 @@ from ..engine.runner import simulate
 from ..plant.twin import Twin
 
 
-def auto_zero_offset(twin: Twin, ts: float, seed: int, duration: float = 0.05) -> float:
+def auto_zero_offset(twin: Twin, ts: float, seed: int, duration: float = 1.0) -> float:
     """Offset of the sensing channel [V] as a DSP measures it: the mean V_s with the amplifier at 0 V.
 
     This is the usual start-up calibration of a charge drive; its residual error

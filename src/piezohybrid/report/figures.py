@@ -35,7 +35,7 @@ def loops_figure(loops) -> Figure:
     for ax, (u, x, label, unit) in zip(axes, loops):
         scale = UM if unit == "m" else 1.0
         ax.plot(np.asarray(u) * scale, np.asarray(x) * UM, lw=0.8)
-        ax.set_xlabel(f"reference [{'um' if unit == 'm' else unit}]")
+        ax.set_xlabel("displacement reference [um]" if unit == "m" else f"amplifier output [{unit}]")
         ax.set_ylabel("displacement [um]")
         ax.set_title(label)
         ax.grid(True, alpha=0.3)

@@ -1,0 +1,197 @@
+"""Command line: ``piezohybrid experiments | reproduce | simulate | presets | bench``."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+from .errors import PiezoTypeError, PiezoValueError
+
+
+def _parse_set(items: Sequence[str] | None) -> dict[str, object]:
+    """``--set section.field=value`` options into an overrides dict (numbers or 'number unit' strings)."""
+    out: dict[str, object] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise PiezoValueError(f"--set: expected section.field=value, got {item!r}")
+        key, value = item.split("=", 1)
+        try:
+            out[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.strip()] = value.strip()
+    return out
+
+
+def cmd_experiments(args) -> int:
+    from .experiments import REGISTRY, ids
+    for eid in ids():
+        print(f"{eid:28s} {REGISTRY[eid].title}")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from .experiments import get, ids
+    from .report.html import write_report
+    chosen = args.only or ids()
+    for eid in chosen:
+        get(eid)  # validate every id before running anything
+    results = []
+    for eid in chosen:
+        t0 = time.perf_counter()
+        res = get(eid).run(quick=args.quick, seed=args.seed)
+        res.params["wall_time_s"] = round(time.perf_counter() - t0, 3)
+        results.append(res)
+        if not args.json:
+            _print_result(res)
+    if args.json:
+        print(json.dumps({"experiments": [r.to_dict() for r in results]}, indent=2))
+    if args.out:
+        path = write_report(results, Path(args.out), figures=not args.no_figures)
+        print(f"report written to {path}", file=sys.stderr if args.json else sys.stdout)
+    return 0
+
+
+def _print_result(res) -> None:
+    print(f"\n== {res.id}: {res.title}")
+    print(f"   {'metric':34s} {'twin':>12s} {'thesis':>12s}")
+    for name, value in res.metrics.items():
+        pub = res.published.get(name)
+        pub_s = f"{pub:12.4g}" if pub is not None else f"{'-':>12s}"
+        print(f"   {name:34s} {value:12.4g} {pub_s}")
+
+
+def cmd_presets(args) -> int:
+    from .presets import list_presets, load_preset
+    if not args.show:
+        for name in list_presets():
+            p = load_preset(name)
+            print(f"{name:20s} {p.kind:6s} {p.description[:90]}")
+        return 0
+    p = load_preset(args.show)
+    for section, fields in p.values.items():
+        print(f"[{section}]")
+        for name, value in fields.items():
+            print(f"  {name:34s} = {value!r:>24}   ({p.sources[section][name][:80]})")
+    return 0
+
+
+_DRIVES = ("voltage", "dca", "capacitor_insertion", "charge_amp", "comstock")
+_SIGNALS = ("sine", "triangle", "step", "chirp")
+
+
+def cmd_simulate(args) -> int:
+    import numpy as np
+
+    from . import drive as drives
+    from .engine import signals as sg
+    from .engine.runner import simulate
+    from .plant.twin import Twin
+    twin = Twin(args.preset, _parse_set(args.set))
+    ts = twin.sample_time if args.ts is None else args.ts
+    amp = _quantity("--amplitude", args.amplitude)
+    offset = _quantity("--offset", args.offset)
+    ref = _signal(sg, args.signal, args.duration, ts, args.freq, amp, offset)
+    drive = {"voltage": lambda: drives.VoltageDrive(), "dca": lambda: drives.DCA(),
+             "capacitor_insertion": lambda: drives.CapacitorInsertion(args.c_series),
+             "charge_amp": lambda: drives.ChargeAmplifier(args.c_sense),
+             "comstock": lambda: drives.Comstock(args.c_sense)}[args.drive]()
+    res = simulate(twin, drive, ref, reference_kind="displacement", ts=ts, seed=args.seed)
+    x = res["x_sensor"]
+    print(f"{args.drive} on {twin.preset.name}: {res.n_samples} samples at {ts:g} s; "
+          f"displacement range {np.ptp(x) * 1e6:.4g} um; events: "
+          f"{', '.join(e.message for e in res.events) or 'none'}")
+    if args.out:
+        out = Path(args.out)
+        (res.to_hdf5 if out.suffix in (".h5", ".hdf5") else res.to_csv)(out)
+        print(f"written {out}")
+    return 0
+
+
+def _quantity(flag: str, text: str) -> float:
+    from .presets import UNIT_SCALE
+    parts = text.replace("um", " um").replace("nm", " nm").replace("mm", " mm").split()
+    try:
+        value = float(parts[0])
+    except (ValueError, IndexError):
+        raise PiezoValueError(f"{flag}: expected a length such as '5um', got {text!r}") from None
+    unit = parts[1] if len(parts) > 1 else "m"
+    if unit not in ("m", "mm", "um", "nm"):
+        raise PiezoValueError(f"{flag}: expected a unit m, mm, um or nm, got {unit!r}")
+    return value * UNIT_SCALE[unit]
+
+
+def _signal(sg, kind, duration, ts, freq, amp, offset):
+    if kind == "sine":
+        return sg.sine(duration, ts, freq, amp, offset=offset)
+    if kind == "triangle":
+        return sg.triangle(duration, ts, freq, amp, offset=offset)
+    if kind == "step":
+        return sg.step(duration, ts, amp, t_step=0.0, offset=offset)
+    return sg.chirp(duration, ts, 1.0, freq, amp, offset=offset)
+
+
+def cmd_bench(args) -> int:
+    from .bench import run_bench
+    report = run_bench(quick=args.quick)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        for name, value in report["results"].items():
+            print(f"{name:48s} {value:14.4g}")
+        for name, ok in report["targets"].items():
+            print(f"target {name:41s} {'met' if ok else 'MISSED'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="piezohybrid", description="Hybrid digital control of piezoelectric actuators")
+    sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser("experiments", help="list experiment ids").set_defaults(func=cmd_experiments)
+    r = sub.add_parser("reproduce", help="re-run the thesis's tables and figures on the twin")
+    r.add_argument("--only", nargs="+", metavar="ID", help="experiment ids (default: all)")
+    r.add_argument("--quick", action="store_true", help="shorter runs (fewer cycles)")
+    r.add_argument("--json", action="store_true", help="print the results as JSON")
+    r.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    r.add_argument("--out", metavar="DIR", help="write results.json, figures and report.html here")
+    r.add_argument("--no-figures", action="store_true", help="do not draw figures")
+    r.set_defaults(func=cmd_reproduce)
+    s = sub.add_parser("simulate", help="drive a twin with a reference displacement")
+    s.add_argument("--preset", default="nec-ae0505d44h40")
+    s.add_argument("--drive", choices=_DRIVES, default="dca")
+    s.add_argument("--signal", choices=_SIGNALS, default="sine")
+    s.add_argument("--freq", type=float, default=10.0, help="frequency [Hz]")
+    s.add_argument("--amplitude", default="5um", help="displacement amplitude, e.g. 5um")
+    s.add_argument("--offset", default="5um", help="displacement offset, e.g. 5um")
+    s.add_argument("--duration", type=float, default=0.5, help="[s]")
+    s.add_argument("--ts", type=float, default=None, help="controller period [s] (default: the preset's)")
+    s.add_argument("--c-series", type=float, default=1e-6, help="capacitor insertion [F]")
+    s.add_argument("--c-sense", type=float, default=30e-6, help="charge amplifier sensing capacitor [F]")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE", help="override a preset field")
+    s.add_argument("--out", help="write the result (.csv or .h5)")
+    s.set_defaults(func=cmd_simulate)
+    pr = sub.add_parser("presets", help="list presets or show one with the source of every value")
+    pr.add_argument("--show", metavar="NAME")
+    pr.set_defaults(func=cmd_presets)
+    b = sub.add_parser("bench", help="speed of the compiled loop against plain Python and python-control")
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--quick", action="store_true")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (PiezoValueError, PiezoTypeError) as exc:
+        print(f"piezohybrid: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
