@@ -37,7 +37,7 @@ def charge_amp_params(c_sense: float, ts: float, r2: float = np.inf, i_bias: flo
                      require_positive("ts", ts)])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
 def charge_amp_step(state, params, ref, vs, disp, t, out):
     """One sample of the ideal charge amplifier: i = C_s dV_ref/dt + V_ref/R_2 - i_bias."""
     i = params[CA_CS] * (ref - state[CA_S_VPREV]) / params[CA_TS] + ref * params[CA_G2] - params[CA_IBIAS]
@@ -66,7 +66,7 @@ def comstock_params(c_sense: float, ts: float, period: float, t_init: float, i_b
                      require_positive("ts", ts), period, t_init, tau])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
 def comstock_step(state, params, ref, vs, disp, t, out):
     """One sample of Comstock's periodically reset charge amplifier (1981).
 

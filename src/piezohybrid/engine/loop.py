@@ -32,11 +32,17 @@ from ..plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_AD
                                  EV_NEAR_RAIL, EV_RAIL, REC_AUX, REC_CURRENT, REC_DAC, REC_QCORE,
                                  REC_QDEL, REC_REF, REC_VAMP, REC_VPIEZO, REC_VS, REC_VS_MEAS,
                                  REC_VSENSE, REC_X, REC_XSENSOR, N_REC_BASE)
+from ..plant.rng import rng_normal, rng_seed
 from ..plant.kernels import (EI_Q, EI_UCMD, EI_UIINJ, EI_VSRC_STATE, outputs, plant_commit,
                              plant_substep, quantize, sensor_step)
 
 
-@njit(cache=True)
+def work_size(nz: int, n_electrodes: int, ny: int) -> int:
+    """Length of the scratch array :func:`closed_loop` needs."""
+    return nz + 6 * n_electrodes + 4 + ny
+
+
+@njit(cache=True, inline="always", _nrt=False)
 def _event(ev_count, ev_first, ev_extreme, kind, t, value):
     if ev_count[kind] == 0:
         ev_first[kind] = t
@@ -45,7 +51,7 @@ def _event(ev_count, ev_first, ev_extreme, kind, t, value):
         ev_extreme[kind] = value
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
 def _clip(v, lo, hi, ev_count, ev_first, ev_extreme, kind, t):
     if v > hi:
         _event(ev_count, ev_first, ev_extreme, kind, t, v)
@@ -56,20 +62,20 @@ def _clip(v, lo, hi, ev_count, ev_first, ev_extreme, kind, t):
     return v
 
 
-@njit(cache=True)
-def _adc(vs_true, elec, ev_count, ev_first, ev_extreme, t, noisy):
+@njit(cache=True, inline="always", _nrt=False)
+def _adc(vs_true, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c):
     v = vs_true * elec[EL_ADC_GAIN] + elec[EL_ADC_OFFSET]
     if noisy and elec[EL_ADC_NOISE] > 0.0:
-        v += elec[EL_ADC_NOISE] * np.random.standard_normal()
+        v += elec[EL_ADC_NOISE] * rng_normal(rng_s, rng_c)
     r = elec[EL_ADC_RANGE]
     v = _clip(v, -r, r, ev_count, ev_first, ev_extreme, EV_ADC_CLIP, t)
     return quantize(v, elec[EL_ADC_LSB]) / elec[EL_ADC_GAIN_NOM]
 
 
-@njit(cache=True)
-def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, hk, hf, hs, hmax,
+@njit(cache=True, _nrt=False)
+def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hmax,
                 shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seed, rec,
-                ev_count, ev_first, ev_extreme):
+                ev_count, ev_first, ev_extreme, work, rng_s, rng_c):
     """Run the closed loop over ``ref`` (one reference sample per controller sample).
 
     Arrays are built by ``Twin.compile`` and the drive's params functions; the
@@ -78,12 +84,17 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, h
     ``CrT``/``DrT`` are the transposed reduced output matrices (rows: the current
     of each electrode, then terminal voltage, source voltage and delivered charge
     of the sensing electrode, then each mode's displacement).
-    ``seed`` < 0 disables every noise source. ``rec`` has one row per sample,
+    ``seed`` < 0 disables every noise source; otherwise the generator state
+    (``rng_s`` uint64[4], ``rng_c`` float64[2], see ``plant.rng``) is seeded with it. ``rec`` has one row per sample,
     columns ``REC_*`` then the displacement of every mechanical mode.
+    ``CiT``/``DiT`` are the first E columns of ``CrT``/``DrT`` (the currents), contiguous.
+    ``work`` is a scratch array of at least ``work_size(nz, E, ny)`` floats (see
+    :func:`work_size`); the kernel runs without reference counting (``_nrt=False``),
+    so it allocates nothing and every array it uses is passed in.
     """
     noisy = seed >= 0
     if noisy:
-        np.random.seed(seed)
+        rng_seed(rng_s, rng_c, seed)
     n_samples = ref.shape[0]
     ts = elec[EL_TS]
     nsub = int(elec[EL_NSUB])
@@ -104,24 +115,30 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, h
     rt = elec[EL_RT]
     amp_noise = elec[EL_AMP_NOISE] / gain if noisy else 0.0
     sen_noise = elec[EL_SEN_NOISE] if noisy else 0.0
-    CiT = CrT[:, :E]
-    DiT = DrT[:, :E]
-    znew = np.empty_like(z)
-    qsol = np.zeros(E)
-    avg = np.zeros(E)
-    lim = np.full(E, elec[EL_IPEAK])
-    dout = np.zeros(4)
-    y = np.zeros(CrT.shape[1])
-    yi = np.zeros(E)
+    nz = z.shape[0]
+    ny = CrT.shape[1]
+    znew = work[0:nz]
+    qsol = work[nz:nz + E]
+    avg = work[nz + E:nz + 2 * E]
+    lim = work[nz + 2 * E:nz + 3 * E]
+    yi = work[nz + 3 * E:nz + 4 * E]
+    dout = work[nz + 4 * E:nz + 4 * E + 4]
+    y = work[nz + 4 * E + 4:nz + 4 * E + 4 + ny]
+    hslope = work[nz + 4 * E + 4 + ny:nz + 5 * E + 4 + ny]
+    vh_prev = work[nz + 5 * E + 4 + ny:nz + 6 * E + 4 + ny]
+    for e in range(E):
+        avg[e] = 0.0
+        lim[e] = elec[EL_IPEAK]
+        hslope[e] = 0.0
     vs_hold = 0.0
     for n in range(n_samples):
         t = n * ts
         outputs(CrT, DrT, z, u, y)
         i_now = y[se]
-        vs_now = _adc(i_now * rt, elec, ev_count, ev_first, ev_extreme, t, noisy)
+        vs_now = _adc(i_now * rt, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c)
         disp = xs[0]
         if sen_noise > 0.0:
-            disp += sen_noise * np.random.standard_normal()
+            disp += sen_noise * rng_normal(rng_s, rng_c)
         disp = quantize(disp, elec[EL_SEN_RES])
         drive_step(kind, dstate, dparams, ref[n], vs_hold if after_update else vs_now, disp, t, dout)
         # DAC, amplifier input range, output noise, rails (static amplifier)
@@ -131,7 +148,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, h
         for e in range(E):
             cmd = signs[e] * amp_in
             if amp_noise > 0.0:
-                cmd += amp_noise * np.random.standard_normal()
+                cmd += amp_noise * rng_normal(rng_s, rng_c)
             if eidx[e, EI_VSRC_STATE] < 0 and not current_mode:
                 cmd = _clip(cmd * gain, rail_lo, rail_hi, ev_count, ev_first, ev_extreme, EV_RAIL, t) / gain
             u[eidx[e, EI_UCMD]] = cmd
@@ -148,7 +165,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, h
                 u[eidx[e, EI_UIINJ]] = iinj
         if after_update:
             outputs(CiT, DiT, z, u, yi)
-            vs_hold = _adc(yi[se] * rt, elec, ev_count, ev_first, ev_extreme, t, noisy)
+            vs_hold = _adc(yi[se] * rt, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c)
         # record the state at t_n and the command held over [t_n, t_n+1)
         if current_mode:
             v_amp = y[y_vpz] + signs[se] * dout[2]
@@ -175,7 +192,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, h
             rec[n, N_REC_BASE + j] = y[y_x + j]
         # plant sub-steps with current limits
         for s in range(nsub):
-            plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol)
+            plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol, hslope, vh_prev)
             outputs(CiT, DiT, znew, u, yi)
             if not current_mode:
                 for e in range(E):
@@ -184,7 +201,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, h
                                EV_CURRENT_PEAK if avg[e] <= elec[EL_IAVG] else EV_CURRENT_AVG, t, yi[e])
                         target = lim[e] if yi[e] > 0 else -lim[e]
                         u[eidx[e, EI_UCMD]] += (target - yi[e]) / isens[e]
-                        plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol)
+                        plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol, hslope, vh_prev)
                         outputs(CiT, DiT, znew, u, yi)
             plant_commit(eidx, hk, hf, hs, z, znew, qsol)
             for e in range(E):

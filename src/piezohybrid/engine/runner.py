@@ -16,7 +16,7 @@ from ..drive.base import Drive
 from ..errors import LimitError, PiezoValueError, require_choice, require_int, require_signal
 from ..plant import electronics as el
 from ..plant.twin import CompiledPlant, Twin
-from .loop import closed_loop
+from .loop import closed_loop, work_size
 from .result import Event, SimulationResult
 
 _REFERENCE_KINDS = ("native", "displacement")
@@ -42,6 +42,19 @@ def _events(ev_count, ev_first, ev_extreme, cp: CompiledPlant) -> list[Event]:
                          message=f"{kind}: {int(ev_count[k])} samples from t = {ev_first[k]:.6g} s, "
                                  f"extreme {ev_extreme[k]:.6g} against limit {lim:.6g}"))
     return out
+
+
+def run_compiled(cp: CompiledPlant, st: dict, native: np.ndarray, code: int, dstate: np.ndarray,
+                 dparams: np.ndarray, seed: int, rec: np.ndarray, evc: np.ndarray, evf: np.ndarray,
+                 eve: np.ndarray) -> None:
+    """Call the compiled loop with a compiled plant and its state (arrays updated in place)."""
+    nz = cp.PhiT.shape[0]
+    E = cp.eidx.shape[0]
+    work = np.zeros(work_size(nz, E, cp.CrT.shape[1]))
+    closed_loop(native, code, dstate, dparams, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.CiT, cp.DiT, cp.eidx,
+                cp.signs, cp.hk, cp.hf, st["hs"], cp.hmax, cp.shr, cp.shw, st["shs"], cp.shfrac, cp.isens,
+                cp.elec, cp.phis, cp.gams, st["xs"], st["z"], st["u"], seed, rec, evc, evf, eve, work,
+                np.zeros(4, dtype=np.uint64), np.zeros(2))
 
 
 def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "native", ts: float | None = None,
@@ -83,10 +96,8 @@ def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "nati
     evc = np.zeros(el.N_EV, dtype=np.int64)
     evf = np.zeros(el.N_EV)
     eve = np.zeros(el.N_EV)
-    closed_loop(np.ascontiguousarray(native, dtype=np.float64), drive.code, dstate, dparams, cp.PhiT, cp.GamT,
-                cp.CrT, cp.DrT, cp.eidx, cp.signs, cp.hk, cp.hf, st["hs"], cp.hmax, cp.shr, cp.shw, st["shs"],
-                cp.shfrac, cp.isens, cp.elec, cp.phis, cp.gams, st["xs"], st["z"], st["u"],
-                -1 if seed is None else seed, rec, evc, evf, eve)
+    run_compiled(cp, st, np.ascontiguousarray(native, dtype=np.float64), drive.code, dstate, dparams,
+                 -1 if seed is None else seed, rec, evc, evf, eve)
     events = _events(evc, evf, eve, cp)
     result = _result(rec, ts, twin, drive, cp, events, ref, reference_kind, seed, params)
     if on_limit == "raise":

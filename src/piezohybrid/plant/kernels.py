@@ -29,7 +29,7 @@ EI_Q, EI_UCMD, EI_UVH, EI_UH2, EI_UIINJ, EI_ROW_I, EI_ROW_VPZ, EI_ROW_VSRC, EI_R
 N_EI = 14
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
 def outputs(CT, DT, z, u, y):
     """y = C z + D u with C, D stored transposed (column-major), so the inner loop is contiguous."""
     ny = y.shape[0]
@@ -47,45 +47,55 @@ def outputs(CT, DT, z, u, y):
                 y[r] += DT[c, r] * uc
 
 
-@njit(cache=True)
-def _solve_hysteresis(q_free, g, k, f, s, hmax):
-    """Root of q = q_free + g * H(q) for the Maxwell-slip H (g <= 0). Returns (q, v_h)."""
+@njit(cache=True, _nrt=False)
+def _solve_hysteresis(q_free, g, k, f, s, hmax, q_prev, v_prev, slope_prev):
+    """Root of q = q_free + g * H(q) for the Maxwell-slip H (g <= 0). Returns (q, v_h, dv_h/dq).
+
+    The first guess linearises H about the previous step (value ``v_prev``, slope
+    ``slope_prev`` at ``q_prev``); it is exact unless an element changes between
+    elastic and slipping within the step, so one trial evaluation usually
+    confirms it. Otherwise a bracketed Newton iteration on the piecewise-linear H finishes.
+    """
     if k.shape[0] == 0 or g == 0.0:
-        return q_free, 0.0
+        return q_free, 0.0, 0.0
+    q = (q_free + g * (v_prev - slope_prev * q_prev)) / (1.0 - g * slope_prev)
     lo = q_free + g * hmax
     hi = q_free - g * hmax
-    v, dv = maxwell_slip_trial(q_free, k, f, s)
-    q = q_free + g * v
+    v = 0.0
+    dv = 0.0
     for _ in range(60):
         v, dv = maxwell_slip_trial(q, k, f, s)
         r = q - q_free - g * v
+        if abs(r) <= 1e-13 * (abs(q) + abs(q_free) + 1e-18):
+            break
         if r > 0.0:
             hi = q
         else:
             lo = q
-        if abs(r) <= 1e-13 * (abs(q) + abs(q_free) + 1e-18):
-            break
         qn = q - r / (1.0 - g * dv)
         if qn <= lo or qn >= hi:
             qn = 0.5 * (lo + hi)
         q = qn
-    return q, v
+    return q, v, dv
 
 
-@njit(cache=True)
-def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol):
+@njit(cache=True, _nrt=False)
+def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol, hslope, vh_prev):
     """Trial step: advance the plant state ``z`` by one sub-step into ``znew``.
 
     ``u`` holds the inputs (commands, injected currents, external forces); the
     v_h and h2 entries are written here. The hysteresis sliders are not moved
     (``hs`` untouched) and ``z`` is not changed: call :func:`plant_commit` to
     accept the step. The strain-hysteresis plays are advanced (idempotent for a
-    repeated trial from the same state). ``qsol`` receives each electrode's solved charge.
+    repeated trial from the same state). ``qsol`` receives each electrode's solved charge;
+    ``hslope`` holds each electrode's hysteresis slope dv_h/dq, the first guess of the next step;
+    ``vh_prev`` is scratch (the v_h of the previous step).
     """
     nz = z.shape[0]
     nu = u.shape[0]
     E = eidx.shape[0]
     for e in range(E):
+        vh_prev[e] = u[eidx[e, EI_UVH]]
         u[eidx[e, EI_UVH]] = 0.0
         nsh = eidx[e, EI_NSH]
         if nsh > 0:
@@ -109,14 +119,16 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, 
             qsol[e] = znew[iq]
             continue
         ivh = eidx[e, EI_UVH]
-        q, vh = _solve_hysteresis(znew[iq], GamT[ivh, iq], hk[e, :nh], hf[e, :nh], hs[e, :nh], hmax[e])
+        q, vh, slope = _solve_hysteresis(znew[iq], GamT[ivh, iq], hk[e, :nh], hf[e, :nh], hs[e, :nh], hmax[e],
+                                         z[iq], vh_prev[e], hslope[e])
+        hslope[e] = slope
         for r in range(nz):
             znew[r] += GamT[ivh, r] * vh
         u[ivh] = vh
         qsol[e] = q
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def plant_commit(eidx, hk, hf, hs, z, znew, qsol):
     """Accept a trial step: move the hysteresis sliders to the solved charges and copy znew into z."""
     for e in range(eidx.shape[0]):
@@ -130,7 +142,7 @@ def plant_commit(eidx, hk, hf, hs, z, znew, qsol):
         z[r] = v if abs(v) > TINY else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
 def sensor_step(phis, gams, xs, x_true):
     """Advance the displacement sensor's second-order low-pass (exact ZOH) and return its output [m]."""
     a0 = phis[0] * xs[0] + phis[1] * xs[1] + gams[0] * x_true
@@ -140,7 +152,7 @@ def sensor_step(phis, gams, xs, x_true):
     return a0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False)
 def quantize(v, lsb):
     """Round ``v`` to the nearest multiple of ``lsb`` (no quantisation if lsb <= 0)."""
     if lsb <= 0.0:

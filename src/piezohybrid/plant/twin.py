@@ -69,6 +69,8 @@ class CompiledPlant:
     GamT: np.ndarray
     CrT: np.ndarray
     DrT: np.ndarray
+    CiT: np.ndarray
+    DiT: np.ndarray
     eidx: np.ndarray
     signs: np.ndarray
     hk: np.ndarray
@@ -314,7 +316,9 @@ class Twin:
         rows += [net.output_row[("x", j)] for j in range(len(mode_names))]
         CrT = np.ascontiguousarray(net.C[rows].T)
         DrT = np.ascontiguousarray(net.D[rows].T)
-        return CompiledPlant(np.ascontiguousarray(Phi.T), np.ascontiguousarray(Gam.T), CrT, DrT, eidx, signs,
+        CiT = np.ascontiguousarray(CrT[:, :E])
+        DiT = np.ascontiguousarray(DrT[:, :E])
+        return CompiledPlant(np.ascontiguousarray(Phi.T), np.ascontiguousarray(Gam.T), CrT, DrT, CiT, DiT, eidx, signs,
                              hk, hf, hmax, shr, shw, shfrac, isens, elec, phis, gams, net, ts, tuple(mode_names))
 
     def _hysteresis_arrays(self, E: int):
