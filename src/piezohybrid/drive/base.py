@@ -102,7 +102,8 @@ class DCA(Drive):
     ----------
     k : float, optional  Loop gain [V/C]; default ``gain_fraction`` times the
         deadbeat gain a R_T / Ts of ch3 eq 10 with the twin's capacitance.
-    gain_fraction : float  Used when ``k`` is None (0 < f < 1 + 1/a keeps eq 10 stable).
+    gain_fraction : float  Used when ``k`` is None; 0 < f < (1 + a)/a keeps eq 10 stable on
+        the nominal capacitance (checked when the params are built).
     offset : float  Offset subtracted from every V_s sample [V] (an auto-zero
         estimate, see :func:`auto_zero_offset`).
     adc_timing : "before_update" or "after_update" (the timing of ch3 eqs 7-8).
@@ -134,8 +135,14 @@ class DCA(Drive):
         return self.gain_fraction * a * d["r_total"] / ts
 
     def params(self, twin, ts):
-        return dca_params(self.gain(twin, ts), twin.derived()["r_total"], ts, twin.value("amplifier.gain"),
-                          self.offset, self.q0)
+        d = twin.derived()
+        k = self.gain(twin, ts)
+        a = np.exp(-ts / (d["r_total"] * d["c_free"]))
+        k_max = (1 + a) * d["r_total"] / ts
+        if k >= k_max:
+            raise PiezoValueError(f"k: expected a loop gain below the stability limit (1 + a) R_T / Ts = {k_max:.6g} V/C "
+                                  f"of ch3 eq 10 at Ts = {ts:g} s, got {k:.6g}")
+        return dca_params(k, d["r_total"], ts, twin.value("amplifier.gain"), self.offset, self.q0)
 
     def init_state(self, params):
         return dca_init_state(params)
@@ -213,14 +220,29 @@ class PIDDrive(Drive):
 
     def __init__(self, kp: float, ki: float = 0.0, kd: float = 0.0, u_min: float | None = None,
                  u_max: float | None = None, t_filter: float | None = None):
-        self.kp, self.ki, self.kd = kp, ki, kd
-        self.u_min, self.u_max, self.t_filter = u_min, u_max, t_filter
-        pid_params(kp, ki, kd, 1.0, -1.0 if u_min is None else u_min, 1.0 if u_max is None else u_max, 1.0,
-                   t_filter)
+        self.kp, self.ki, self.kd = (float(require_finite(n, v)) for n, v in (("kp", kp), ("ki", ki), ("kd", kd)))
+        for name in ("kp", "ki", "kd"):
+            if getattr(self, name) < 0:
+                raise PiezoValueError(f"{name}: expected a gain >= 0, got {getattr(self, name)}")
+        self.u_min = None if u_min is None else require_finite("u_min", u_min)
+        self.u_max = None if u_max is None else require_finite("u_max", u_max)
+        if self.u_min is not None and self.u_max is not None and self.u_min >= self.u_max:
+            raise PiezoValueError(f"u_min: expected a value below u_max={self.u_max}, got {self.u_min}")
+        self.t_filter = None if t_filter is None else require_positive("t_filter", t_filter)
+
+    @staticmethod
+    def reach(twin: Twin) -> tuple[float, float]:
+        """The amplifier output range the DAC can command [V]: rails, DAC range and input range times the gain."""
+        v = twin.preset.values
+        g = v["amplifier"]["gain"]
+        hi = min(v["amplifier"]["rail_high"], g * v["dac"]["range"], g * v["amplifier"]["input_high"])
+        lo = max(v["amplifier"]["rail_low"], -g * v["dac"]["range"], g * v["amplifier"]["input_low"])
+        return lo, hi
 
     def params(self, twin, ts):
-        lo = twin.value("amplifier.rail_low") if self.u_min is None else self.u_min
-        hi = twin.value("amplifier.rail_high") if self.u_max is None else self.u_max
+        lo, hi = self.reach(twin)
+        lo = lo if self.u_min is None else self.u_min
+        hi = hi if self.u_max is None else self.u_max
         return pid_params(self.kp, self.ki, self.kd, ts, lo, hi, twin.value("amplifier.gain"), self.t_filter)
 
     def reference_from_displacement(self, twin, x):

@@ -10,13 +10,16 @@ the reference sample, ``vs`` the sensing voltage reconstructed from the ADC [V],
 - ``out[OUT_VSENSE]``: voltage across the drive's own sensing element [V]
   (the voltage drop, e.g. the sensing capacitor of a charge amplifier);
 - ``out[OUT_AUX]``: the drive's internal estimate (measured charge [C],
-  integrator state, ...) for the result.
+  integrator state, ...) for the result;
+- ``out[OUT_SAT]``: 1.0 when the drive clamped its own output this sample
+  (recorded as a ``drive_saturation`` event), else 0.0.
 """
 OUT_DAC = 0
 OUT_IINJ = 1
 OUT_VSENSE = 2
 OUT_AUX = 3
-N_OUT = 4
+OUT_SAT = 4
+N_OUT = 5
 
 #: Integer codes of the built-in drives (the engine's dispatch).
 VOLTAGE = 0

@@ -3,7 +3,8 @@
 u = kp e + ki * integral e + kd * filtered de/dt, e = ref - disp [m]; u is the
 amplifier output voltage [V], limited to [u_min, u_max] (normally the rails).
 Anti-windup by conditional integration: the integrator holds while the output
-is saturated and the error would push it further into saturation.
+is saturated and the error would push it further into saturation. Either a
+held integrator or a clamped output sets the drive's saturation flag.
 
 params: [0] kp [V/m], [1] ki [V/(m s)], [2] kd [V s/m], [3] Ts [s], [4] u_min [V],
 [5] u_max [V], [6] derivative filter time constant [s], [7] amplifier gain [V/V].
@@ -13,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import PiezoValueError, require_finite, require_positive
-from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_VSENSE
+from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_SAT, OUT_VSENSE
 
 P_KP, P_KI, P_KD, P_TS, P_UMIN, P_UMAX, P_TF, P_GAIN = range(8)
 S_I, S_EPREV, S_D = 0, 1, 2
@@ -22,10 +23,12 @@ S_I, S_EPREV, S_D = 0, 1, 2
 def pid_params(kp: float, ki: float, kd: float, ts: float, u_min: float, u_max: float,
                amp_gain: float, t_filter: float | None = None) -> np.ndarray:
     """Flat params for :func:`pid_step` (units in the module docstring)."""
+    kp, ki, kd = (require_finite(n, v) for n, v in (("kp", kp), ("ki", ki), ("kd", kd)))
     for name, v in (("kp", kp), ("ki", ki), ("kd", kd)):
-        if require_finite(name, v) < 0:
+        if v < 0:
             raise PiezoValueError(f"{name}: expected a gain >= 0, got {v}")
-    if require_finite("u_min", u_min) >= require_finite("u_max", u_max):
+    u_min, u_max = require_finite("u_min", u_min), require_finite("u_max", u_max)
+    if u_min >= u_max:
         raise PiezoValueError(f"u_min: expected a value below u_max={u_max}, got {u_min}")
     ts = require_positive("ts", ts)
     tf = 10 * ts if t_filter is None else require_positive("t_filter", t_filter)
@@ -43,14 +46,18 @@ def pid_step(state, params, ref, vs, disp, t, out):
     u_unsat = params[P_KP] * e + state[S_I] + params[P_KD] * state[S_D]
     trial = state[S_I] + params[P_KI] * ts * e
     u = params[P_KP] * e + trial + params[P_KD] * state[S_D]
+    out[OUT_SAT] = 0.0
     if (u > params[P_UMAX] and e > 0.0) or (u < params[P_UMIN] and e < 0.0):
         u = u_unsat  # hold the integrator
+        out[OUT_SAT] = 1.0
     else:
         state[S_I] = trial
     if u > params[P_UMAX]:
         u = params[P_UMAX]
+        out[OUT_SAT] = 1.0
     elif u < params[P_UMIN]:
         u = params[P_UMIN]
+        out[OUT_SAT] = 1.0
     out[OUT_DAC] = u / params[P_GAIN]
     out[OUT_IINJ] = 0.0
     out[OUT_VSENSE] = 0.0

@@ -29,7 +29,7 @@ from ..plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_AD
                                  EL_RAIL_HI, EL_RAIL_LO, EL_ROW_X, EL_RT, EL_SEN_NOISE,
                                  EL_SEN_RES, EL_SENSE_E, EL_TIMING, EL_TS, EV_ADC_CLIP,
                                  EV_AMP_INPUT, EV_CURRENT_AVG, EV_CURRENT_PEAK, EV_DAC_CLIP,
-                                 EV_NEAR_RAIL, EV_RAIL, REC_AUX, REC_CURRENT, REC_DAC, REC_QCORE,
+                                 EV_DRIVE_SAT, EV_NEAR_RAIL, EV_RAIL, REC_AUX, REC_CURRENT, REC_DAC, REC_QCORE,
                                  REC_QDEL, REC_REF, REC_VAMP, REC_VPIEZO, REC_VS, REC_VS_MEAS,
                                  REC_VSENSE, REC_X, REC_XSENSOR, N_REC_BASE)
 from ..plant.rng import rng_normal, rng_seed
@@ -39,7 +39,7 @@ from ..plant.kernels import (EI_Q, EI_UCMD, EI_UIINJ, EI_VSRC_STATE, outputs, pl
 
 def work_size(nz: int, n_electrodes: int, ny: int) -> int:
     """Length of the scratch array :func:`closed_loop` needs."""
-    return nz + 6 * n_electrodes + 4 + ny
+    return nz + 6 * n_electrodes + 5 + ny
 
 
 @njit(cache=True, inline="always", _nrt=False)
@@ -75,7 +75,7 @@ def _adc(vs_true, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c):
 @njit(cache=True, _nrt=False)
 def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hmax,
                 shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seed, rec,
-                ev_count, ev_first, ev_extreme, work, rng_s, rng_c):
+                ev_count, ev_first, ev_extreme, work, rng_s, rng_c, rec_stride=1):
     """Run the closed loop over ``ref`` (one reference sample per controller sample).
 
     Arrays are built by ``Twin.compile`` and the drive's params functions; the
@@ -84,6 +84,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
     ``CrT``/``DrT`` are the transposed reduced output matrices (rows: the current
     of each electrode, then terminal voltage, source voltage and delivered charge
     of the sensing electrode, then each mode's displacement).
+    ``rec_stride`` writes one row of ``rec`` every that many samples (row n // stride).
     ``seed`` < 0 disables every noise source; otherwise the generator state
     (``rng_s`` uint64[4], ``rng_c`` float64[2], see ``plant.rng``) is seeded with it. ``rec`` has one row per sample,
     columns ``REC_*`` then the displacement of every mechanical mode.
@@ -122,10 +123,10 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
     avg = work[nz + E:nz + 2 * E]
     lim = work[nz + 2 * E:nz + 3 * E]
     yi = work[nz + 3 * E:nz + 4 * E]
-    dout = work[nz + 4 * E:nz + 4 * E + 4]
-    y = work[nz + 4 * E + 4:nz + 4 * E + 4 + ny]
-    hslope = work[nz + 4 * E + 4 + ny:nz + 5 * E + 4 + ny]
-    vh_prev = work[nz + 5 * E + 4 + ny:nz + 6 * E + 4 + ny]
+    dout = work[nz + 4 * E:nz + 4 * E + 5]
+    y = work[nz + 4 * E + 5:nz + 4 * E + 5 + ny]
+    hslope = work[nz + 4 * E + 5 + ny:nz + 5 * E + 5 + ny]
+    vh_prev = work[nz + 5 * E + 5 + ny:nz + 6 * E + 5 + ny]
     for e in range(E):
         avg[e] = 0.0
         lim[e] = elec[EL_IPEAK]
@@ -140,7 +141,10 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
         if sen_noise > 0.0:
             disp += sen_noise * rng_normal(rng_s, rng_c)
         disp = quantize(disp, elec[EL_SEN_RES])
+        dout[4] = 0.0
         drive_step(kind, dstate, dparams, ref[n], vs_hold if after_update else vs_now, disp, t, dout)
+        if dout[4] != 0.0:
+            _event(ev_count, ev_first, ev_extreme, EV_DRIVE_SAT, t, dout[0])
         # DAC, amplifier input range, output noise, rails (static amplifier)
         r = elec[EL_DAC_RANGE]
         dac = quantize(_clip(dout[0], -r, r, ev_count, ev_first, ev_extreme, EV_DAC_CLIP, t), elec[EL_DAC_LSB])
@@ -175,21 +179,23 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
             v_amp = gain * u[eidx[se, EI_UCMD]]
         if v_amp > near_hi or v_amp < near_lo:
             _event(ev_count, ev_first, ev_extreme, EV_NEAR_RAIL, t, v_amp)
-        rec[n, REC_REF] = ref[n]
-        rec[n, REC_DAC] = dac
-        rec[n, REC_VAMP] = v_amp
-        rec[n, REC_VPIEZO] = y[y_vpz]
-        rec[n, REC_CURRENT] = i_now
-        rec[n, REC_VS] = i_now * rt
-        rec[n, REC_VS_MEAS] = vs_now
-        rec[n, REC_QCORE] = z[eidx[se, EI_Q]]
-        rec[n, REC_QDEL] = y[y_qint]
-        rec[n, REC_X] = y[y_x]
-        rec[n, REC_XSENSOR] = disp
-        rec[n, REC_AUX] = dout[3]
-        rec[n, REC_VSENSE] = dout[2]
-        for j in range(n_modes):
-            rec[n, N_REC_BASE + j] = y[y_x + j]
+        if n % rec_stride == 0:
+            row = n // rec_stride
+            rec[row, REC_REF] = ref[n]
+            rec[row, REC_DAC] = dac
+            rec[row, REC_VAMP] = v_amp
+            rec[row, REC_VPIEZO] = y[y_vpz]
+            rec[row, REC_CURRENT] = i_now
+            rec[row, REC_VS] = i_now * rt
+            rec[row, REC_VS_MEAS] = vs_now
+            rec[row, REC_QCORE] = z[eidx[se, EI_Q]]
+            rec[row, REC_QDEL] = y[y_qint]
+            rec[row, REC_X] = y[y_x]
+            rec[row, REC_XSENSOR] = disp
+            rec[row, REC_AUX] = dout[3]
+            rec[row, REC_VSENSE] = dout[2]
+            for j in range(n_modes):
+                rec[row, N_REC_BASE + j] = y[y_x + j]
         # plant sub-steps with current limits
         for s in range(nsub):
             plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol, hslope, vh_prev)

@@ -27,7 +27,7 @@ def _events(ev_count, ev_first, ev_extreme, cp: CompiledPlant) -> list[Event]:
     limits = {el.EV_RAIL: cp.elec[el.EL_RAIL_HI], el.EV_AMP_INPUT: cp.elec[el.EL_IN_HI],
               el.EV_DAC_CLIP: cp.elec[el.EL_DAC_RANGE], el.EV_ADC_CLIP: cp.elec[el.EL_ADC_RANGE],
               el.EV_CURRENT_PEAK: cp.elec[el.EL_IPEAK], el.EV_CURRENT_AVG: cp.elec[el.EL_IAVG],
-              el.EV_NEAR_RAIL: cp.elec[el.EL_RAIL_HI]}
+              el.EV_NEAR_RAIL: cp.elec[el.EL_RAIL_HI], el.EV_DRIVE_SAT: cp.elec[el.EL_DAC_RANGE]}
     for k in range(el.N_EV):
         if ev_count[k] == 0:
             continue
@@ -101,7 +101,7 @@ def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "nati
     events = _events(evc, evf, eve, cp)
     result = _result(rec, ts, twin, drive, cp, events, ref, reference_kind, seed, params)
     if on_limit == "raise":
-        hard = [e for e in events if e.kind != "near_rail"]
+        hard = [e for e in events if e.kind not in ("near_rail", "drive_saturation")]
         if hard:
             first = min(hard, key=lambda e: e.time_first)
             raise LimitError(f"simulate: {first.message}")

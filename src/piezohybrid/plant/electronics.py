@@ -15,11 +15,11 @@ TIMING_BEFORE_UPDATE = 0
 TIMING_AFTER_UPDATE = 1
 
 (EV_RAIL, EV_AMP_INPUT, EV_DAC_CLIP, EV_ADC_CLIP, EV_CURRENT_PEAK, EV_CURRENT_AVG,
- EV_NEAR_RAIL) = range(7)
-N_EV = 7
+ EV_NEAR_RAIL, EV_DRIVE_SAT) = range(8)
+N_EV = 8
 EVENT_KINDS = ("rail", "amp_input_clip", "dac_clip", "adc_clip", "current_limit",
-               "current_average_limit", "near_rail")
-EVENT_SIGNALS = ("v_amp", "dac", "dac", "vs_adc", "current", "current", "v_amp")
+               "current_average_limit", "near_rail", "drive_saturation")
+EVENT_SIGNALS = ("v_amp", "dac", "dac", "vs_adc", "current", "current", "v_amp", "dac")
 
 #: Columns of the record array the loop fills (one row per controller sample).
 (REC_REF, REC_DAC, REC_VAMP, REC_VPIEZO, REC_CURRENT, REC_VS, REC_VS_MEAS, REC_QCORE, REC_QDEL,

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import copy
 import json
+import numbers
 import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
+
+import numpy as np
 
 from ..errors import PiezoTypeError, PiezoValueError
 
@@ -29,6 +32,15 @@ UNIT_SCALE: dict[str, float] = {
     "m": 1.0, "mm": 1e-3, "um": 1e-6, "nm": 1e-9,
     "s": 1.0, "ms": 1e-3, "us": 1e-6,
     "Hz": 1.0, "kHz": 1e3, "N": 1.0, "N/m": 1.0,
+}
+
+#: Physical dimension of each unit; a value may only be given in a unit of its field's dimension.
+UNIT_DIMENSION: dict[str, str] = {
+    "": "1", "1": "1", "V/V": "1", "V": "V", "mV": "V", "uV": "V", "kV": "V",
+    "A": "A", "mA": "A", "uA": "A", "nA": "A", "C": "C", "mC": "C", "uC": "C", "nC": "C", "pC": "C",
+    "F": "F", "uF": "F", "nF": "F", "pF": "F", "1/uF": "1/F",
+    "Ohm": "Ohm", "kOhm": "Ohm", "MOhm": "Ohm", "GOhm": "Ohm", "m": "m", "mm": "m", "um": "m", "nm": "m",
+    "s": "s", "ms": "s", "us": "s", "Hz": "Hz", "kHz": "Hz", "N": "N", "N/m": "N/m",
 }
 
 #: Fields whose values are text, not numbers.
@@ -70,6 +82,8 @@ class Preset:
 
     def with_overrides(self, overrides: Mapping[str, Any] | None) -> "Preset":
         """A copy with ``{"section.field": value}`` replaced (SI, or "number unit" text)."""
+        if overrides is not None and not isinstance(overrides, Mapping):
+            raise PiezoTypeError(f"overrides: expected a mapping of 'section.field' to value, got {overrides!r}")
         new = copy.deepcopy(self)
         for key, raw in (overrides or {}).items():
             section, name = _split_key(key, new.values)
@@ -100,7 +114,7 @@ _NUM_UNIT = re.compile(r"^\s*([-+0-9.eE]+)\s*([A-Za-z/0-9]*)\s*$")
 
 
 def _parse_override(key: str, raw: Any, file_unit: str) -> Any:
-    """Parse an override value: numbers are SI, strings may carry a unit."""
+    """Parse an override value: numbers are SI, strings may carry a unit of the field's dimension."""
     if isinstance(raw, str) and (key.endswith("topology") or key.endswith("kind")):
         return raw
     if isinstance(raw, str):
@@ -110,15 +124,35 @@ def _parse_override(key: str, raw: Any, file_unit: str) -> Any:
         number, unit = m.groups()
         if unit and unit not in UNIT_SCALE:
             raise PiezoValueError(f"{key}: unknown unit {unit!r}; expected one of {sorted(UNIT_SCALE)}")
+        if unit:
+            _check_dimension(key, unit, file_unit)
         try:
             return float(number) * UNIT_SCALE[unit]
         except ValueError:
             raise PiezoValueError(f"{key}: expected a number, got {number!r}") from None
+    if isinstance(raw, np.generic):
+        return raw.item()
     return raw
+
+
+def _check_dimension(key: str, unit: str, expected_unit: str) -> None:
+    want = UNIT_DIMENSION.get(expected_unit, "1")
+    got = UNIT_DIMENSION[unit]
+    if got != want:
+        raise PiezoValueError(f"{key}: expected a value in a unit of {want} (like {expected_unit!r}), got unit {unit!r}")
+
+
+_LIST_FIELDS = {("actuator", "creep_capacitance_fraction"), ("actuator", "creep_time_constant"),
+                ("actuator", "creep_strain_efficiency")}
 
 
 def _validate_field(section: str, name: str, value: Any) -> Any:
     key = f"{section}.{name}"
+    is_list = isinstance(value, (list, tuple))
+    if (section, name) in _LIST_FIELDS and not is_list:
+        raise PiezoTypeError(f"{key}: expected a list of numbers (one per creep branch), got {value!r}")
+    if (section, name) not in _LIST_FIELDS and is_list:
+        raise PiezoTypeError(f"{key}: expected a single value, got the list {value!r}")
     if (section, name) in _TEXT_FIELDS:
         allowed = _TOPOLOGIES if name == "topology" else _SENSOR_KINDS
         if value not in allowed:
@@ -130,7 +164,7 @@ def _validate_field(section: str, name: str, value: Any) -> Any:
 
 
 def _validate_number(key: str, section: str, name: str, value: Any) -> float | int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise PiezoTypeError(f"{key}: expected a number, got {value!r}")
     v = float(value)
     if v != v or v in (float("inf"), float("-inf")):
@@ -174,7 +208,7 @@ def _from_json(data: Mapping[str, Any], origin: str) -> Preset:
             raise PiezoValueError(f"preset {origin}: missing top-level field {key!r}")
     if data["kind"] not in ("stack", "tube"):
         raise PiezoValueError(f"preset {origin}: kind expected 'stack' or 'tube', got {data['kind']!r}")
-    template = _template(data["kind"])
+    template, template_units = _template(data["kind"])
     values: dict[str, dict[str, Any]] = {}
     sources: dict[str, dict[str, str]] = {}
     units: dict[str, dict[str, str]] = {}
@@ -182,6 +216,8 @@ def _from_json(data: Mapping[str, Any], origin: str) -> Preset:
         if section not in data:
             raise PiezoValueError(f"preset {origin}: missing section {section!r}")
         given = data[section]
+        if not isinstance(given, Mapping):
+            raise PiezoValueError(f"preset {origin}: section {section!r} expected an object of fields, got {given!r}")
         unknown = set(given) - set(fields)
         if unknown:
             raise PiezoValueError(
@@ -193,11 +229,15 @@ def _from_json(data: Mapping[str, Any], origin: str) -> Preset:
         values[section], sources[section], units[section] = {}, {}, {}
         for name in fields:
             entry = given[name]
-            if not isinstance(entry, Mapping) or "value" not in entry:
-                raise PiezoValueError(f"preset {origin}: {section}.{name} expected {{'value', 'unit', 'source'}}")
-            unit = entry.get("unit", "")
+            if not isinstance(entry, Mapping) or not {"value", "unit", "source"} <= set(entry):
+                raise PiezoValueError(f"preset {origin}: {section}.{name} expected {{'value', 'unit', 'source'}}, "
+                                      f"got {entry!r}")
+            unit = entry["unit"]
             if unit not in UNIT_SCALE:
-                raise PiezoValueError(f"preset {origin}: {section}.{name} unknown unit {unit!r}")
+                raise PiezoValueError(f"preset {origin}: {section}.{name} unknown unit {unit!r}; expected one of "
+                                      f"{sorted(UNIT_SCALE)}")
+            if (section, name) not in _TEXT_FIELDS:
+                _check_dimension(f"preset {origin}: {section}.{name}", unit, template_units[section][name])
             if not entry.get("source"):
                 raise PiezoValueError(f"preset {origin}: {section}.{name} has no source")
             raw = entry["value"]
@@ -218,11 +258,13 @@ def _from_json(data: Mapping[str, Any], origin: str) -> Preset:
     return p
 
 
-def _template(kind: str) -> dict[str, list[str]]:
-    """Field names each section must have, taken from the built-in preset of that kind."""
+def _template(kind: str) -> tuple[dict[str, list[str]], dict[str, dict[str, str]]]:
+    """Field names each section must have, and their units, from the built-in preset of that kind."""
     builtin = {"stack": "nec-ae0505d44h40", "tube": "pi-pt130.24"}[kind]
     data = json.loads(resources.files(__package__).joinpath(f"{builtin}.json").read_text())
-    return {k: list(v) for k, v in data.items() if isinstance(v, dict)}
+    sections = {k: v for k, v in data.items() if isinstance(v, dict)}
+    return ({k: list(v) for k, v in sections.items()},
+            {k: {f: e["unit"] for f, e in v.items()} for k, v in sections.items()})
 
 
 def list_presets() -> list[str]:

@@ -1,0 +1,179 @@
+"""Speed of the compiled loop against its peers, measured side by side in one run.
+
+- compiled: the full stack twin under the DCA at 40 kHz (every mechanism on), the
+  kernel alone and ``simulate`` end to end;
+- plain Python: the same step functions with numba switched off
+  (``NUMBA_DISABLE_JIT=1`` in a child process), a short run;
+- python-control: ``control.input_output_response`` of a discrete-time
+  ``NonlinearIOSystem`` whose update function runs one sample of the same loop
+  (the compiled kernel, so the peer pays only python-control's own per-step cost);
+- batch: 256 parameter sets in one call (``simulate_batch``) against 256 single
+  ``simulate`` calls, per member-step, on all cores and on one;
+- cold start: a fresh process that imports the package and runs a short simulation
+  with the kernels already cached.
+Timings are never asserted in tests; the targets are reported as met or missed.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+TARGETS = {"compiled_vs_python": 150.0, "compiled_vs_control_per_step": 500.0, "real_time_factor": 500.0,
+           "batch_vs_single_per_member_step": 3.0, "cold_start_s": 2.0}
+
+_CHILD = r"""
+import json, sys, time
+import numpy as np
+import piezohybrid as ph
+from piezohybrid.engine.runner import simulate
+n = int(sys.argv[1])
+tw = ph.Twin("nec-ae0505d44h40")
+ref = 1e-5 * (1 + np.sin(2 * np.pi * 10.0 * np.arange(n) * tw.sample_time)) / 2
+t = time.perf_counter()
+simulate(tw, ph.drive.DCA(offset=0.0), ref, reference_kind="displacement")
+print(json.dumps({"seconds": time.perf_counter() - t, "steps": n}))
+"""
+
+
+def _stack_case(duration: float):
+    import piezohybrid as ph
+    twin = ph.Twin("nec-ae0505d44h40")
+    ts = twin.sample_time
+    n = int(round(duration / ts))
+    ref = 1e-5 * (1 + np.sin(2 * np.pi * 10.0 * np.arange(n) * ts)) / 2
+    return twin, ph.drive.DCA(offset=0.0), ref, ts
+
+
+def bench_compiled(duration: float) -> dict[str, float]:
+    """Kernel-only and end-to-end time per step of the full stack twin under the DCA [s]."""
+    from .engine.runner import run_compiled, simulate
+    from .plant import electronics as el
+    twin, drive, ref, ts = _stack_case(duration)
+    simulate(twin, drive, ref[:100], reference_kind="displacement")  # compile or load the cache
+    cp = twin.compile(ts, drive.plant_config())
+    native = drive.reference_from_displacement(twin, ref)
+    rec = np.zeros((ref.size, el.N_REC_BASE + 1))
+    best = np.inf
+    for _ in range(3):
+        st = cp.init_state()
+        dp = drive.params(twin, ts)
+        t0 = time.perf_counter()
+        run_compiled(cp, st, native, drive.code, drive.init_state(dp), dp, 0, rec, np.zeros(el.N_EV, np.int64),
+                     np.zeros(el.N_EV), np.zeros(el.N_EV))
+        best = min(best, time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    simulate(twin, drive, ref, reference_kind="displacement", compiled=cp)
+    e2e = time.perf_counter() - t0
+    return {"kernel_s_per_step": best / ref.size, "simulate_s_per_step": e2e / ref.size,
+            "simulated_s": ref.size * ts}
+
+
+def bench_python(steps: int) -> float:
+    """Seconds per step of the same loop as plain Python (numba disabled in a child process)."""
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", _CHILD, str(steps)], env=env, capture_output=True, text=True,
+                         check=True)
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    return r["seconds"] / r["steps"]
+
+
+def bench_control(steps: int) -> float:
+    """Seconds per step of python-control's input_output_response on the same loop."""
+    import control
+    from .engine.runner import run_compiled
+    from .plant import electronics as el
+    twin, drive, ref, ts = _stack_case(steps * 2.5e-5)
+    cp = twin.compile(ts, drive.plant_config())
+    st = cp.init_state()
+    dp = drive.params(twin, ts)
+    ds = drive.init_state(dp)
+    parts = [st["z"], st["u"], st["hs"].ravel(), st["shs"].ravel(), st["xs"], ds]
+    sizes = np.cumsum([0] + [p.size for p in parts])
+    rec = np.zeros((1, el.N_REC_BASE + 1))
+    ev = (np.zeros(el.N_EV, np.int64), np.zeros(el.N_EV), np.zeros(el.N_EV))
+
+    def unpack(x):
+        return [x[sizes[i]:sizes[i + 1]].reshape(parts[i].shape).copy() for i in range(len(parts))]
+
+    def updfcn(t, x, u, params):
+        z, uu, hs, shs, xs, dstate = unpack(np.asarray(x, dtype=float))
+        state = {"z": z, "u": uu, "hs": hs.reshape(st["hs"].shape), "shs": shs.reshape(st["shs"].shape), "xs": xs}
+        run_compiled(cp, state, np.array([float(u[0])]), drive.code, dstate, dp, -1, rec, *ev)
+        return np.concatenate([state["z"], state["u"], state["hs"].ravel(), state["shs"].ravel(), state["xs"], dstate])
+
+    def outfcn(t, x, u, params):
+        return x[:1]
+
+    sys_ = control.NonlinearIOSystem(updfcn, outfcn, inputs=1, outputs=1, states=int(sizes[-1]), dt=ts)
+    native = drive.reference_from_displacement(twin, ref)
+    x0 = np.concatenate([p.ravel() for p in parts])
+    t = np.arange(native.size) * ts
+    control.input_output_response(sys_, t[:10], native[:10], x0)
+    t0 = time.perf_counter()
+    control.input_output_response(sys_, t, native, x0)
+    return (time.perf_counter() - t0) / native.size
+
+
+def bench_batch(members: int, steps: int) -> dict[str, float]:
+    """Per member-step cost of one batch call against single simulate calls [s]."""
+    import numba
+
+    import piezohybrid as ph
+    from .engine.batch import simulate_batch
+    twin, drive, _, ts = _stack_case(steps * 2.5e-5)
+    ref = 1e-5 * (1 + np.sin(2 * np.pi * 10.0 * np.arange(steps) * ts)) / 2
+    pairs = [(twin.with_overrides({"sensing.sensing_resistor": 45.0 + 20.0 * i / members}), drive)
+             for i in range(members)]
+    simulate_batch(pairs[:2], ref[:50], reference_kind="displacement")
+    out = {}
+    n_threads = numba.get_num_threads()
+    for threads in sorted({1, n_threads}):
+        numba.set_num_threads(threads)
+        t0 = time.perf_counter()
+        simulate_batch(pairs, ref, reference_kind="displacement")
+        out[f"batch_{threads}_threads_s_per_member_step"] = (time.perf_counter() - t0) / (members * steps)
+    numba.set_num_threads(n_threads)
+    n_single = min(members, 32)
+    t0 = time.perf_counter()
+    for tw, dr in pairs[:n_single]:
+        ph.simulate(tw, dr, ref, reference_kind="displacement")
+    out["single_s_per_member_step"] = (time.perf_counter() - t0) / (n_single * steps)
+    return out
+
+
+def bench_cold_start() -> float:
+    """Wall time of a fresh process that imports piezohybrid and runs 1000 cached steps [s]."""
+    code = "import time; t=time.perf_counter(); import subprocess\n" + _CHILD
+    subprocess.run([sys.executable, "-c", _CHILD, "1000"], capture_output=True, text=True, check=True)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", _CHILD, "1000"], capture_output=True, text=True, check=True)
+    return time.perf_counter() - t0
+
+
+def run_bench(quick: bool = False) -> dict:
+    """All measurements, their ratios, and whether each target is met."""
+    comp = bench_compiled(1.0 if quick else 10.0)
+    py = bench_python(500 if quick else 2000)
+    ctl = bench_control(200 if quick else 1000)
+    batch = bench_batch(64 if quick else 256, 400 if quick else 2000)
+    cold = bench_cold_start()
+    k = comp["kernel_s_per_step"]
+    res = {"compiled_kernel_ns_per_step": k * 1e9, "compiled_simulate_ns_per_step": comp["simulate_s_per_step"] * 1e9,
+           "plain_python_us_per_step": py * 1e6, "python_control_us_per_step": ctl * 1e6,
+           "compiled_vs_python": py / k, "compiled_vs_control_per_step": ctl / k,
+           "real_time_factor": 2.5e-5 / comp["simulate_s_per_step"],
+           "real_time_factor_kernel": 2.5e-5 / k,
+           **{f"{key.replace('_s_per_member_step', '')}_ns_per_member_step": v * 1e9 for key, v in batch.items()},
+           "cold_start_s": cold}
+    best_batch = min(v for key, v in batch.items() if key.startswith("batch_"))
+    res["batch_vs_single_per_member_step"] = batch["single_s_per_member_step"] / best_batch
+    targets = {name: (res[name] >= goal if name != "cold_start_s" else res[name] <= goal)
+               for name, goal in TARGETS.items()}
+    return {"results": res, "targets": targets, "goals": TARGETS,
+            "setup": {"model": "nec-ae0505d44h40, every mechanism on, DCA, 40 kHz", "quick": quick,
+                      "cpu_count": os.cpu_count()}}
