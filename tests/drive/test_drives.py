@@ -420,7 +420,7 @@ def test_dispatcher_equals_each_step_function(case):
         drive_step(code, s1, params, refs[k], vss[k], disps[k], t, o1)
         if kind == "inverse_pi":
             v = inverse_pi_step(s2, params[1:], refs[k])
-            o2[:] = (v / params[0], 0.0, 0.0, v)
+            o2[:4] = (v / params[0], 0.0, 0.0, v)
         else:
             step(s2, params, refs[k], vss[k], disps[k], t, o2)
         np.testing.assert_array_equal(o1, o2)
@@ -568,7 +568,8 @@ def test_class_params_and_reference_maps(stack):
     c = stack.value("actuator.capacitance")
     assert CapacitorInsertion(1e-6).reference_from_displacement(stack, x) == pytest.approx(
         x * vpm * (1e-6 + c) / 1e-6, rel=1e-12)
-    assert DCA().reference_from_displacement(stack, x) == pytest.approx(x * stack.charge_per_metre, rel=1e-12)
+    assert DCA().reference_from_displacement(stack, x) == pytest.approx(
+        x * stack.charge_per_metre / DCA().dc_gain(stack, stack.sample_time), rel=1e-12)
     ca = ChargeAmplifier(30e-6, r2=1e6, i_bias=1e-9)
     np.testing.assert_array_equal(ca.params(stack, ts), charge_amp_params(30e-6, ts, 1e6, 1e-9))
     assert ca.reference_from_displacement(stack, x) == pytest.approx(x * stack.charge_per_metre / 30e-6, rel=1e-12)

@@ -42,8 +42,8 @@ class Drive:
         """Initial flat state array."""
         return np.zeros(4)
 
-    def reference_from_displacement(self, twin: Twin, x: np.ndarray) -> np.ndarray:
-        """Native reference for a displacement reference ``x`` [m] (small-signal calibration)."""
+    def reference_from_displacement(self, twin: Twin, x: np.ndarray, ts: float | None = None) -> np.ndarray:
+        """Native reference for a displacement reference ``x`` [m] at controller period ``ts`` [s] (small-signal calibration)."""
         raise NotImplementedError
 
     def describe(self) -> dict[str, Any]:
@@ -72,7 +72,7 @@ class VoltageDrive(Drive):
     def params(self, twin, ts):
         return voltage_params(twin.value("amplifier.gain"))
 
-    def reference_from_displacement(self, twin, x):
+    def reference_from_displacement(self, twin, x, ts=None):
         return np.asarray(x) * twin.volts_per_metre
 
 
@@ -90,7 +90,7 @@ class CapacitorInsertion(VoltageDrive):
     def plant_config(self):
         return PlantConfig(c_series=self.c_series)
 
-    def reference_from_displacement(self, twin, x):
+    def reference_from_displacement(self, twin, x, ts=None):
         c = twin.derived()["c_free"]
         return np.asarray(x) * twin.volts_per_metre * (self.c_series + c) / self.c_series
 
@@ -147,8 +147,27 @@ class DCA(Drive):
     def init_state(self, params):
         return dca_init_state(params)
 
-    def reference_from_displacement(self, twin, x):
-        return np.asarray(x) * twin.charge_per_metre
+    def dc_gain(self, twin: Twin, ts: float) -> float:
+        """Steady-state true charge / desired charge of this DCA on the twin's nominal capacitance.
+
+        With R the whole series path, a = exp(-Ts/(R C)) and beta = R C (1 - a)/Ts:
+        after-update timing (ch3 eq 10 exactly) gives beta b / (1 - a + b) with
+        b = Ts k / R_T; before-update timing gives beta k C / (a k C + beta).
+        """
+        d = twin.derived()
+        r, c = d["r_series"], d["c_free"]
+        k = self.gain(twin, ts)
+        a = np.exp(-ts / (r * c))
+        beta = r * c * (1.0 - a) / ts
+        if self.adc_timing == "after_update":
+            b = ts * k / d["r_total"]
+            return beta * b / (1.0 - a + b)
+        return beta * k * c / (a * k * c + beta)
+
+    def reference_from_displacement(self, twin, x, ts=None):
+        """Desired charge for displacement ``x`` [m], divided by the loop's DC gain so x is reached."""
+        ts = twin.sample_time if ts is None else ts
+        return np.asarray(x) * twin.charge_per_metre / self.dc_gain(twin, ts)
 
 
 class ChargeAmplifier(Drive):
@@ -179,7 +198,7 @@ class ChargeAmplifier(Drive):
     def params(self, twin, ts):
         return charge_amp_params(self.c_sense, ts, self.r2, self.i_bias)
 
-    def reference_from_displacement(self, twin, x):
+    def reference_from_displacement(self, twin, x, ts=None):
         return np.asarray(x) * twin.charge_per_metre / self.c_sense
 
 
@@ -245,7 +264,7 @@ class PIDDrive(Drive):
         hi = hi if self.u_max is None else self.u_max
         return pid_params(self.kp, self.ki, self.kd, ts, lo, hi, twin.value("amplifier.gain"), self.t_filter)
 
-    def reference_from_displacement(self, twin, x):
+    def reference_from_displacement(self, twin, x, ts=None):
         return np.asarray(x, dtype=float)
 
 
@@ -273,5 +292,5 @@ class InversePIDrive(Drive):
     def init_state(self, params):
         return inverse_pi_init_state(params[1:])
 
-    def reference_from_displacement(self, twin, x):
+    def reference_from_displacement(self, twin, x, ts=None):
         return np.asarray(x, dtype=float)

@@ -5,8 +5,10 @@ With an ideal high-gain op-amp the voltage across the sensing capacitor C_s
 the load current is i = C_s dV_ref/dt + V_ref / R_2 - i_bias (ch2 eqs 2.15-2.18;
 Fleming & Moheimani 2005 for the grounded-load form, whose ideal behaviour is
 the same: it differs in where C_s sits, not in the charge it delivers). The
-resistor R_1 across the piezo belongs to the plant (its leakage path); the
-high-pass corner is 1/(R_1 C_p) when R_1 C_p = R_2 C_s (ch2 eq 2.17). The op-amp
+resistor R_1 across the piezo belongs to the plant (its leakage path). Eq 2.16's
+high-pass s/(s + 1/(R_1 C_p)) is the part of the load charge that passes
+through C_s; below the corner 1/(R_1 C_p) (ch2 eq 2.17) the circuit becomes a
+voltage amplifier with gain R_1/R_2 (eq 2.18), which is why hysteresis returns at low frequency. The op-amp
 input bias current i_bias charges C_s and makes the load charge drift, which is
 why Comstock (1981) resets periodically (``comstock_step``).
 
@@ -37,7 +39,7 @@ def charge_amp_params(c_sense: float, ts: float, r2: float = np.inf, i_bias: flo
                      require_positive("ts", ts)])
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def charge_amp_step(state, params, ref, vs, disp, t, out):
     """One sample of the ideal charge amplifier: i = C_s dV_ref/dt + V_ref/R_2 - i_bias."""
     i = params[CA_CS] * (ref - state[CA_S_VPREV]) / params[CA_TS] + ref * params[CA_G2] - params[CA_IBIAS]
@@ -66,7 +68,7 @@ def comstock_params(c_sense: float, ts: float, period: float, t_init: float, i_b
                      require_positive("ts", ts), period, t_init, tau])
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def comstock_step(state, params, ref, vs, disp, t, out):
     """One sample of Comstock's periodically reset charge amplifier (1981).
 

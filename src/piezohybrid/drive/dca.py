@@ -46,7 +46,7 @@ def dca_init_state(params: np.ndarray) -> np.ndarray:
     return np.array([params[P_Q0]])
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def dca_step(state, params, ref, vs, disp, t, out):
     """One DSP sample of the DCA: integrate V_s (eq 5), V_o = k (q_d - q_m) (eq 8)."""
     state[S_Q] += params[P_TS] * (vs - params[P_OFFSET]) / params[P_RT]

@@ -16,7 +16,7 @@ from .pid import pid_step
 from .voltage import voltage_step
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def drive_step(kind, state, params, ref, vs, disp, t, out):
     """Call the step function of drive ``kind`` (see ``layout.CODES``)."""
     if kind == DCA:

@@ -48,7 +48,7 @@ HEADER_SIZE = 6
 """Number of scalar entries before the threshold block in the params array."""
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def inverse_pi_step(state, params, desired):
     """Command that makes the forward PI output equal ``desired``; advances ``state`` in place.
 

@@ -35,7 +35,7 @@ def pid_params(kp: float, ki: float, kd: float, ts: float, u_min: float, u_max: 
     return np.array([kp, ki, kd, ts, u_min, u_max, tf, require_positive("amp_gain", amp_gain)])
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def pid_step(state, params, ref, vs, disp, t, out):
     """One sample of the PID with conditional-integration anti-windup."""
     e = ref - disp

@@ -18,7 +18,7 @@ def voltage_params(amp_gain: float) -> np.ndarray:
     return np.array([float(amp_gain)])
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def voltage_step(state, params, ref, vs, disp, t, out):
     """One sample of open-loop voltage drive (see module docstring)."""
     out[OUT_DAC] = ref / params[P_GAIN]

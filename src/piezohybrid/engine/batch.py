@@ -98,7 +98,7 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
 
 def _pack(twin: Twin, drive: Drive, ref: np.ndarray, reference_kind: str, ts) -> dict[str, Any]:
     cp = twin.compile(ts, drive.plant_config())
-    native = drive.reference_from_displacement(twin, ref) if reference_kind == "displacement" else ref
+    native = drive.reference_from_displacement(twin, ref, cp.ts) if reference_kind == "displacement" else ref
     dparams = drive.params(twin, cp.ts)
     st = cp.init_state()
     return {"native": np.ascontiguousarray(native, dtype=float), "code": drive.code, "dparams": dparams,

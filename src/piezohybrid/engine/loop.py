@@ -7,12 +7,14 @@ controller sample n (time t_n = n Ts):
    clipping, quantisation) and the displacement sensor (low-pass, noise,
    resolution), sampled at the end of the previous interval; with
    ``EL_TIMING = TIMING_AFTER_UPDATE`` the V_s sample is taken just after the
-   DAC update and used at the next sample (the timing of thesis ch3 eqs 7-8);
+   DAC update (with the command finally applied) and used at the next sample
+   (the timing of thesis ch3 eqs 7-8); it is kept in ``xs[2]`` so a run can be continued;
 2. the drive computes the DAC voltage (or, for current-source drives, the load current);
 3. DAC range and resolution, amplifier input range, output noise and rails;
 4. the plant advances ``nsub`` exact sub-steps; a step whose current would
    exceed the amplifier's peak (or, once the running average exceeds it, the
-   average) limit is re-solved with the command that meets the limit;
+   average) limit is re-solved with the command that meets the limit (up to
+   four corrections, for the slip elements make the current non-linear in the command);
 5. the row n of ``rec`` is written with the state at t_n and the command applied over [t_n, t_n+1).
 
 Every clamp is counted in ``ev_count`` with the time of its first occurrence
@@ -33,16 +35,16 @@ from ..plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_AD
                                  REC_QDEL, REC_REF, REC_VAMP, REC_VPIEZO, REC_VS, REC_VS_MEAS,
                                  REC_VSENSE, REC_X, REC_XSENSOR, N_REC_BASE)
 from ..plant.rng import rng_normal, rng_seed
-from ..plant.kernels import (EI_Q, EI_UCMD, EI_UIINJ, EI_VSRC_STATE, outputs, plant_commit,
+from ..plant.kernels import (EI_Q, EI_UCMD, EI_UIINJ, EI_UVH, EI_VSRC_STATE, outputs, plant_commit,
                              plant_substep, quantize, sensor_step)
 
 
 def work_size(nz: int, n_electrodes: int, ny: int) -> int:
     """Length of the scratch array :func:`closed_loop` needs."""
-    return nz + 6 * n_electrodes + 5 + ny
+    return nz + 8 * n_electrodes + 5 + ny
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def _event(ev_count, ev_first, ev_extreme, kind, t, value):
     if ev_count[kind] == 0:
         ev_first[kind] = t
@@ -51,7 +53,7 @@ def _event(ev_count, ev_first, ev_extreme, kind, t, value):
         ev_extreme[kind] = value
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def _clip(v, lo, hi, ev_count, ev_first, ev_extreme, kind, t):
     if v > hi:
         _event(ev_count, ev_first, ev_extreme, kind, t, v)
@@ -62,7 +64,7 @@ def _clip(v, lo, hi, ev_count, ev_first, ev_extreme, kind, t):
     return v
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def _adc(vs_true, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c):
     v = vs_true * elec[EL_ADC_GAIN] + elec[EL_ADC_OFFSET]
     if noisy and elec[EL_ADC_NOISE] > 0.0:
@@ -72,7 +74,7 @@ def _adc(vs_true, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c):
     return quantize(v, elec[EL_ADC_LSB]) / elec[EL_ADC_GAIN_NOM]
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hmax,
                 shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seed, rec,
                 ev_count, ev_first, ev_extreme, work, rng_s, rng_c, rec_stride=1):
@@ -127,22 +129,25 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
     y = work[nz + 4 * E + 5:nz + 4 * E + 5 + ny]
     hslope = work[nz + 4 * E + 5 + ny:nz + 5 * E + 5 + ny]
     vh_prev = work[nz + 5 * E + 5 + ny:nz + 6 * E + 5 + ny]
+    yi0 = work[nz + 6 * E + 5 + ny:nz + 7 * E + 5 + ny]
+    yi0_out = work[nz + 7 * E + 5 + ny:nz + 8 * E + 5 + ny]
     for e in range(E):
         avg[e] = 0.0
         lim[e] = elec[EL_IPEAK]
         hslope[e] = 0.0
-    vs_hold = 0.0
     for n in range(n_samples):
         t = n * ts
         outputs(CrT, DrT, z, u, y)
         i_now = y[se]
+        q_core_now = z[eidx[se, EI_Q]]
+        v_amp = 0.0
         vs_now = _adc(i_now * rt, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c)
         disp = xs[0]
         if sen_noise > 0.0:
             disp += sen_noise * rng_normal(rng_s, rng_c)
         disp = quantize(disp, elec[EL_SEN_RES])
         dout[4] = 0.0
-        drive_step(kind, dstate, dparams, ref[n], vs_hold if after_update else vs_now, disp, t, dout)
+        drive_step(kind, dstate, dparams, ref[n], xs[2] if after_update else vs_now, disp, t, dout)
         if dout[4] != 0.0:
             _event(ev_count, ev_first, ev_extreme, EV_DRIVE_SAT, t, dout[0])
         # DAC, amplifier input range, output noise, rails (static amplifier)
@@ -167,48 +172,42 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
                     _event(ev_count, ev_first, ev_extreme, EV_RAIL, t, v_out)
                     iinj = 0.0
                 u[eidx[e, EI_UIINJ]] = iinj
-        if after_update:
-            outputs(CiT, DiT, z, u, yi)
-            vs_hold = _adc(yi[se] * rt, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c)
-        # record the state at t_n and the command held over [t_n, t_n+1)
-        if current_mode:
-            v_amp = y[y_vpz] + signs[se] * dout[2]
-        elif eidx[se, EI_VSRC_STATE] >= 0:
-            v_amp = z[eidx[se, EI_VSRC_STATE]]
-        else:
-            v_amp = gain * u[eidx[se, EI_UCMD]]
-        if v_amp > near_hi or v_amp < near_lo:
-            _event(ev_count, ev_first, ev_extreme, EV_NEAR_RAIL, t, v_amp)
-        if n % rec_stride == 0:
-            row = n // rec_stride
-            rec[row, REC_REF] = ref[n]
-            rec[row, REC_DAC] = dac
-            rec[row, REC_VAMP] = v_amp
-            rec[row, REC_VPIEZO] = y[y_vpz]
-            rec[row, REC_CURRENT] = i_now
-            rec[row, REC_VS] = i_now * rt
-            rec[row, REC_VS_MEAS] = vs_now
-            rec[row, REC_QCORE] = z[eidx[se, EI_Q]]
-            rec[row, REC_QDEL] = y[y_qint]
-            rec[row, REC_X] = y[y_x]
-            rec[row, REC_XSENSOR] = disp
-            rec[row, REC_AUX] = dout[3]
-            rec[row, REC_VSENSE] = dout[2]
-            for j in range(n_modes):
-                rec[row, N_REC_BASE + j] = y[y_x + j]
-        # plant sub-steps with current limits
+        # plant sub-steps; a step whose current would exceed the limit is re-solved with a lower command
         for s in range(nsub):
             plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol, hslope, vh_prev)
             outputs(CiT, DiT, znew, u, yi)
             if not current_mode:
+                for _ in range(4):
+                    over = False
+                    for e in range(E):
+                        if abs(yi[e]) > lim[e] * (1.0 + 1e-9):
+                            over = True
+                            _event(ev_count, ev_first, ev_extreme,
+                                   EV_CURRENT_PEAK if avg[e] <= elec[EL_IAVG] else EV_CURRENT_AVG, t, yi[e])
+                            target = lim[e] if yi[e] > 0 else -lim[e]
+                            u[eidx[e, EI_UCMD]] += (target - yi[e]) / isens[e]
+                    if not over:
+                        break
+                    plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol, hslope,
+                                  vh_prev)
+                    outputs(CiT, DiT, znew, u, yi)
+            if s == 0 and after_update:
+                # V_s just after the DAC update: the state at t_n with the command finally applied
                 for e in range(E):
-                    if abs(yi[e]) > lim[e]:
-                        _event(ev_count, ev_first, ev_extreme,
-                               EV_CURRENT_PEAK if avg[e] <= elec[EL_IAVG] else EV_CURRENT_AVG, t, yi[e])
-                        target = lim[e] if yi[e] > 0 else -lim[e]
-                        u[eidx[e, EI_UCMD]] += (target - yi[e]) / isens[e]
-                        plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol, hslope, vh_prev)
-                        outputs(CiT, DiT, znew, u, yi)
+                    yi0[e] = u[eidx[e, EI_UVH]]
+                    u[eidx[e, EI_UVH]] = vh_prev[e]
+                outputs(CiT, DiT, z, u, yi0_out)
+                for e in range(E):
+                    u[eidx[e, EI_UVH]] = yi0[e]
+                xs[2] = _adc(yi0_out[se] * rt, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c)
+            if s == 0:
+                # the amplifier output applied over the first sub-step (after any current limiting)
+                if current_mode:
+                    v_amp = y[y_vpz] + signs[se] * dout[2]
+                elif eidx[se, EI_VSRC_STATE] >= 0:
+                    v_amp = z[eidx[se, EI_VSRC_STATE]]
+                else:
+                    v_amp = gain * u[eidx[se, EI_UCMD]]
             plant_commit(eidx, hk, hf, hs, z, znew, qsol)
             for e in range(E):
                 iv = eidx[e, EI_VSRC_STATE]
@@ -221,4 +220,24 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
                         z[iv] = rail_lo
                 avg[e] += elec[EL_AVG_ALPHA] * (abs(yi[e]) - avg[e])
                 lim[e] = elec[EL_IPEAK] if avg[e] <= elec[EL_IAVG] else elec[EL_IAVG]
+        if v_amp > near_hi or v_amp < near_lo:
+            _event(ev_count, ev_first, ev_extreme, EV_NEAR_RAIL, t, v_amp)
+        # record the state at t_n and the command held over [t_n, t_n+1)
+        if n % rec_stride == 0:
+            row = n // rec_stride
+            rec[row, REC_REF] = ref[n]
+            rec[row, REC_DAC] = dac
+            rec[row, REC_VAMP] = v_amp
+            rec[row, REC_VPIEZO] = y[y_vpz]
+            rec[row, REC_CURRENT] = i_now
+            rec[row, REC_VS] = i_now * rt
+            rec[row, REC_VS_MEAS] = vs_now
+            rec[row, REC_QCORE] = q_core_now
+            rec[row, REC_QDEL] = y[y_qint]
+            rec[row, REC_X] = y[y_x]
+            rec[row, REC_XSENSOR] = disp
+            rec[row, REC_AUX] = dout[3]
+            rec[row, REC_VSENSE] = dout[2]
+            for j in range(n_modes):
+                rec[row, N_REC_BASE + j] = y[y_x + j]
         sensor_step(phis, gams, xs, y[y_x])

@@ -13,7 +13,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ..drive.base import Drive
-from ..errors import LimitError, PiezoValueError, require_choice, require_int, require_signal
+from ..errors import LimitError, PiezoTypeError, PiezoValueError, require_choice, require_int, require_signal
 from ..plant import electronics as el
 from ..plant.twin import CompiledPlant, Twin
 from .loop import closed_loop, work_size
@@ -79,15 +79,15 @@ def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "nati
     require_choice("reference_kind", reference_kind, _REFERENCE_KINDS)
     require_choice("on_limit", on_limit, ("record", "raise"))
     if not isinstance(twin, Twin):
-        raise PiezoValueError(f"twin: expected a Twin, got {type(twin).__name__}")
+        raise PiezoTypeError(f"twin: expected a Twin, got {type(twin).__name__}")
     if not isinstance(drive, Drive):
-        raise PiezoValueError(f"drive: expected a Drive, got {type(drive).__name__}")
+        raise PiezoTypeError(f"drive: expected a Drive, got {type(drive).__name__}")
     ref = require_signal("reference", reference, min_length=2)
     if seed is not None:
         seed = require_int("seed", seed, minimum=0)
     cp = compiled if compiled is not None else twin.compile(ts, drive.plant_config())
     ts = cp.ts
-    native = drive.reference_from_displacement(twin, ref) if reference_kind == "displacement" else ref
+    native = drive.reference_from_displacement(twin, ref, ts) if reference_kind == "displacement" else ref
     dparams = drive.params(twin, ts)
     dstate = drive.init_state(dparams)
     st = cp.init_state()

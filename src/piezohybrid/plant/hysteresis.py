@@ -124,7 +124,7 @@ def stop_step(x, x_prev, r, y_prev):
     return y
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def pi_step(u, thresholds, weights, state):
     """One step of a play-type Prandtl-Ishlinskii sum, ``y = sum_i w_i play_{r_i}[u]``.
 
@@ -167,7 +167,7 @@ def pi_run(u, thresholds, weights, state, out):
         out[k] = pi_step(u[k], thresholds, weights, state)
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def maxwell_slip_trial(q, k, f, s):
     """Total Maxwell-slip voltage and its slope at charge ``q``, without moving the sliders.
 
@@ -203,7 +203,7 @@ def maxwell_slip_trial(q, k, f, s):
     return v, dv
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def maxwell_slip_commit(q, k, f, s):
     """Move the Maxwell-slip sliders to charge ``q`` and return the total voltage.
 

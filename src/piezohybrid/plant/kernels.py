@@ -2,10 +2,10 @@
 
 Each plant step advances the zero-order-hold network (``network.py``) by one
 sub-step h: z+ = Phi z + Gamma u. The Maxwell-slip hysteresis voltage v_h of
-each electrode (a function of its core charge) is an input held over the step
-and solved implicitly at the end of the step (backward Euler on the only
-non-linear element): q = q_free + g v_h(q), g = Gamma[q, v_h] < 0, which has a
-unique root because v_h is non-decreasing in q. The root is found by a
+each electrode (a function of its core charge) enters as the mean of its values
+at the start and the end of the step (trapezoidal rule, second order), the end
+value solved implicitly: q = q_free + g (v_h0 + v_h(q)) / 2, g = Gamma[q, v_h] < 0,
+which has a unique root because v_h is non-decreasing in q. The root is found by a
 bracketed Newton iteration on the piecewise-linear operator. The strain
 hysteresis h2 (a play-type PI on q) is explicit: it only drives the mechanics.
 
@@ -29,7 +29,7 @@ EI_Q, EI_UCMD, EI_UVH, EI_UH2, EI_UIINJ, EI_ROW_I, EI_ROW_VPZ, EI_ROW_VSRC, EI_R
 N_EI = 14
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def outputs(CT, DT, z, u, y):
     """y = C z + D u with C, D stored transposed (column-major), so the inner loop is contiguous."""
     ny = y.shape[0]
@@ -47,7 +47,7 @@ def outputs(CT, DT, z, u, y):
                 y[r] += DT[c, r] * uc
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def _solve_hysteresis(q_free, g, k, f, s, hmax, q_prev, v_prev, slope_prev):
     """Root of q = q_free + g * H(q) for the Maxwell-slip H (g <= 0). Returns (q, v_h, dv_h/dq).
 
@@ -56,8 +56,11 @@ def _solve_hysteresis(q_free, g, k, f, s, hmax, q_prev, v_prev, slope_prev):
     elastic and slipping within the step, so one trial evaluation usually
     confirms it. Otherwise a bracketed Newton iteration on the piecewise-linear H finishes.
     """
-    if k.shape[0] == 0 or g == 0.0:
+    if k.shape[0] == 0:
         return q_free, 0.0, 0.0
+    if g == 0.0:  # the charge does not depend on v_h (current source without a leakage path)
+        v, dv = maxwell_slip_trial(q_free, k, f, s)
+        return q_free, v, dv
     q = (q_free + g * (v_prev - slope_prev * q_prev)) / (1.0 - g * slope_prev)
     lo = q_free + g * hmax
     hi = q_free - g * hmax
@@ -79,7 +82,7 @@ def _solve_hysteresis(q_free, g, k, f, s, hmax, q_prev, v_prev, slope_prev):
     return q, v, dv
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol, hslope, vh_prev):
     """Trial step: advance the plant state ``z`` by one sub-step into ``znew``.
 
@@ -119,16 +122,20 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, 
             qsol[e] = znew[iq]
             continue
         ivh = eidx[e, EI_UVH]
-        q, vh, slope = _solve_hysteresis(znew[iq], GamT[ivh, iq], hk[e, :nh], hf[e, :nh], hs[e, :nh], hmax[e],
-                                         z[iq], vh_prev[e], hslope[e])
+        # trapezoidal in v_h: the network sees the mean of the start and end values over the step
+        g = 0.5 * GamT[ivh, iq]
+        vh0 = vh_prev[e]
+        q, vh, slope = _solve_hysteresis(znew[iq] + g * vh0, g, hk[e, :nh], hf[e, :nh], hs[e, :nh], hmax[e],
+                                         z[iq], vh0, hslope[e])
         hslope[e] = slope
+        vmean = 0.5 * (vh0 + vh)
         for r in range(nz):
-            znew[r] += GamT[ivh, r] * vh
+            znew[r] += GamT[ivh, r] * vmean
         u[ivh] = vh
         qsol[e] = q
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def plant_commit(eidx, hk, hf, hs, z, znew, qsol):
     """Accept a trial step: move the hysteresis sliders to the solved charges and copy znew into z."""
     for e in range(eidx.shape[0]):
@@ -142,7 +149,7 @@ def plant_commit(eidx, hk, hf, hs, z, znew, qsol):
         z[r] = v if abs(v) > TINY else 0.0
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def sensor_step(phis, gams, xs, x_true):
     """Advance the displacement sensor's second-order low-pass (exact ZOH) and return its output [m]."""
     a0 = phis[0] * xs[0] + phis[1] * xs[1] + gams[0] * x_true
@@ -152,7 +159,7 @@ def sensor_step(phis, gams, xs, x_true):
     return a0
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def quantize(v, lsb):
     """Round ``v`` to the nearest multiple of ``lsb`` (no quantisation if lsb <= 0)."""
     if lsb <= 0.0:

@@ -12,12 +12,12 @@ import numpy as np
 from numba import njit, uint64
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def _rotl(x, k):
     return (x << uint64(k)) | (x >> uint64(64 - k))
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def rng_seed(s, c, seed):
     """Fill the state ``s`` (uint64[4]) and cache ``c`` (float64[2]) from ``seed`` with SplitMix64."""
     z = uint64(seed)
@@ -31,7 +31,7 @@ def rng_seed(s, c, seed):
     c[1] = 0.0
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def rng_next(s):
     """Next 64-bit integer of xoshiro256**."""
     s0 = s[0]
@@ -53,13 +53,13 @@ def rng_next(s):
     return result
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def rng_uniform(s):
     """Uniform deviate in [0, 1) with 53 random bits."""
     return (rng_next(s) >> uint64(11)) * (1.0 / 9007199254740992.0)
 
 
-@njit(cache=True, inline="always", _nrt=False)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def rng_normal(s, c):
     """Standard normal deviate (Box-Muller; the second value of each pair is cached in ``c``)."""
     if c[0] != 0.0:

@@ -39,7 +39,7 @@ N_STRAIN_PLAYS = 6
 
 
 @dataclass
-class PlantConfig:
+class PlantConfig:  # validated on construction
     """How a drive connects to the plant.
 
     source : "voltage" (amplifier through the sensing resistor) or "current"
@@ -54,6 +54,15 @@ class PlantConfig:
     c_series: float = np.inf
     r_parallel: float = np.inf
     adc_timing: str = "before_update"
+
+    def __post_init__(self):
+        if self.source not in ("voltage", "current"):
+            raise PiezoValueError(f"PlantConfig.source: expected 'voltage' or 'current', got {self.source!r}")
+        if self.adc_timing not in ("before_update", "after_update"):
+            raise PiezoValueError(
+                f"PlantConfig.adc_timing: expected 'before_update' or 'after_update', got {self.adc_timing!r}")
+        require_positive("PlantConfig.c_series", self.c_series, allow_inf=True)
+        require_positive("PlantConfig.r_parallel", self.r_parallel, allow_inf=True)
 
 
 @dataclass
@@ -88,10 +97,14 @@ class CompiledPlant:
     mode_names: tuple
 
     def init_state(self) -> dict[str, np.ndarray]:
-        """Fresh plant state at rest: zero charge, virgin hysteresis, sensor at 0."""
+        """Fresh plant state at rest: zero charge, virgin hysteresis, sensor at 0.
+
+        ``xs`` holds the sensor filter's two states and the held V_s sample of the
+        after-update ADC timing.
+        """
         nu, nz = self.GamT.shape
         return {"z": np.zeros(nz), "u": np.zeros(nu), "hs": np.zeros_like(self.hk),
-                "shs": np.zeros_like(self.shr), "xs": np.zeros(2)}
+                "shs": np.zeros_like(self.shr), "xs": np.zeros(3)}
 
 
 class Twin:
@@ -169,7 +182,9 @@ class Twin:
         else:
             k = a["modal_stiffness"]
             gain = a["xy_deflection_at_rated_voltage"] / a["rated_voltage"]  # m per volt of (V+ - V-)
-            t_p = gain * k
+            # the datasheet gain holds at rated voltage on the virgin curve, where the slip elements take v_h
+            v = a["rated_voltage"]
+            t_p = gain * k * v / (v - self._virgin_hysteresis_voltage(v, c_core, frac / c_free))
             d.update(stiffness=k, t_p=t_p, deflection_gain=gain)
             coupling_c = t_p ** 2 / k
         if not self.mechanisms["coupling"]:

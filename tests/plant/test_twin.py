@@ -1,0 +1,389 @@
+"""Tests of the digital twin (plant/twin.py) run through the compiled engine.
+
+Independent expectations: the RC charging law, the capacitor-insertion ratio of
+ch2 eq 2.13, the DC-feedback charge amplifier of ch2 eqs 2.16-2.18 (derived here
+for the full circuit), rate independence of the quasi-static hysteresis, the
+leakage decay of a held charge (time constant R_L C and an exact discrete-time
+eigenvalue derived here), the tube's quadrant geometry and datasheet gain, the
+sensor's second-order low-pass (scipy), and the mechanism switches.
+"""
+import numpy as np
+import pytest
+import scipy.signal as sps
+
+from piezohybrid import PlantConfig, Twin, metrics, signals, simulate
+from piezohybrid.analysis import baselines
+from piezohybrid.drive import DCA, CapacitorInsertion, ChargeAmplifier, VoltageDrive
+from piezohybrid.errors import PiezoValueError
+from piezohybrid.plant.twin import MECHANISMS
+
+STACK = "nec-ae0505d44h40"
+TUBE = "pi-pt130.24"
+
+
+def approx(value, rel=1e-12, abs=0.0):
+    """pytest.approx without its default 1e-12 absolute tolerance (SI charges and lengths are tiny)."""
+    return pytest.approx(value, rel=rel, abs=abs)
+
+
+def only(*names):
+    """Mechanism flags with only ``names`` switched on."""
+    return {m: (m in names) for m in MECHANISMS}
+
+
+# --------------------------------------------------------------------------- mechanisms and derived values
+
+def test_unknown_mechanism_is_an_error_naming_it():
+    with pytest.raises(PiezoValueError, match="hysteris"):
+        Twin(STACK, mechanisms={"hysteris": False})
+    with pytest.raises(PiezoValueError, match="mechanism"):
+        Twin(STACK).with_mechanisms(bogus=True)
+
+
+def test_with_mechanisms_and_overrides_return_copies_and_keep_each_other():
+    base = Twin(STACK, overrides={"sensing.sensing_resistor": 100.0})
+    off = base.with_mechanisms(hysteresis=False)
+    assert base.mechanisms["hysteresis"] and not off.mechanisms["hysteresis"]
+    assert off.value("sensing.sensing_resistor") == 100.0
+    again = off.with_overrides({"amplifier.output_resistance": 0.0})
+    assert not again.mechanisms["hysteresis"]
+    assert again.value("amplifier.output_resistance") == 0.0
+    assert off.value("amplifier.output_resistance") == base.value("amplifier.output_resistance")
+
+
+def test_ideal_capacitor_compiles_to_a_plain_rc():
+    twin = Twin(STACK).ideal_capacitor()
+    assert not any(twin.mechanisms.values())
+    d = twin.derived()
+    assert d["c_p"] == d["c_core"] == d["c_free"] == twin.value("actuator.capacitance")
+    cp = twin.compile(1e-4)
+    assert cp.hk.shape[1] == 0 and np.all(cp.shfrac == 0.0)
+    names = cp.network.state_names
+    assert names == ["q[0]", "q_int[0]", "x[0]", "xd[0]"]      # no creep branch, static amplifier
+    lam = np.linalg.eigvals(cp.network.A)
+    r = d["r_series"]
+    assert np.min(lam.real) == approx(-1.0 / (r * d["c_free"]), rel=1e-9)
+
+
+def test_stack_derived_values_are_consistent():
+    twin = Twin(STACK)
+    d = twin.derived()
+    a = twin.preset.values["actuator"]
+    # elastic slip elements in series with the core: 1/C = 1/C_core + elastance
+    assert 1.0 / (1.0 / d["c_core"] + d["elastance_hysteresis"]) == approx(a["capacitance"], rel=1e-12)
+    assert d["c_p"] + d["t_p"] ** 2 / d["stiffness"] == approx(d["c_core"], rel=1e-12)
+    assert np.sqrt(d["stiffness"] / d["mass"]) / (2 * np.pi) == approx(a["resonance"], rel=1e-12)
+    s = twin.preset.values["sensing"]
+    rin = s["protection_resistor"] + s["adc_input_resistance"]
+    assert d["r_total"] == approx(1.0 / (1.0 / s["sensing_resistor"] + 1.0 / rin), rel=1e-12)   # ch5 eq 4
+
+
+# --------------------------------------------------------------------------- RC charging (ideal capacitor)
+
+@pytest.mark.parametrize("ts", [1e-5, 1e-4])
+def test_voltage_step_charges_the_ideal_capacitor_as_rc(ts):
+    twin = Twin(STACK).ideal_capacitor()
+    d = twin.derived()
+    r, c, v = d["r_series"], d["c_free"], 7.0
+    res = simulate(twin, VoltageDrive(), np.full(400, v), ts=ts, seed=None)
+    assert not res.events
+    t = res.time
+    q = c * v * (1.0 - np.exp(-t / (r * c)))
+    n = slice(1, None)
+    np.testing.assert_allclose(res["q_core"][n], q[n], rtol=1e-9, atol=0)
+    np.testing.assert_allclose(res["q_delivered"][n], q[n], rtol=1e-9, atol=0)
+    # the recorded current is the one at t_n, just before the update (zero at n = 0)
+    i0 = v / r     # the current is a difference (V - q/C)/R: compare to 1e-12 of its initial value
+    np.testing.assert_allclose(res["current"][n], i0 * np.exp(-t[n] / (r * c)), rtol=1e-9, atol=1e-12 * i0)
+    np.testing.assert_allclose(res["v_piezo"][n], q[n] / c, rtol=1e-9, atol=0)
+    assert res["current"][0] == 0.0
+
+
+# --------------------------------------------------------------------------- capacitor insertion (ch2 eq 2.13)
+
+@pytest.mark.parametrize("c_series", [1e-6, 10e-6])
+def test_capacitor_insertion_charge_is_the_series_combination(c_series):
+    twin = Twin(STACK).ideal_capacitor()
+    cp = twin.derived()["c_free"]
+    v = 20.0
+    res = simulate(twin, CapacitorInsertion(c_series), np.full(2000, v), ts=1e-4, seed=None)
+    ratio = baselines.capacitor_insertion_ratio(c_series, cp)
+    assert res["q_core"][-1] == approx(c_series * cp / (c_series + cp) * v, rel=1e-9)
+    assert res["q_core"][-1] == approx(cp * ratio * v, rel=1e-9)
+    assert res["v_piezo"][-1] == approx(ratio * v, rel=1e-9)
+
+
+# --------------------------------------------------------------------------- charge amplifier with DC path (ch2 eqs 2.16-2.18)
+
+CS = 10e-6
+F_CORNER = 1.0
+
+
+def _charge_amp_response(twin, drive, f, ts=1e-4):
+    n = int((2.0 + 4.0 / f) / ts)
+    ref = signals.sine(n * ts, ts, f, 0.5)
+    res = simulate(twin, drive, ref, ts=ts, seed=None)
+    assert not res.events
+    s = slice(int(2.0 / ts), None)       # drop the start-up transient (tau = 0.16 s)
+    return ref[s], res["q_core"][s], res["v_piezo"][s]
+
+
+@pytest.mark.parametrize("f", [0.25, 0.5, 1.0, 2.0, 4.0])
+def test_charge_amplifier_with_r1_is_the_eq_2_16_high_pass(f):
+    """Only R1 across the piezo: q/V_ref = C_s s / (s + 1/(R1 C_p)), one sample late (backward difference)."""
+    twin = Twin(STACK).ideal_capacitor()
+    cp = twin.derived()["c_free"]
+    r1 = 1.0 / (2 * np.pi * F_CORNER * cp)
+    ts = 1e-4
+    ref, q, _ = _charge_amp_response(twin, ChargeAmplifier(CS, r1=r1), f, ts)
+    s = 2j * np.pi * f
+    h = complex(baselines.dc_feedback_charge_amplifier(CS, cp, r1)(s)) * np.exp(-s * ts)
+    assert metrics.gain_ratio(ref, q, f, ts) == approx(abs(h), rel=1e-4)
+    assert metrics.phase_lag_deg(ref, q, f, ts) == pytest.approx(-np.degrees(np.angle(h)), abs=0.01)
+    if f == F_CORNER:
+        assert metrics.gain_ratio(ref, q, f, ts) == approx(CS / np.sqrt(2), rel=1e-3)   # the -3 dB corner
+
+
+@pytest.mark.parametrize("f", [0.25, 1.0, 4.0])
+def test_matched_dc_feedback_charge_amplifier(f):
+    """R1 C_p = R2 C_s: the full circuit gives q/V_ref = C_s (s + 1/(R2 C_s)) / (s + 1/(R1 C_p)) = C_s,
+    the sum of the eq 2.16 high-pass (charge through C_s) and its complementary low-pass (through R2).
+    """
+    twin = Twin(STACK).ideal_capacitor()
+    cp = twin.derived()["c_free"]
+    r1 = 1.0 / (2 * np.pi * F_CORNER * cp)
+    r2 = r1 * cp / CS
+    ts = 1e-4
+    ref, q_both, _ = _charge_amp_response(twin, ChargeAmplifier(CS, r2=r2, r1=r1), f, ts)
+    _, q_cap, _ = _charge_amp_response(twin, ChargeAmplifier(CS, r1=r1), f, ts)
+    s = 2j * np.pi * f
+    wc = baselines.dc_feedback_corner(cp, r1)
+    low = (1.0 / r2) / (s + wc)
+    # the discrete drive: C_s dV/dt by backward difference (one sample late), V/R2 held (half a sample)
+    h = (CS * s * np.exp(-s * ts) + np.exp(-s * ts / 2) / r2) / (s + wc)
+    assert metrics.gain_ratio(ref, q_both, f, ts) == approx(CS, rel=1e-3)                 # flat C_s
+    assert metrics.gain_ratio(ref, q_both, f, ts) == approx(abs(h), rel=1e-4)
+    assert metrics.phase_lag_deg(ref, q_both, f, ts) == pytest.approx(-np.degrees(np.angle(h)), abs=0.01)
+    assert metrics.gain_ratio(ref, q_both - q_cap, f, ts) == approx(abs(low), rel=1e-4)
+    hp = complex(baselines.dc_feedback_charge_amplifier(CS, cp, r1)(s))
+    assert abs(hp) + 1e-12 < CS and abs(hp + low) == approx(CS, rel=1e-12)   # the two paths add to C_s
+
+
+def test_dc_feedback_charge_amplifier_is_a_voltage_amplifier_at_dc():
+    """Well below the corner V_p = (R1/R2) V_ref (ch2 eq 2.18)."""
+    twin = Twin(STACK).ideal_capacitor()
+    cp = twin.derived()["c_free"]
+    r1 = 1.0 / (2 * np.pi * F_CORNER * cp)
+    r2 = r1 * cp / CS
+    ref = np.ones(20000)
+    ref[0] = 0.0
+    res = simulate(twin, ChargeAmplifier(CS, r2=r2, r1=r1), ref, ts=1e-4, seed=None)
+    assert res["v_piezo"][-1] == approx(baselines.dc_feedback_low_frequency_gain(r1, r2), rel=1e-6)
+
+
+def test_current_source_drive_keeps_the_hysteresis_voltage_with_negligible_leakage():
+    """Sanity check of the terminal voltage under a current source: with R_L = 1e15 Ohm the
+    Maxwell-slip voltage appears in v_piezo, so v-vs-q is a loop."""
+    twin = Twin(STACK, overrides={"actuator.leakage_resistance": 1e15}).with_mechanisms(
+        creep=False, strain_hysteresis=False, noise=False, quantization=False)
+    ref = signals.triangle(2.0, 1e-4, 1.0, 4.0, offset=4.0, phase=-np.pi / 2)
+    res = simulate(twin, ChargeAmplifier(10e-6), ref, ts=1e-4, seed=None)
+    assert metrics.max_hysteresis_pct(res["q_core"], res["v_piezo"]) > 3.0
+
+
+def test_current_source_drive_keeps_the_hysteresis_voltage_without_leakage():
+    """Without any leakage path the charge no longer depends on v_h, but the terminal voltage must
+    still include it: the result must equal the R_L = 1e15 Ohm case."""
+    ref = signals.triangle(2.0, 1e-4, 1.0, 4.0, offset=4.0, phase=-np.pi / 2)
+    out = []
+    for ov, mech in (({"actuator.leakage_resistance": 1e15}, {}), ({}, {"leakage": False})):
+        twin = Twin(STACK, overrides=ov).with_mechanisms(creep=False, strain_hysteresis=False, noise=False,
+                                                        quantization=False, **mech)
+        out.append(simulate(twin, ChargeAmplifier(10e-6), ref, ts=1e-4, seed=None)["v_piezo"])
+    np.testing.assert_allclose(out[1], out[0], rtol=0, atol=1e-6 * np.ptp(out[0]))
+
+
+# --------------------------------------------------------------------------- rate independence
+
+def _loop_discrepancy(twin, ts=1e-4):
+    """Max |x_0.5Hz(v) - x_1Hz(v)| on the same v samples, as a fraction of the range of x."""
+    xs = {}
+    for f in (0.5, 1.0):
+        ref = signals.triangle(2.0 / f, ts, f, 45.0, offset=45.0, phase=-np.pi / 2)
+        res = simulate(twin, VoltageDrive(), ref, ts=ts, seed=None)
+        assert not res.events
+        xs[f] = (ref, res["x"])
+    (r05, x05), (r1, x1) = xs[0.5], xs[1.0]
+    np.testing.assert_allclose(r05[::2], r1, rtol=0, atol=1e-12)
+    return float(np.max(np.abs(x05[::2] - x1)) / np.ptp(x1)), x1, r1
+
+
+def test_quasi_static_hysteresis_is_rate_independent():
+    quiet = dict(creep=False, leakage=False, amplifier_dynamics=False, noise=False, quantization=False)
+    twin = Twin(STACK).with_mechanisms(**quiet)
+    gap, x, v = _loop_discrepancy(twin)
+    assert gap < 0.005
+    assert metrics.max_hysteresis_pct(v, x) > 5.0            # there is a loop to compare
+    # creep is rate dependent: switching it on must widen the gap (the check can fail)
+    gap_creep, _, _ = _loop_discrepancy(twin.with_mechanisms(creep=True))
+    assert gap_creep > 3 * gap
+
+
+# --------------------------------------------------------------------------- leakage (ch2 eq 2.10)
+
+def _held_charge_decay(twin, drive, ts, duration, q0=20e-6):
+    t = signals.time_vector(duration, ts)
+    qd = np.where(t < 0.1, q0 * t / 0.1, q0)
+    res = simulate(twin, drive, qd, ts=ts, seed=None)
+    assert not res.events
+    m = t > 0.3
+    slope = np.polyfit(t[m], np.log(res["q_core"][m]), 1)[0]
+    return -1.0 / slope
+
+
+def _dca_leak_tau(r, c, rl, ts, k):
+    """Exact slow time constant of the DCA (before-update timing) holding charge on C || R_L behind R.
+
+    Per sample: m_n = m_(n-1) + Ts i(t_n-), i(t_n-) = (V_(n-1) - q_n/C)/R, V_n = -k m_n (q_d constant
+    removed), and q_(n+1) = alpha q_n + gamma V_n, the exact ZOH of dq/dt = V/R - q/(R_p C), 1/R_p = 1/R + 1/R_L.
+    """
+    rp = 1.0 / (1.0 / r + 1.0 / rl)
+    al = np.exp(-ts / (rp * c))
+    ga = (1.0 - al) * rp * c / r
+    M = np.array([[al + ga * k * ts / (r * c), -ga * k * (1.0 - ts * k / r)],
+                  [-ts / (r * c), 1.0 - ts * k / r]])
+    lam = np.linalg.eigvals(M)
+    lam = lam[np.argmax(np.abs(lam))].real
+    return -ts / np.log(lam)
+
+
+def test_dca_held_charge_decays_with_r_leak_c():
+    rl = 5e6
+    twin = Twin(STACK, overrides={"actuator.leakage_resistance": rl}).with_mechanisms(**only("leakage"))
+    c = twin.derived()["c_free"]
+    tau = _held_charge_decay(twin, DCA(), twin.sample_time, 1.5)
+    assert tau == approx(rl * c, rel=0.05)
+
+
+@pytest.mark.parametrize("rs", [55.0, 1000.0])
+def test_dca_held_charge_decay_matches_the_exact_discrete_loop(rs):
+    """At 10 kHz and Rs = 55 Ohm the DCA's finite loop gain slows the decay well beyond R_L C (~1.37x)."""
+    rl, ts = 5e6, 1e-4
+    twin = Twin(STACK, overrides={"actuator.leakage_resistance": rl, "sensing.sensing_resistor": rs}
+                ).with_mechanisms(**only("leakage"))
+    d = twin.derived()
+    drive = DCA()
+    tau = _held_charge_decay(twin, drive, ts, 2.0)
+    assert tau == approx(_dca_leak_tau(d["r_series"], d["c_free"], rl, ts, drive.gain(twin, ts)), rel=1e-6)
+
+
+# --------------------------------------------------------------------------- tube
+
+def _tube_voltage_run(twin, f=1.0, amp=60.0, seed=None):
+    ts = twin.sample_time
+    v = signals.sine(3.0, ts, f, amp)
+    res = simulate(twin, VoltageDrive(), v, seed=seed)
+    s = slice(v.size // 3, None)
+    return v[s], res, s, ts
+
+
+def test_tube_antisymmetric_drive_deflects_x_only():
+    twin = Twin(TUBE)
+    v, res, s, ts = _tube_voltage_run(twin)
+    x, y, z = res["x"][s], res["y"][s], res["z"][s]
+    assert np.ptp(x) > 5e-6
+    assert np.max(np.abs(y)) < 1e-9 * np.ptp(x)
+    assert np.max(np.abs(z)) < 1e-6 * np.ptp(x)
+    _, noisy, _, _ = _tube_voltage_run(twin, seed=3)    # independent amplifier noise per quadrant
+    assert np.max(np.abs(noisy["y"])) < 1e-3 * np.ptp(noisy["x"])
+    assert np.max(np.abs(noisy["z"])) < 1e-3 * np.ptp(noisy["x"])
+
+
+def test_tube_quasi_static_gain_is_the_datasheet_value():
+    """0.05 um per volt of (V+ - V-) (10 um at 200 V); x+ gets +v, x- gets -v."""
+    twin = Twin(TUBE).with_mechanisms(hysteresis=False, creep=False, strain_hysteresis=False)
+    v, res, s, ts = _tube_voltage_run(twin)
+    g = metrics.gain_ratio(2 * v, res["x"][s], 1.0, ts)
+    assert g == approx(0.05e-6, rel=0.01)
+
+
+def test_full_tube_quasi_static_gain_is_near_the_datasheet_value():
+    v, res, s, ts = _tube_voltage_run(Twin(TUBE))
+    assert metrics.gain_ratio(2 * v, res["x"][s], 1.0, ts) == approx(0.05e-6, rel=0.10)
+
+
+def _dca_dc_gain(r, c, ts, k):
+    """Steady-state true charge / desired charge of the DCA (before-update timing) on an RC (derived here).
+
+    With a = exp(-Ts/(R C)) and beta = R C (1 - a)/Ts the true charge is beta/a times the measured one,
+    and at rest V = q/C = k (q_d - q_m): q/q_d = beta k C / (a k C + beta).
+    """
+    a = np.exp(-ts / (r * c))
+    beta = r * c * (1.0 - a) / ts
+    return beta * k * c / (a * k * c + beta)
+
+
+def test_tube_dca_displacement_follows_charge_per_metre():
+    """Static amplifier, so that the in-sample current is the RC exponential the closed form assumes."""
+    twin = Twin(TUBE).with_mechanisms(hysteresis=False, creep=False, strain_hysteresis=False, noise=False,
+                                      quantization=False, offset=False, amplifier_dynamics=False)
+    ts = twin.sample_time
+    xr = signals.sine(3.0, ts, 1.0, 3e-6)
+    drive = DCA()
+    res = simulate(twin, drive, xr, reference_kind="displacement", seed=None)
+    assert not res.events
+    s = slice(xr.size // 3, None)
+    x = res["x"][s]
+    # x follows the x+ core charge through charge_per_metre ...
+    assert metrics.gain_ratio(res["q_core"][s], x, 1.0, ts) == approx(1.0 / twin.charge_per_metre, rel=0.005)
+    # ... and the reference through the DCA's DC gain
+    d = twin.derived()
+    dc = _dca_dc_gain(d["r_series"], d["c_free"], ts, drive.gain(twin, ts))
+    assert metrics.gain_ratio(res["native_reference"][s], res["q_core"][s], 1.0, ts) == approx(dc, rel=0.002)
+    assert drive.dc_gain(twin, ts) == approx(dc, rel=1e-12)
+    # the displacement reference is divided by that DC gain, so the deflection is the one asked for
+    assert metrics.gain_ratio(xr[s], x, 1.0, ts) == approx(1.0, rel=0.005)
+    assert np.max(np.abs(res["y"])) < 1e-9 * np.ptp(x)
+
+
+def test_tube_dca_gives_the_requested_deflection():
+    twin = Twin(TUBE).with_mechanisms(hysteresis=False, creep=False, strain_hysteresis=False, noise=False)
+    ts = twin.sample_time
+    xr = signals.sine(3.0, ts, 1.0, 3e-6)
+    res = simulate(twin, DCA(), xr, reference_kind="displacement", seed=None)
+    s = slice(xr.size // 3, None)
+    assert metrics.gain_ratio(xr[s], res["x"][s], 1.0, ts) == approx(1.0, rel=0.10)
+
+
+# --------------------------------------------------------------------------- displacement sensor
+
+def test_sensor_is_the_second_order_low_pass_of_the_preset():
+    twin = Twin(STACK).with_mechanisms(noise=False, quantization=False)
+    ts = 1e-4
+    v = signals.sine(0.05, ts, 500.0, 30.0, offset=40.0)
+    res = simulate(twin, VoltageDrive(), v, ts=ts, seed=None)
+    w = 2 * np.pi * twin.value("sensor.bandwidth")
+    A = np.array([[0.0, 1.0], [-w * w, -2 * np.sqrt(0.5) * w]])
+    B = np.array([[0.0], [w * w]])
+    ad, bd, cd, dd, _ = sps.cont2discrete((A, B, np.array([[1.0, 0.0]]), np.zeros((1, 1))), ts, method="zoh")
+    _, y, _ = sps.dlsim((ad, bd, cd, dd, ts), res["x"])
+    np.testing.assert_allclose(res["x_sensor"], y[:, 0], rtol=0, atol=1e-9 * np.ptp(res["x"]))
+    # and it does lag the true displacement (a test that could fail)
+    assert np.max(np.abs(res["x_sensor"] - res["x"])) > 1e-3 * np.ptp(res["x"])
+
+
+def test_sensor_dynamics_off_is_a_one_sample_delay():
+    twin = Twin(STACK).with_mechanisms(noise=False, quantization=False, sensor_dynamics=False)
+    v = signals.sine(0.02, 1e-4, 500.0, 30.0, offset=40.0)
+    res = simulate(twin, VoltageDrive(), v, ts=1e-4, seed=None)
+    np.testing.assert_array_equal(res["x_sensor"][1:], res["x"][:-1])
+
+
+# --------------------------------------------------------------------------- configuration errors
+
+def test_plant_config_with_unknown_source_or_timing_is_rejected_at_compile():
+    twin = Twin(STACK)
+    with pytest.raises(PiezoValueError, match="source"):
+        twin.compile(1e-4, PlantConfig(source="charge"))
+    with pytest.raises(PiezoValueError, match="adc_timing"):
+        twin.compile(1e-4, PlantConfig(adc_timing="later"))
