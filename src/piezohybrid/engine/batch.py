@@ -35,12 +35,12 @@ class BatchResult:
 
 
 @njit(cache=True, parallel=True)
-def _batch_kernel(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hmax,
+def _batch_kernel(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hmax, htheta,
                   shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seeds, rec, evc, evf, eve, work,
                   rng_s, rng_c, stride):
     for b in prange(PhiT.shape[0]):
         closed_loop(ref[b], kind, dstate[b], dparams[b], PhiT[b], GamT[b], CrT[b], DrT[b], CiT[b], DiT[b],
-                    eidx[b], signs[b], hk[b], hf[b], hs[b], hmax[b], shr[b], shw[b], shs[b], shfrac[b],
+                    eidx[b], signs[b], hk[b], hf[b], hs[b], hmax[b], htheta[b], shr[b], shw[b], shs[b], shfrac[b],
                     isens[b], elec[b], phis[b], gams[b], xs[b], z[b], u[b], seeds[b], rec[b], evc[b],
                     evf[b], eve[b], work[b], rng_s[b], rng_c[b], stride)
 
@@ -86,7 +86,7 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
     work = np.zeros((B, work_size(first["PhiT"].shape[0], first["eidx"].shape[0], first["CrT"].shape[1])))
     seeds = np.full(B, -1, dtype=np.int64) if seed is None else require_int("seed", seed, minimum=0) + np.arange(B)
     _batch_kernel(st["native"], int(first["code"]), st["dstate"], st["dparams"], st["PhiT"], st["GamT"], st["CrT"],
-                  st["DrT"], st["CiT"], st["DiT"], st["eidx"], st["signs"], st["hk"], st["hf"], st["hs"], st["hmax"],
+                  st["DrT"], st["CiT"], st["DiT"], st["eidx"], st["signs"], st["hk"], st["hf"], st["hs"], st["hmax"], st["htheta"],
                   st["shr"], st["shw"], st["shs"], st["shfrac"], st["isens"], st["elec"], st["phis"], st["gams"],
                   st["xs"], st["z"], st["u"], seeds, rec, evc, evf, eve, work,
                   np.zeros((B, 4), dtype=np.uint64), np.zeros((B, 2)), stride)
@@ -104,6 +104,6 @@ def _pack(twin: Twin, drive: Drive, ref: np.ndarray, reference_kind: str, ts) ->
     return {"native": np.ascontiguousarray(native, dtype=float), "code": drive.code, "dparams": dparams,
             "dstate": drive.init_state(dparams), "PhiT": cp.PhiT, "GamT": cp.GamT, "CrT": cp.CrT, "DrT": cp.DrT,
             "CiT": cp.CiT, "DiT": cp.DiT, "eidx": cp.eidx, "signs": cp.signs, "hk": cp.hk, "hf": cp.hf,
-            "hs": st["hs"], "hmax": cp.hmax, "shr": cp.shr, "shw": cp.shw, "shs": st["shs"], "shfrac": cp.shfrac,
+            "hs": st["hs"], "hmax": cp.hmax, "htheta": cp.htheta, "shr": cp.shr, "shw": cp.shw, "shs": st["shs"], "shfrac": cp.shfrac,
             "isens": cp.isens, "elec": cp.elec, "phis": cp.phis, "gams": cp.gams, "xs": st["xs"], "z": st["z"],
             "u": st["u"], "n_modes": len(cp.mode_names)}

@@ -2,10 +2,13 @@
 
 Each plant step advances the zero-order-hold network (``network.py``) by one
 sub-step h: z+ = Phi z + Gamma u. The Maxwell-slip hysteresis voltage v_h of
-each electrode (a function of its core charge) enters as the mean of its values
-at the start and the end of the step (trapezoidal rule, second order), the end
-value solved implicitly: q = q_free + g (v_h0 + v_h(q)) / 2, g = Gamma[q, v_h] < 0,
-which has a unique root because v_h is non-decreasing in q. The root is found by a
+each electrode (a function of its core charge) enters as (1 - theta) v_h0 + theta v_h1,
+its values at the start and the end of the step, the end value solved implicitly:
+q = q_free + g ((1 - theta) v_h0 + theta v_h(q)), g = Gamma[q, v_h] < 0, which has a
+unique root because v_h is non-decreasing in q. theta is 1/2 (trapezoidal, second
+order) unless the step is stiff against the slip elements' elastance, where the
+trapezoidal rule would ring at the Nyquist frequency; ``twin.compile`` then raises
+theta just enough to damp that parasitic mode to 5 % per step (see ``hysteresis_theta``). The root is found by a
 bracketed Newton iteration on the piecewise-linear operator. The strain
 hysteresis h2 (a play-type PI on q) is explicit: it only drives the mechanics.
 
@@ -83,7 +86,8 @@ def _solve_hysteresis(q_free, g, k, f, s, hmax, q_prev, v_prev, slope_prev):
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, u, znew, qsol, hslope, vh_prev):
+def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, htheta, shr, shw, shs, shfrac, z, u, znew, qsol, hslope,
+                  vh_prev):
     """Trial step: advance the plant state ``z`` by one sub-step into ``znew``.
 
     ``u`` holds the inputs (commands, injected currents, external forces); the
@@ -122,13 +126,14 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, shr, shw, shs, shfrac, z, 
             qsol[e] = znew[iq]
             continue
         ivh = eidx[e, EI_UVH]
-        # trapezoidal in v_h: the network sees the mean of the start and end values over the step
-        g = 0.5 * GamT[ivh, iq]
+        # theta method in v_h: the network sees (1 - theta) v_h0 + theta v_h1 over the step
+        th = htheta[e]
+        g = GamT[ivh, iq]
         vh0 = vh_prev[e]
-        q, vh, slope = _solve_hysteresis(znew[iq] + g * vh0, g, hk[e, :nh], hf[e, :nh], hs[e, :nh], hmax[e],
-                                         z[iq], vh0, hslope[e])
+        q, vh, slope = _solve_hysteresis(znew[iq] + (1.0 - th) * g * vh0, th * g, hk[e, :nh], hf[e, :nh],
+                                         hs[e, :nh], hmax[e], z[iq], vh0, hslope[e])
         hslope[e] = slope
-        vmean = 0.5 * (vh0 + vh)
+        vmean = (1.0 - th) * vh0 + th * vh
         for r in range(nz):
             znew[r] += GamT[ivh, r] * vmean
         u[ivh] = vh

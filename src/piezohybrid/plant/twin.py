@@ -85,6 +85,7 @@ class CompiledPlant:
     hk: np.ndarray
     hf: np.ndarray
     hmax: np.ndarray
+    htheta: np.ndarray
     shr: np.ndarray
     shw: np.ndarray
     shfrac: np.ndarray
@@ -333,8 +334,9 @@ class Twin:
         DrT = np.ascontiguousarray(net.D[rows].T)
         CiT = np.ascontiguousarray(CrT[:, :E])
         DiT = np.ascontiguousarray(DrT[:, :E])
+        htheta = np.array([hysteresis_theta(Gam[eidx[e, EI_Q], eidx[e, EI_UVH]], hk[e].sum()) for e in range(E)])
         return CompiledPlant(np.ascontiguousarray(Phi.T), np.ascontiguousarray(Gam.T), CrT, DrT, CiT, DiT, eidx, signs,
-                             hk, hf, hmax, shr, shw, shfrac, isens, elec, phis, gams, net, ts, tuple(mode_names))
+                             hk, hf, hmax, htheta, shr, shw, shfrac, isens, elec, phis, gams, net, ts, tuple(mode_names))
 
     def _hysteresis_arrays(self, E: int):
         a = self.preset.values["actuator"]
@@ -398,6 +400,21 @@ class Twin:
         B = np.array([[0.0], [w * w]])
         Phi, Gam = discretize_zoh(A, B, ts)
         return Phi.ravel().copy(), Gam.ravel().copy()
+
+
+def hysteresis_theta(g: float, elastance: float, damping: float = 0.05) -> float:
+    """Weight theta of the end-of-step slip voltage in the plant step (0.5 <= theta <= 1).
+
+    With the slip elements elastic (total elastance ``elastance`` [V/C]) and the
+    charge's sensitivity to v_h over one step ``g`` [C/V], the theta method leaves a
+    parasitic mode q_n+1 ~ -(1 - theta) x / (1 + theta x) q_n, x = |g| elastance. The
+    smallest theta >= 1/2 that keeps its magnitude at most ``damping`` is returned:
+    1/2 (second order) for non-stiff steps, up to 1 (backward Euler) for stiff ones.
+    """
+    x = abs(g) * elastance
+    if x <= damping / (1.0 - 0.5 * damping) * 2 or x == 0.0:
+        return 0.5
+    return float(min(1.0, max(0.5, (x - damping) / (x * (1.0 + damping)))))
 
 
 def _remove_back_coupling(net: Network, electrodes, M) -> None:

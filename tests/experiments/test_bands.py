@@ -1,0 +1,99 @@
+"""The twin lands near the thesis: the bands of issue 2's "Done when", on the presets as shipped.
+
+Each experiment runs once (quick mode, seed 0) and its metrics are checked against
+the published values with the stated tolerances. A calibration change that moves
+the twin out of a band fails here.
+"""
+import json
+
+import pytest
+
+from piezohybrid.experiments import get, ids
+
+
+@pytest.fixture(scope="module")
+def results():
+    cache = {}
+
+    def run(eid):
+        if eid not in cache:
+            cache[eid] = get(eid).run(quick=True, seed=0)
+        return cache[eid]
+    return run
+
+
+def test_every_issue_experiment_is_registered():
+    for eid in ("ch2-creep-step", "ch3-hysteresis-10hz", "ch3-triangle-errors", "ch3-charge-displacement",
+                "ch3-snr", "ch3-voltage-drop", "ch3-dca-bandwidth", "ch3-sensing-resistor"):
+        assert eid in ids()
+
+
+def test_hysteresis_10hz(results):
+    m = results("ch3-hysteresis-10hz").metrics
+    assert 11.0 <= m["voltage_max_hysteresis_pct"] <= 17.0
+    assert m["dca_max_hysteresis_pct"] <= 2.0
+    assert m["reduction_pct"] >= 85.0
+
+
+def test_triangle_errors(results):
+    r = results("ch3-triangle-errors")
+    for um in (4, 8, 20):
+        v = r.metrics[f"voltage_max_error_pct_{um}um"]
+        assert v == pytest.approx(r.published[f"voltage_max_error_pct_{um}um"], rel=0.35)
+        assert r.metrics[f"dca_max_error_pct_{um}um"] <= 1.2
+
+
+def test_creep_step(results):
+    m = results("ch2-creep-step").metrics
+    assert 10.0 <= m["voltage_final_um"] <= 13.0
+    assert 3.0 <= m["voltage_settle_1pct_s"] <= 6.0
+    assert abs(m["dca_creep_pct"]) <= m["voltage_creep_pct"] / 5.0
+
+
+def test_voltage_drop(results):
+    r = results("ch3-voltage-drop")
+    for f in ("10", "75"):
+        assert r.metrics[f"drop_v_dca_f{f}"] == pytest.approx(r.published[f"drop_v_dca_f{f}"], rel=0.35)
+    for f in ("0p1", "1", "10", "75"):
+        assert 65.0 <= r.metrics[f"drop_pct_capins_f{f}"] <= 80.0
+        assert 9.0 <= r.metrics[f"drop_pct_chargeamp_f{f}"] <= 14.0
+
+
+def test_snr(results):
+    r = results("ch3-snr")
+    for key, pub in r.published.items():
+        if pub > 0:
+            assert abs(r.metrics[key] - pub) <= 6.0, key
+    for f in ("0p01", "0p1", "1", "10"):
+        s = [r.metrics[f"snr_db_rs{rs}_f{f}"] for rs in (10, 200, 400)]
+        assert s[0] < s[1] < s[2]
+    for rs in (10, 200, 400):
+        s = [r.metrics[f"snr_db_rs{rs}_f{f}"] for f in ("0p01", "0p1", "1", "10")]
+        assert s == sorted(s)
+
+
+def test_charge_displacement_phase(results):
+    m = results("ch3-charge-displacement").metrics
+    assert abs(m["phase_lag_deg_f1"]) <= 2.0
+    assert abs(m["phase_lag_deg_f20"]) <= 2.0
+    assert m["phase_lag_deg_f500"] > m["phase_lag_deg_f100"] > m["phase_lag_deg_f20"]
+
+
+def test_dca_bandwidth_closed_form_and_twin_agree(results):
+    m = results("ch3-dca-bandwidth").metrics
+    assert abs(m["sim_bandwidth_hz"] / m["bandwidth_hz"] - 1.0) <= 0.01
+    assert m["k_min_stable"] < 0 < m["k_v_per_c"] < m["k_max_stable"]
+    assert 0 < m["dc_gain"] < 1
+
+
+def test_sensing_resistor_rule(results):
+    m = results("ch3-sensing-resistor").metrics
+    assert m["rs_ohm"] == pytest.approx(50.0, rel=0.35)
+    assert m["min_frequency_hz"] == pytest.approx(3.0, rel=0.35)
+
+
+def test_results_are_json_with_published_values(results):
+    r = results("ch3-hysteresis-10hz")
+    d = json.loads(json.dumps(r.to_dict()))
+    assert d["id"] == "ch3-hysteresis-10hz"
+    assert set(d["published"]) <= set(d["metrics"])
