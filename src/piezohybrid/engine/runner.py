@@ -92,7 +92,7 @@ def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "nati
     dstate = drive.init_state(dparams)
     st = cp.init_state()
     n_modes = len(cp.mode_names)
-    rec = np.zeros((ref.size, el.N_REC_BASE + n_modes))
+    rec = np.zeros((ref.size, el.N_REC_BASE + n_modes), order="F")  # columns become the result's signals
     evc = np.zeros(el.N_EV, dtype=np.int64)
     evf = np.zeros(el.N_EV)
     eve = np.zeros(el.N_EV)
@@ -115,19 +115,19 @@ def _result(rec, ts, twin, drive, cp, events, ref, reference_kind, seed, params)
     units: dict[str, str] = {}
     ref_unit = "m" if reference_kind == "displacement" else drive.reference_unit
     for k, name in enumerate(el.REC_NAMES):
-        signals[name] = rec[:, k].copy()
+        signals[name] = rec[:, k]
         units[name] = el.REC_UNITS[k] or drive.aux_unit
     signals["reference"] = ref.copy()
     units["reference"] = ref_unit
-    signals["native_reference"] = rec[:, el.REC_REF].copy()
+    signals["native_reference"] = rec[:, el.REC_REF]
     units["native_reference"] = drive.reference_unit
     units["drive_aux"] = drive.aux_unit
     for j, mode in enumerate(cp.mode_names):
         if j == 0:
             continue
-        signals[mode] = rec[:, el.N_REC_BASE + j].copy()
+        signals[mode] = rec[:, el.N_REC_BASE + j]
         units[mode] = "m"
     meta = {"preset": twin.preset.name, "drive": drive.describe(), "ts": ts, "seed": seed,
             "mechanisms": dict(twin.mechanisms), "reference_kind": reference_kind}
     meta.update(dict(params or {}))
-    return SimulationResult(time, signals, units, meta, events)
+    return SimulationResult(time, signals, units, meta, events, dt=ts, copy=False)

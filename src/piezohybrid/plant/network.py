@@ -28,7 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
+from scipy.linalg import expm, matrix_balance
 
 from ..errors import PiezoValueError, require_positive
 
@@ -197,11 +197,18 @@ def _check_electrode(e: int, el: ElectrodeSpec) -> None:
 
 
 def discretize_zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretisation over ``h`` [s]: returns (Phi, Gamma)."""
+    """Exact zero-order-hold discretisation over ``h`` [s]: returns (Phi, Gamma).
+
+    The exponential of the augmented matrix [[A h, B h], [0, 0]] is taken after
+    a diagonal balancing (the network mixes coulombs, volts and metres, so its
+    entries span twenty decades); balancing is a similarity transform and does
+    not change the result, only the cost and accuracy of ``expm``.
+    """
     require_positive("h", h)
     nz, nu = B.shape
     aug = np.zeros((nz + nu, nz + nu))
     aug[:nz, :nz] = A * h
     aug[:nz, nz:] = B * h
-    ex = expm(aug)
+    bal, (scale, _) = matrix_balance(aug, permute=False, separate=True)
+    ex = expm(bal) * scale[:, None] / scale[None, :]
     return np.ascontiguousarray(ex[:nz, :nz]), np.ascontiguousarray(ex[:nz, nz:])

@@ -124,6 +124,7 @@ class Twin:
         self.preset = preset if isinstance(preset, Preset) else load_preset(preset)
         if overrides:
             self.preset = self.preset.with_overrides(overrides)
+        self._derived = None
         self.mechanisms = {m: True for m in MECHANISMS}
         for name, on in (mechanisms or {}).items():
             if name not in MECHANISMS:
@@ -161,7 +162,16 @@ class Twin:
 
     # --- derived physics ------------------------------------------------------
     def derived(self) -> dict[str, float]:
-        """Derived lumped parameters (SI): k, T_p, m, b, C_p, C_core, k_h, R_T, ..."""
+        """Derived lumped parameters (SI): k, T_p, m, b, C_p, C_core, k_h, R_T, ...
+
+        Computed once per twin (a Twin is not changed after construction: the
+        ``with_*`` methods return new twins).
+        """
+        if self._derived is None:
+            self._derived = self._derive()
+        return dict(self._derived)
+
+    def _derive(self) -> dict[str, float]:
         a = self.preset.values["actuator"]
         s = self.preset.values["sensing"]
         d: dict[str, float] = {}
@@ -396,8 +406,9 @@ class Twin:
             return np.array([0.0, 0.0, 0.0, 0.0]), np.array([1.0, 0.0])
         w = 2 * np.pi * sen["bandwidth"]
         zeta = np.sqrt(0.5)
-        A = np.array([[0.0, 1.0], [-w * w, -2 * zeta * w]])
-        B = np.array([[0.0], [w * w]])
+        # states: the output y and its rate divided by w (keeps the matrix well scaled)
+        A = w * np.array([[0.0, 1.0], [-1.0, -2 * zeta]])
+        B = np.array([[0.0], [w]])
         Phi, Gam = discretize_zoh(A, B, ts)
         return Phi.ravel().copy(), Gam.ravel().copy()
 
