@@ -179,6 +179,24 @@ def snr(quick: bool = False, seed: int = 0) -> ExperimentResult:
     return ExperimentResult("ch3-snr", "SNR of the sensing voltage", out, published, notes, {"ts_s": ts})
 
 
+def drop_signal(r) -> np.ndarray:
+    """Voltage across everything between the amplifier and the piezo at each sample instant [V].
+
+    Row n of ``v_amp`` is the output held over [t_n, t_n+1) and ``v_piezo`` the
+    terminal voltage at t_n, so the drop at t_n is v_amp[n-1] - v_piezo[n]
+    (comparing the same row would add one sample's change of the drive, 13 % of
+    the DCA's drop at 75 Hz and 40 kHz). For a current-source drive it is the
+    voltage across its sensing capacitor.
+    """
+    if r.params["drive"]["name"] in ("charge_amplifier", "comstock"):
+        return np.asarray(r["v_sense_element"], dtype=float)
+    v = np.asarray(r["v_amp"], dtype=float)
+    out = np.empty_like(v)
+    out[1:] = v[:-1] - r["v_piezo"][1:]
+    out[0] = out[1]
+    return out
+
+
 def _fname(f: float) -> str:
     return (f"{f:g}").replace(".", "p")
 
@@ -201,7 +219,7 @@ def voltage_drop(quick: bool = False, seed: int = 0) -> ExperimentResult:
         fn = _fname(f)
         for name, r in runs.items():
             m = window(r, (cycles - 1) / f)
-            drop = r["v_amp"][m] - r["v_piezo"][m]
+            drop = drop_signal(r)[m]
             swing = r["v_amp"][m]
             vd = float(np.max(np.abs(drop - np.mean(drop))))
             out[f"drop_v_{name}_f{fn}"] = vd
@@ -213,8 +231,8 @@ def voltage_drop(quick: bool = False, seed: int = 0) -> ExperimentResult:
         for name, (v, p) in (("chargeamp", ca), ("capins", ci), ("dca", dc)):
             published[f"drop_v_{name}_f{fn}"] = v
             published[f"drop_pct_{name}_f{fn}"] = p
-    notes = ["Drop: the largest AC part of v_amp - v_piezo over the last period (everything between the "
-             "amplifier and the piezo: sensing resistor, inserted capacitor, or sensing capacitor), % of the AC "
+    notes = ["Drop: the largest AC part of the voltage between the amplifier and the piezo over the last period "
+             "(sensing resistor, inserted capacitor, or sensing capacitor; see drop_signal), % of the AC "
              "amplitude of the amplifier output; the DC part (the offset a unipolar drive needs) is left out. "
              "+/-5 um sines about 5 um, from rest. DCA with Rs = 50 Ohm (ch3; ch5 prints 55 Ohm).",
              "Charge amplifier: ideal op-amp, Cs = 30 uF; capacitor insertion: 1 uF in series."]
