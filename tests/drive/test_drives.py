@@ -584,3 +584,20 @@ def test_class_params_and_reference_maps(stack):
     p = inv.params(stack, ts)
     np.testing.assert_array_equal(p, np.concatenate(([g], inverse_pi_params(pi_model()))))
     np.testing.assert_array_equal(inv.init_state(p), inverse_pi_init_state(p[1:]))
+
+
+def test_inverse_pi_identified_on_the_twin_beats_linear_voltage_drive():
+    """InversePIDrive.identify fits the PI on the twin's own voltage-drive data (ch2 section 2.3.2)."""
+    import piezohybrid as ph
+    from piezohybrid import metrics as M
+    from piezohybrid.drive import InversePIDrive
+    twin = ph.Twin("nec-ae0505d44h40")
+    drive = InversePIDrive.identify(twin, amplitude=60.0)
+    ts = 1e-4
+    xr = ph.signals.triangle(0.6, ts, 5.0, 4e-6, offset=4e-6, phase=-np.pi / 2)
+    ff = ph.simulate(twin, drive, xr, reference_kind="displacement", ts=ts)
+    lin = ph.simulate(twin, ph.drive.VoltageDrive(), xr, reference_kind="displacement", ts=ts)
+    m = ff.time >= 0.2
+    e_ff = M.max_abs_error_pct(xr[m], ff["x_sensor"][m], fit="affine")
+    e_lin = M.max_abs_error_pct(xr[m], lin["x_sensor"][m], fit="affine")
+    assert e_ff < 0.5 * e_lin
