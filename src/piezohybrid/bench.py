@@ -57,7 +57,7 @@ def bench_compiled(duration: float) -> dict[str, float]:
     simulate(twin, drive, ref[:100], reference_kind="displacement")  # compile or load the cache
     cp = twin.compile(ts, drive.plant_config())
     native = drive.reference_from_displacement(twin, ref)
-    rec = np.zeros((ref.size, el.N_REC_BASE + 1))
+    rec = np.zeros((ref.size, el.N_REC_BASE + 1), order="F")
     best = np.inf
     for _ in range(3):
         st = cp.init_state()
@@ -66,9 +66,11 @@ def bench_compiled(duration: float) -> dict[str, float]:
         run_compiled(cp, st, native, drive.code, drive.init_state(dp), dp, 0, rec, np.zeros(el.N_EV, np.int64),
                      np.zeros(el.N_EV), np.zeros(el.N_EV))
         best = min(best, time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    simulate(twin, drive, ref, reference_kind="displacement", compiled=cp)
-    e2e = time.perf_counter() - t0
+    e2e = np.inf
+    for _ in range(2):  # the first run also pays the operating system for fresh result memory
+        t0 = time.perf_counter()
+        simulate(twin, drive, ref, reference_kind="displacement", compiled=cp)
+        e2e = min(e2e, time.perf_counter() - t0)
     return {"kernel_s_per_step": best / ref.size, "simulate_s_per_step": e2e / ref.size,
             "simulated_s": ref.size * ts}
 
