@@ -117,20 +117,34 @@ def _quantity(flag: str, text: str) -> float:
         value = float(parts[0])
     except (ValueError, IndexError):
         raise PiezoValueError(f"{flag}: expected a length such as '5um', got {text!r}") from None
-    unit = parts[1] if len(parts) > 1 else "m"
+    if len(parts) < 2:
+        raise PiezoValueError(f"{flag}: expected a length with its unit such as '5um', got {text!r}")
+    unit = parts[1]
     if unit not in ("m", "mm", "um", "nm"):
         raise PiezoValueError(f"{flag}: expected a unit m, mm, um or nm, got {unit!r}")
     return value * UNIT_SCALE[unit]
 
 
 def _signal(sg, kind, duration, ts, freq, amp, offset):
+    """The reference, starting at its lowest point with zero slope (the twin starts at rest).
+
+    If that point is not 0, a 50 ms raised-cosine ramp from 0 is put in front, so
+    the run does not begin with a step the drive cannot follow.
+    """
+    import numpy as np
     if kind == "sine":
-        return sg.sine(duration, ts, freq, amp, offset=offset)
-    if kind == "triangle":
-        return sg.triangle(duration, ts, freq, amp, offset=offset)
-    if kind == "step":
-        return sg.step(duration, ts, amp, t_step=0.0, offset=offset)
-    return sg.chirp(duration, ts, 1.0, freq, amp, offset=offset)
+        ref = sg.sine(duration, ts, freq, amp, offset=offset, phase=-np.pi / 2)
+    elif kind == "triangle":
+        ref = sg.triangle(duration, ts, freq, amp, offset=offset, phase=-np.pi / 2)
+    elif kind == "step":
+        ref = sg.step(duration, ts, amp, t_step=min(0.01, duration / 2), offset=offset)
+    else:
+        ref = sg.chirp(duration, ts, 1.0, freq, amp, offset=offset)
+    if ref[0] != 0.0:
+        n = max(int(round(0.05 / ts)), 2)
+        ramp = ref[0] * 0.5 * (1.0 - np.cos(np.pi * np.arange(n) / n))
+        ref = np.concatenate([ramp, ref])
+    return ref
 
 
 def cmd_bench(args) -> int:

@@ -69,12 +69,15 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
     packs = [_pack(twin, drive, ref[b], reference_kind, ts) for b, (twin, drive) in enumerate(members)]
     first = packs[0]
     for b, p in enumerate(packs[1:], start=1):
+        if p["code"] != first["code"]:
+            raise PiezoValueError(f"members[{b}]: drive kind differs from members[0] (a batch runs one kind of drive)")
+        if p["elec"][el.EL_TS] != first["elec"][el.EL_TS]:
+            raise PiezoValueError(f"members[{b}]: controller period {p['elec'][el.EL_TS]:g} s differs from "
+                                  f"members[0]'s {first['elec'][el.EL_TS]:g} s; give ts or use one sample rate")
         for key, arr in p.items():
             if key != "code" and np.shape(arr) != np.shape(first[key]):
                 raise PiezoValueError(f"members[{b}]: structure differs from members[0] in {key!r} "
                                       f"({np.shape(arr)} vs {np.shape(first[key])}); a batch needs one structure")
-        if p["code"] != first["code"]:
-            raise PiezoValueError(f"members[{b}]: drive kind differs from members[0]")
     st = {k: np.ascontiguousarray(np.stack([p[k] for p in packs])) for k in first if k != "code"}
     n = ref.shape[1]
     rows = (n + stride - 1) // stride
@@ -84,7 +87,14 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
     evf = np.zeros((B, el.N_EV))
     eve = np.zeros((B, el.N_EV))
     work = np.zeros((B, work_size(first["PhiT"].shape[0], first["eidx"].shape[0], first["CrT"].shape[1])))
-    seeds = np.full(B, -1, dtype=np.int64) if seed is None else require_int("seed", seed, minimum=0) + np.arange(B)
+    if seed is None:
+        seeds = np.full(B, -1, dtype=np.int64)
+    else:
+        seed = require_int("seed", seed, minimum=0)
+        if seed + B - 1 > np.iinfo(np.int64).max:
+            raise PiezoValueError(f"seed: expected a value <= {np.iinfo(np.int64).max - B + 1} for {B} members "
+                                  f"(member b uses seed + b), got {seed}")
+        seeds = seed + np.arange(B, dtype=np.int64)
     _batch_kernel(st["native"], int(first["code"]), st["dstate"], st["dparams"], st["PhiT"], st["GamT"], st["CrT"],
                   st["DrT"], st["CiT"], st["DiT"], st["eidx"], st["signs"], st["hk"], st["hf"], st["hs"], st["hmax"], st["htheta"],
                   st["shr"], st["shw"], st["shs"], st["shfrac"], st["isens"], st["elec"], st["phis"], st["gams"],

@@ -85,6 +85,8 @@ def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "nati
     ref = require_signal("reference", reference, min_length=2)
     if seed is not None:
         seed = require_int("seed", seed, minimum=0)
+        if seed > np.iinfo(np.int64).max:
+            raise PiezoValueError(f"seed: expected a value below 2**63, got {seed}")
     cp = compiled if compiled is not None else twin.compile(ts, drive.plant_config())
     ts = cp.ts
     native = drive.reference_from_displacement(twin, ref, ts) if reference_kind == "displacement" else ref

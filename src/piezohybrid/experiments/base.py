@@ -13,6 +13,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+import numpy as np
+
 from ..errors import PiezoValueError
 
 
@@ -42,7 +44,9 @@ def _clean(d):
         return [_clean(v) for v in d]
     if isinstance(d, float):
         return d if math.isfinite(d) else None
-    if hasattr(d, "item"):
+    if isinstance(d, np.ndarray):
+        return _clean(d.tolist())
+    if isinstance(d, np.generic):
         return _clean(d.item())
     return d
 

@@ -11,6 +11,8 @@ State: ``s`` uint64 array of 4 (xoshiro state) and ``c`` float64 array of 2
 import numpy as np
 from numba import njit, uint64
 
+from ..errors import PiezoValueError, require_int
+
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def _rotl(x, k):
@@ -75,7 +77,10 @@ def rng_normal(s, c):
 
 
 def new_state(seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """A fresh generator state (s, c) for ``seed`` (an integer >= 0)."""
+    """A fresh generator state (s, c) for ``seed`` (an integer, 0 <= seed < 2**63)."""
+    seed = require_int("seed", seed, minimum=0)
+    if seed > np.iinfo(np.int64).max:
+        raise PiezoValueError(f"seed: expected a value below 2**63, got {seed}")
     s = np.zeros(4, dtype=np.uint64)
     c = np.zeros(2)
     rng_seed(s, c, int(seed))

@@ -1,0 +1,182 @@
+"""Tests of the reproduction report (report/html.py) and the figures (report/figures.py).
+
+``write_report`` runs on real quick results of two experiments (one without and
+one with figures); the files are checked for content: results.json against
+``to_dict``, the HTML table rows against the metrics and the published values,
+and one PNG (by its magic bytes) per figure the result draws. The figure
+functions are checked on synthetic data whose plotted values are known.
+"""
+import html
+import json
+import re
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+from piezohybrid.experiments import ExperimentResult, get
+from piezohybrid.report import figures as F
+from piezohybrid.report.html import write_report
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+IDS = ("ch3-sensing-resistor", "ch3-charge-displacement")
+
+
+@pytest.fixture(scope="module")
+def results():
+    return [get(eid).run(quick=True) for eid in IDS]
+
+
+@pytest.fixture(scope="module")
+def report_dir(results, tmp_path_factory):
+    out = tmp_path_factory.mktemp("report") / "nested" / "dir"
+    path = write_report(results, out)
+    assert path == out / "report.html"
+    return out
+
+
+def _rows(html_text):
+    """{(section id, metric): (twin cell, thesis cell, ratio cell)} of the report's tables."""
+    out = {}
+    for section in re.split(r"<h2 id='", html_text)[1:]:
+        sid = section.split("'", 1)[0]
+        for name, twin, pub, ratio in re.findall(r"<tr><td>([^<]*)</td><td>([^<]*)</td><td>([^<]*)</td>"
+                                                 r"<td>([^<]*)</td></tr>", section):
+            out[(sid, name)] = (twin, pub, ratio)
+    return out
+
+
+def test_results_json_is_valid_and_holds_the_metrics(report_dir, results):
+    text = (report_dir / "results.json").read_text(encoding="utf-8")
+    data = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))
+    assert [e["id"] for e in data["experiments"]] == list(IDS)
+    for entry, res in zip(data["experiments"], results):
+        assert entry == json.loads(json.dumps(res.to_dict()))
+        assert set(entry["metrics"]) == set(res.metrics)
+        for k, v in res.metrics.items():
+            assert entry["metrics"][k] == pytest.approx(v, rel=1e-15)
+    assert data["experiments"][0]["published"] == {"rs_ohm": 50.0, "min_frequency_hz": 3.0}
+
+
+def test_report_html_has_ids_metrics_and_published_values(report_dir, results):
+    text = (report_dir / "report.html").read_text(encoding="utf-8")
+    assert text.startswith("<!doctype html>") and text.rstrip().endswith("</html>")
+    rows = _rows(text)
+    for res in results:
+        assert f"id='{res.id}'" in text and res.title in text
+        for name, value in res.metrics.items():
+            twin, pub, ratio = rows[(res.id, name)]
+            assert float(twin) == pytest.approx(value, rel=1e-3)
+            if name in res.published:
+                assert float(pub) == pytest.approx(res.published[name], rel=1e-3)
+                assert float(ratio) == pytest.approx(value / res.published[name], rel=5e-3)  # 3 digits
+            else:
+                assert pub == "-" and ratio == "-"
+        for note in res.notes:
+            assert note in html.unescape(text)
+    assert rows[("ch3-sensing-resistor", "rs_ohm")][1] == "50"
+    assert rows[("ch3-sensing-resistor", "min_frequency_hz")][1] == "3"
+
+
+def test_one_png_per_figure(report_dir, results):
+    expected = set()
+    for res in results:
+        if res.figures is not None:
+            expected |= {f"{res.id}-{name}.png" for name in res.figures()}
+    assert expected == {"ch3-charge-displacement-loops.png"}
+    assert {p.name for p in report_dir.glob("*.png")} == expected
+    html_text = (report_dir / "report.html").read_text(encoding="utf-8")
+    for name in expected:
+        data = (report_dir / name).read_bytes()
+        assert data[:8] == PNG_MAGIC and len(data) > 1000
+        assert f"<img src='{name}'" in html_text
+    assert not list(report_dir.glob("*.tmp*"))  # atomic writes leave no temporary files
+
+
+def test_no_figures_and_rewrite(results, tmp_path):
+    write_report(results, tmp_path, figures=False)
+    assert not list(tmp_path.glob("*.png"))
+    assert "<img" not in (tmp_path / "report.html").read_text(encoding="utf-8")
+    # writing again into the same directory replaces the files
+    write_report(results[:1], tmp_path, figures=False)
+    data = json.loads((tmp_path / "results.json").read_text(encoding="utf-8"))
+    assert [e["id"] for e in data["experiments"]] == ["ch3-sensing-resistor"]
+
+
+def test_html_escapes_text_and_survives_nan(tmp_path):
+    res = ExperimentResult("x-<b>", "a & b", {"m": float("nan"), "z": 1.0}, {"m": 2.0, "z": 0.0},
+                           ["<script>alert(1)</script>"])
+    write_report([res], tmp_path)
+    text = (tmp_path / "report.html").read_text(encoding="utf-8")
+    assert "<script>" not in text and "&lt;script&gt;" in text
+    assert "a &amp; b" in text and "x-&lt;b&gt;" in text
+    assert "<tr><td>z</td><td>1</td><td>0</td><td>-</td></tr>" in text  # no division by a zero thesis value
+    data = json.loads((tmp_path / "results.json").read_text(encoding="utf-8"))
+    assert data["experiments"][0]["metrics"]["m"] is None
+
+
+# --- figure functions -----------------------------------------------------------------------------
+def test_creep_figure():
+    t = np.linspace(0, 1, 50)
+    xv, xq = 1e-6 * (1 + t), 2e-6 * np.ones_like(t)
+    fig = F.creep_figure(t, xv, xq)
+    assert isinstance(fig, Figure) and len(fig.axes) == 1
+    lines = fig.axes[0].get_lines()
+    np.testing.assert_allclose(lines[0].get_ydata(), xv * 1e6)
+    np.testing.assert_allclose(lines[1].get_ydata(), xq * 1e6)
+
+
+def test_loops_figure_one_axis_per_loop():
+    u = np.linspace(0, 1e-5, 30)
+    loops = [(u * 1e6, u, "voltage drive", "V"), (u, u, "DCA", "m"), (u, 2 * u, "third", "m")]
+    fig = F.loops_figure(loops)
+    assert isinstance(fig, Figure) and len(fig.axes) == 3
+    assert fig.axes[0].get_xlabel() == "amplifier output [V]"
+    np.testing.assert_allclose(fig.axes[1].get_lines()[0].get_xdata(), u * 1e6)  # metres shown in um
+    np.testing.assert_allclose(fig.axes[2].get_lines()[0].get_ydata(), 2 * u * 1e6)
+    assert len(F.loops_figure(loops[:1]).axes) == 1
+
+
+def test_triangle_figure_error_of_an_affine_response_is_zero():
+    t = np.linspace(0, 0.4, 200)
+    ref = np.abs((t * 10) % 2 - 1) * 4e-6
+    traces = {}
+    for um in (4, 8, 20):
+        traces[("voltage", um)] = (t, ref, 2 * ref + 1e-6 + 1e-8 * np.sin(40 * t))
+        traces[("dca", um)] = (t, ref, 0.5 * ref - 3e-7)
+    fig = F.triangle_figure(traces)
+    assert isinstance(fig, Figure) and len(fig.axes) == 3
+    for ax in fig.axes:
+        volt, dca = ax.get_lines()
+        np.testing.assert_allclose(dca.get_ydata(), 0.0, atol=1e-9)
+        assert 0 < np.max(np.abs(volt.get_ydata())) < 0.2  # the 10 nm ripple of a ~9 um range, in %
+
+
+def test_xy_figure_normalised_panels():
+    x = np.linspace(-3, 5, 40)
+    curves = {1: (x, 7 * x + 2), 20: (x, x**2), 100: (x, -x), 500: (x, np.sin(x))}
+    fig = F.xy_figure(curves, "charge [C]", "displacement [m]")
+    assert isinstance(fig, Figure) and len(fig.axes) == 4
+    for ax in fig.axes:
+        line = ax.get_lines()[0]
+        assert np.ptp(line.get_xdata()) == pytest.approx(1.0)
+        assert np.ptp(line.get_ydata()) == pytest.approx(1.0)
+        assert abs(np.mean(line.get_ydata())) < 1e-12
+    assert fig.axes[0].get_title() == "1 Hz"
+
+
+def test_comparison_figure_bars_only_for_published_metrics():
+    fig = F.comparison_figure({"a": 1.0, "b": 2.0, "c": 3.0}, {"a": 1.5, "c": None, "d": 9.0}, "cmp")
+    assert isinstance(fig, Figure) and len(fig.axes) == 1
+    ax = fig.axes[0]
+    heights = sorted(p.get_height() for p in ax.patches)
+    assert heights == [1.0, 1.5]
+    assert ax.get_title() == "cmp"
+    empty = F.comparison_figure({"a": 1.0}, {}, "none")
+    assert len(empty.axes) == 1 and not empty.axes[0].patches
+
+
+def test_experiment_figures_have_the_expected_axes(results):
+    figs = results[1].figures()
+    assert set(figs) == {"loops"}
+    assert isinstance(figs["loops"], Figure) and len(figs["loops"].axes) == 4  # 1, 20, 100, 500 Hz

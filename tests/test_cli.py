@@ -1,0 +1,238 @@
+"""Tests of the command line (cli.py), in process through ``main(argv)`` (its exit code) and capsys.
+
+Independent expectations: the registry's ids, the experiment's own metrics,
+the preset's sections and fields, and ``simulate`` run from Python on the same
+twin, drive and reference as the command (the CSV it writes must read back to
+exactly those samples). One test runs ``python -m piezohybrid`` as a process.
+"""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from piezohybrid import Twin, signals, simulate
+from piezohybrid.cli import main
+from piezohybrid.drive import DCA
+from piezohybrid.engine.result import SimulationResult
+from piezohybrid.experiments import REGISTRY, get, ids
+from piezohybrid.presets import list_presets, load_preset
+
+STACK = "nec-ae0505d44h40"
+TUBE = "pi-pt130.24"
+SIM = ["simulate", "--drive", "dca", "--signal", "triangle", "--freq", "5", "--amplitude", "4um",
+       "--offset", "4um", "--duration", "0.2"]
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _python_run(duration=0.2, overrides=None):
+    """What ``SIM`` (with the same duration and ``--set``s) simulates, from Python."""
+    twin = Twin(STACK, overrides)
+    ref = signals.triangle(duration, twin.sample_time, 5.0, 4e-6, offset=4e-6, phase=-np.pi / 2)  # from rest
+    return simulate(twin, DCA(), ref, reference_kind="displacement", seed=0)
+
+
+# --- experiments and reproduce ----------------------------------------------------------------------
+def test_experiments_lists_every_id(capsys):
+    code, out, err = run(capsys, "experiments")
+    assert code == 0 and err == ""
+    lines = out.strip().splitlines()
+    assert [line.split()[0] for line in lines] == ids()
+    for line, eid in zip(lines, ids()):
+        assert REGISTRY[eid].title in line
+
+
+def test_module_entry_point_lists_experiments():
+    proc = subprocess.run([sys.executable, "-m", "piezohybrid", "experiments"], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    listed = [line.split()[0] for line in proc.stdout.strip().splitlines()]
+    assert listed == ids()
+
+
+def test_reproduce_json(capsys):
+    code, out, err = run(capsys, "reproduce", "--only", "ch3-sensing-resistor", "--json")
+    assert code == 0
+    data = json.loads(out)  # stdout is nothing but the JSON document
+    assert list(data) == ["experiments"] and len(data["experiments"]) == 1
+    entry = data["experiments"][0]
+    assert {"id", "title", "metrics", "published", "notes", "params"} <= set(entry)
+    assert entry["id"] == "ch3-sensing-resistor"
+    direct = get("ch3-sensing-resistor").run(quick=False, seed=0)
+    assert entry["metrics"] == pytest.approx(direct.metrics, rel=1e-15)
+    assert entry["published"] == direct.published == {"rs_ohm": 50.0, "min_frequency_hz": 3.0}
+    assert entry["params"]["wall_time_s"] >= 0
+
+
+def test_reproduce_table(capsys):
+    code, out, _ = run(capsys, "reproduce", "--only", "ch3-sensing-resistor")
+    assert code == 0
+    assert "== ch3-sensing-resistor" in out
+    row = next(line for line in out.splitlines() if line.split()[:1] == ["rs_ohm"])
+    twin, thesis = map(float, row.split()[1:3])
+    assert thesis == 50.0
+    assert twin == pytest.approx(get("ch3-sensing-resistor").run().metrics["rs_ohm"], rel=1e-3)
+
+
+def test_reproduce_unknown_id_exits_2_listing_valid_ids(capsys):
+    code, out, err = run(capsys, "reproduce", "--only", "bad-id")
+    assert code == 2
+    assert "bad-id" in err
+    for eid in ids():
+        assert eid in err
+    assert out == ""
+
+
+def test_reproduce_validates_every_id_before_running_any(capsys):
+    code, out, err = run(capsys, "reproduce", "--only", "ch3-sensing-resistor", "bad-id", "--json")
+    assert code == 2 and "bad-id" in err
+    assert out == ""  # nothing ran, nothing printed
+
+
+def test_reproduce_out_writes_results_and_report(capsys, tmp_path):
+    out_dir = tmp_path / "results"
+    code, out, _ = run(capsys, "reproduce", "--only", "ch3-sensing-resistor", "--out", str(out_dir))
+    assert code == 0
+    assert "report written to" in out
+    data = json.loads((out_dir / "results.json").read_text(encoding="utf-8"))
+    assert data["experiments"][0]["id"] == "ch3-sensing-resistor"
+    assert set(data["experiments"][0]["metrics"]) >= {"rs_ohm", "min_frequency_hz"}
+    html = (out_dir / "report.html").read_text(encoding="utf-8")
+    assert "ch3-sensing-resistor" in html and "<table>" in html
+
+
+def test_reproduce_json_with_out_keeps_stdout_pure_json(capsys, tmp_path):
+    code, out, err = run(capsys, "reproduce", "--only", "ch3-sensing-resistor", "--json", "--out", str(tmp_path))
+    assert code == 0
+    assert json.loads(out)["experiments"][0]["id"] == "ch3-sensing-resistor"
+    assert "report written to" in err
+    assert (tmp_path / "results.json").is_file() and (tmp_path / "report.html").is_file()
+
+
+def test_reproduce_quick_out_draws_figures_unless_told_not_to(capsys, tmp_path):
+    with_figs, without = tmp_path / "a", tmp_path / "b"
+    assert run(capsys, "reproduce", "--only", "ch3-charge-displacement", "--quick", "--out", str(with_figs))[0] == 0
+    assert run(capsys, "reproduce", "--only", "ch3-charge-displacement", "--quick", "--no-figures",
+               "--out", str(without))[0] == 0
+    pngs = list(with_figs.glob("*.png"))
+    assert [p.name for p in pngs] == ["ch3-charge-displacement-loops.png"]
+    assert pngs[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list(without.glob("*.png")) and (without / "report.html").is_file()
+
+
+# --- simulate ----------------------------------------------------------------------------------------
+def test_simulate_writes_a_csv_that_reads_back(capsys, tmp_path):
+    path = tmp_path / "tmp.csv"
+    code, out, err = run(capsys, *SIM, "--out", str(path))
+    assert code == 0, err
+    assert f"written {path}" in out
+    res = SimulationResult.from_csv(path)
+    expected = _python_run()
+    assert res.n_samples == expected.n_samples == 8000
+    assert res.dt == pytest.approx(expected.dt, rel=1e-15)
+    assert set(res.names) == set(expected.names)
+    for name in ("reference", "x_sensor", "x", "v_amp", "vs_meas", "q_delivered"):
+        np.testing.assert_array_equal(res[name], expected[name], err_msg=name)
+        assert res.units[name] == expected.units[name]
+    assert [e.kind for e in res.events] == [e.kind for e in expected.events]
+    assert res.params["preset"] == STACK
+
+
+def test_simulate_hdf5_output(capsys, tmp_path):
+    path = tmp_path / "run.h5"
+    code, _, err = run(capsys, *SIM[:-1], "0.01", "--out", str(path))
+    assert code == 0, err
+    res = SimulationResult.from_hdf5(path)
+    np.testing.assert_array_equal(res["x_sensor"], _python_run(0.01)["x_sensor"])
+
+
+def test_simulate_set_overrides_a_preset_field(capsys, tmp_path):
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    code, _, err = run(capsys, *SIM[:-1], "0.05", "--set", "sensing.sensing_resistor=50", "--out", str(a))
+    assert code == 0, err
+    code, _, err = run(capsys, *SIM[:-1], "0.05", "--set", "sensing.sensing_resistor=50 Ohm", "--out", str(b))
+    assert code == 0, err
+    ra, rb = SimulationResult.from_csv(a), SimulationResult.from_csv(b)
+    expected = _python_run(0.05, {"sensing.sensing_resistor": 50.0})
+    default = _python_run(0.05)
+    np.testing.assert_array_equal(ra["vs_meas"], expected["vs_meas"])
+    np.testing.assert_array_equal(rb["vs_meas"], expected["vs_meas"])
+    assert not np.array_equal(ra["vs_meas"], default["vs_meas"])  # the override reached the twin
+
+
+@pytest.mark.parametrize("setting, field", [("sensing.nope=1", "nope"), ("nosection.x=1", "nosection"),
+                                            ("sensing.sensing_resistor=-5", "sensing.sensing_resistor"),
+                                            ("sensing.sensing_resistor=abc", "sensing.sensing_resistor"),
+                                            ("sensing.sensing_resistor=5 V", "sensing.sensing_resistor"),
+                                            ("noequals", "--set")])
+def test_simulate_bad_set_exits_2_naming_the_field(capsys, tmp_path, setting, field):
+    path = tmp_path / "never.csv"
+    code, out, err = run(capsys, *SIM, "--set", setting, "--out", str(path))
+    assert code == 2
+    assert err.startswith("piezohybrid: error:") and field in err
+    assert out == "" and not path.exists()
+
+
+@pytest.mark.parametrize("flag, value", [("--amplitude", "5xyz"), ("--offset", "4 parsecs"), ("--amplitude", "um")])
+def test_simulate_bad_length_exits_2(capsys, flag, value):
+    argv = list(SIM)
+    argv[argv.index(flag) + 1] = value
+    code, out, err = run(capsys, *argv)
+    assert code == 2
+    assert flag in err and value.split()[-1] in err
+    assert out == ""
+
+
+def test_simulate_bad_choice_is_an_argparse_usage_error(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["simulate", "--drive", "nope"])
+    assert info.value.code == 2
+    assert "nope" in capsys.readouterr().err
+
+
+def test_readme_simulate_command_tracks_its_reference(capsys, tmp_path):
+    path = tmp_path / "run.csv"
+    code, _, err = run(capsys, *SIM, "--out", str(path))
+    assert code == 0, err
+    res = SimulationResult.from_csv(path)
+    late = res.time >= 0.1
+    assert not res.has_events("adc_clip")
+    assert abs(np.mean(res["x_sensor"][late]) - np.mean(res["reference"][late])) < 1e-6
+
+
+# --- presets -------------------------------------------------------------------------------------------
+def test_presets_lists_every_preset(capsys):
+    code, out, _ = run(capsys, "presets")
+    assert code == 0
+    names = [line.split()[0] for line in out.strip().splitlines()]
+    assert names == list_presets()
+    assert {STACK, TUBE} <= set(names)
+
+
+@pytest.mark.parametrize("name", [TUBE, STACK])
+def test_presets_show_prints_every_section_and_field(capsys, name):
+    code, out, _ = run(capsys, "presets", "--show", name)
+    assert code == 0
+    preset = load_preset(name)
+    lines = out.splitlines()
+    sections = [line[1:-1] for line in lines if line.startswith("[")]
+    assert sections == list(preset.values)
+    fields = [line.split()[0] for line in lines if line.startswith("  ")]
+    assert fields == [f for sec in preset.values.values() for f in sec]
+    sources = " ".join(lines)
+    for sec, entries in preset.sources.items():
+        for f, src in entries.items():
+            assert src[:40] in sources, (sec, f)
+
+
+def test_presets_show_unknown_exits_2(capsys):
+    code, out, err = run(capsys, "presets", "--show", "no-such-rig")
+    assert code == 2
+    assert "no-such-rig" in err and STACK in err
+    assert out == ""
