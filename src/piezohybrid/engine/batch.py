@@ -35,12 +35,13 @@ class BatchResult:
 
 
 @njit(cache=True, parallel=True)
-def _batch_kernel(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hmax, htheta,
+def _batch_kernel(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hs_next, hmax,
+                  htheta,
                   shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seeds, rec, evc, evf, eve, work,
                   rng_s, rng_c, stride):
     for b in prange(PhiT.shape[0]):
         closed_loop(ref[b], kind, dstate[b], dparams[b], PhiT[b], GamT[b], CrT[b], DrT[b], CiT[b], DiT[b],
-                    eidx[b], signs[b], hk[b], hf[b], hs[b], hmax[b], htheta[b], shr[b], shw[b], shs[b], shfrac[b],
+                    eidx[b], signs[b], hk[b], hf[b], hs[b], hs_next[b], hmax[b], htheta[b], shr[b], shw[b], shs[b], shfrac[b],
                     isens[b], elec[b], phis[b], gams[b], xs[b], z[b], u[b], seeds[b], rec[b], evc[b],
                     evf[b], eve[b], work[b], rng_s[b], rng_c[b], stride)
 
@@ -96,7 +97,8 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
                                   f"(member b uses seed + b), got {seed}")
         seeds = seed + np.arange(B, dtype=np.int64)
     _batch_kernel(st["native"], int(first["code"]), st["dstate"], st["dparams"], st["PhiT"], st["GamT"], st["CrT"],
-                  st["DrT"], st["CiT"], st["DiT"], st["eidx"], st["signs"], st["hk"], st["hf"], st["hs"], st["hmax"], st["htheta"],
+                  st["DrT"], st["CiT"], st["DiT"], st["eidx"], st["signs"], st["hk"], st["hf"], st["hs"], np.zeros_like(st["hs"]),
+                  st["hmax"], st["htheta"],
                   st["shr"], st["shw"], st["shs"], st["shfrac"], st["isens"], st["elec"], st["phis"], st["gams"],
                   st["xs"], st["z"], st["u"], seeds, rec, evc, evf, eve, work,
                   np.zeros((B, 4), dtype=np.uint64), np.zeros((B, 2)), stride)

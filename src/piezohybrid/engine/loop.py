@@ -75,7 +75,8 @@ def _adc(vs_true, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c):
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hmax, htheta,
+def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hs_next, hmax,
+                htheta,
                 shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seed, rec,
                 ev_count, ev_first, ev_extreme, work, rng_s, rng_c, rec_stride=1):
     """Run the closed loop over ``ref`` (one reference sample per controller sample).
@@ -174,8 +175,8 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
                 u[eidx[e, EI_UIINJ]] = iinj
         # plant sub-steps; a step whose current would exceed the limit is re-solved with a lower command
         for s in range(nsub):
-            plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, htheta, shr, shw, shs, shfrac, z, u, znew, qsol, hslope,
-                          vh_prev)
+            plant_substep(PhiT, GamT, eidx, hk, hf, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u, znew, qsol,
+                          hslope, vh_prev)
             outputs(CiT, DiT, znew, u, yi)
             if not current_mode:
                 for _ in range(4):
@@ -189,8 +190,8 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
                             u[eidx[e, EI_UCMD]] += (target - yi[e]) / isens[e]
                     if not over:
                         break
-                    plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, htheta, shr, shw, shs, shfrac, z, u, znew, qsol,
-                                  hslope, vh_prev)
+                    plant_substep(PhiT, GamT, eidx, hk, hf, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u,
+                                  znew, qsol, hslope, vh_prev)
                     outputs(CiT, DiT, znew, u, yi)
             if s == 0 and after_update:
                 # V_s just after the DAC update: the state at t_n with the command finally applied
@@ -209,7 +210,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
                     v_amp = z[eidx[se, EI_VSRC_STATE]]
                 else:
                     v_amp = gain * u[eidx[se, EI_UCMD]]
-            plant_commit(eidx, hk, hf, hs, z, znew, qsol)
+            plant_commit(eidx, hs, hs_next, z, znew)
             for e in range(E):
                 iv = eidx[e, EI_VSRC_STATE]
                 if iv >= 0 and not current_mode:

@@ -52,7 +52,7 @@ def run_compiled(cp: CompiledPlant, st: dict, native: np.ndarray, code: int, dst
     E = cp.eidx.shape[0]
     work = np.zeros(work_size(nz, E, cp.CrT.shape[1]))
     closed_loop(native, code, dstate, dparams, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.CiT, cp.DiT, cp.eidx,
-                cp.signs, cp.hk, cp.hf, st["hs"], cp.hmax, cp.htheta, cp.shr, cp.shw, st["shs"], cp.shfrac, cp.isens,
+                cp.signs, cp.hk, cp.hf, st["hs"], np.zeros_like(st["hs"]), cp.hmax, cp.htheta, cp.shr, cp.shw, st["shs"], cp.shfrac, cp.isens,
                 cp.elec, cp.phis, cp.gams, st["xs"], st["z"], st["u"], seed, rec, evc, evf, eve, work,
                 np.zeros(4, dtype=np.uint64), np.zeros(2))
 

@@ -204,6 +204,37 @@ def maxwell_slip_trial(q, k, f, s):
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def maxwell_slip_trial_next(q, k, f, s, s_next):
+    """As :func:`maxwell_slip_trial`, and write the slider positions a commit at ``q`` would leave.
+
+    ``s`` is not modified; ``s_next`` (same shape) receives the new positions, so
+    accepting the trial is a copy of ``s_next`` into ``s`` instead of a second pass.
+
+    Returns
+    -------
+    (float, float)  Voltage [V] and slope dv/dq [V/C].
+    """
+    v = 0.0
+    dv = 0.0
+    for i in range(k.shape[0]):
+        ki = k[i]
+        si = s[i]
+        fi = f[i]
+        e = ki * (q - si)
+        if e >= fi:
+            v += fi
+            s_next[i] = q - fi / ki
+        elif e <= -fi:
+            v -= fi
+            s_next[i] = q + fi / ki
+        else:
+            v += e
+            dv += ki
+            s_next[i] = si
+    return v, dv
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def maxwell_slip_commit(q, k, f, s):
     """Move the Maxwell-slip sliders to charge ``q`` and return the total voltage.
 

@@ -21,7 +21,7 @@ and the numbers of Maxwell-slip elements and strain-hysteresis operators.
 import numpy as np
 from numba import njit
 
-from .hysteresis import maxwell_slip_commit, maxwell_slip_trial, pi_step
+from .hysteresis import maxwell_slip_trial, maxwell_slip_trial_next, pi_step
 
 #: Magnitude below which states are flushed to zero (avoids subnormal arithmetic).
 TINY = 1e-200
@@ -51,18 +51,19 @@ def outputs(CT, DT, z, u, y):
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def _solve_hysteresis(q_free, g, k, f, s, hmax, q_prev, v_prev, slope_prev):
+def _solve_hysteresis(q_free, g, k, f, s, s_next, hmax, q_prev, v_prev, slope_prev):
     """Root of q = q_free + g * H(q) for the Maxwell-slip H (g <= 0). Returns (q, v_h, dv_h/dq).
 
     The first guess linearises H about the previous step (value ``v_prev``, slope
     ``slope_prev`` at ``q_prev``); it is exact unless an element changes between
     elastic and slipping within the step, so one trial evaluation usually
     confirms it. Otherwise a bracketed Newton iteration on the piecewise-linear H finishes.
+    ``s_next`` receives the slider positions at the returned charge.
     """
     if k.shape[0] == 0:
         return q_free, 0.0, 0.0
     if g == 0.0:  # the charge does not depend on v_h (current source without a leakage path)
-        v, dv = maxwell_slip_trial(q_free, k, f, s)
+        v, dv = maxwell_slip_trial_next(q_free, k, f, s, s_next)
         return q_free, v, dv
     q = (q_free + g * (v_prev - slope_prev * q_prev)) / (1.0 - g * slope_prev)
     lo = q_free + g * hmax
@@ -70,7 +71,7 @@ def _solve_hysteresis(q_free, g, k, f, s, hmax, q_prev, v_prev, slope_prev):
     v = 0.0
     dv = 0.0
     for _ in range(60):
-        v, dv = maxwell_slip_trial(q, k, f, s)
+        v, dv = maxwell_slip_trial_next(q, k, f, s, s_next)
         r = q - q_free - g * v
         if abs(r) <= 1e-13 * (abs(q) + abs(q_free) + 1e-18):
             break
@@ -86,8 +87,8 @@ def _solve_hysteresis(q_free, g, k, f, s, hmax, q_prev, v_prev, slope_prev):
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, htheta, shr, shw, shs, shfrac, z, u, znew, qsol, hslope,
-                  vh_prev):
+def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u, znew, qsol,
+                  hslope, vh_prev):
     """Trial step: advance the plant state ``z`` by one sub-step into ``znew``.
 
     ``u`` holds the inputs (commands, injected currents, external forces); the
@@ -96,7 +97,8 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, htheta, shr, shw, shs, shf
     accept the step. The strain-hysteresis plays are advanced (idempotent for a
     repeated trial from the same state). ``qsol`` receives each electrode's solved charge;
     ``hslope`` holds each electrode's hysteresis slope dv_h/dq, the first guess of the next step;
-    ``vh_prev`` is scratch (the v_h of the previous step).
+    ``vh_prev`` is scratch (the v_h of the previous step); ``hs_next`` (shape of ``hs``)
+    receives the slider positions of the trial.
     """
     nz = z.shape[0]
     nu = u.shape[0]
@@ -131,7 +133,7 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, htheta, shr, shw, shs, shf
         g = GamT[ivh, iq]
         vh0 = vh_prev[e]
         q, vh, slope = _solve_hysteresis(znew[iq] + (1.0 - th) * g * vh0, th * g, hk[e, :nh], hf[e, :nh],
-                                         hs[e, :nh], hmax[e], z[iq], vh0, hslope[e])
+                                         hs[e, :nh], hs_next[e, :nh], hmax[e], z[iq], vh0, hslope[e])
         hslope[e] = slope
         vmean = (1.0 - th) * vh0 + th * vh
         for r in range(nz):
@@ -141,12 +143,11 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hmax, htheta, shr, shw, shs, shf
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def plant_commit(eidx, hk, hf, hs, z, znew, qsol):
-    """Accept a trial step: move the hysteresis sliders to the solved charges and copy znew into z."""
+def plant_commit(eidx, hs, hs_next, z, znew):
+    """Accept a trial step: take the trial's slider positions and copy znew into z."""
     for e in range(eidx.shape[0]):
-        nh = eidx[e, EI_NHYST]
-        if nh > 0:
-            maxwell_slip_commit(qsol[e], hk[e, :nh], hf[e, :nh], hs[e, :nh])
+        for i in range(eidx[e, EI_NHYST]):
+            hs[e, i] = hs_next[e, i]
     for r in range(z.shape[0]):
         v = znew[r]
         # flush values far below any physical scale to zero: decaying modes would
