@@ -101,5 +101,6 @@ def require_signal(name: str, value: Any, *, min_length: int = 1) -> np.ndarray:
 def require_choice(name: str, value: Any, choices) -> str:
     """Return ``value`` unless it is not one of ``choices``."""
     if value not in choices:
-        raise PiezoValueError(f"{name}: expected one of {sorted(choices)}, got {value!r}")
+        listed = sorted(choices, key=repr)
+        raise PiezoValueError(f"{name}: expected one of {listed}, got {value!r}")
     return value

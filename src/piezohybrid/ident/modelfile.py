@@ -1,0 +1,324 @@
+"""Model files: a fitted NARX model (or a hybrid velocity estimator) as JSON + NPZ, no pickle.
+
+``save_model(model, path)`` writes two files, each atomically (temporary file,
+then rename): ``path.json`` and ``path.npz`` (a ``.json`` or ``.npz`` ending
+of ``path`` is dropped first). ``load_model(path)`` reads them back into an
+equivalent model whose predictions are bit-identical.
+
+JSON (UTF-8, strict: no NaN or inf)::
+
+    {
+      "format": "piezohybrid-narx-model",
+      "format_version": 1,
+      "kind": "arx" | "semilinear" | "sugeno",
+      "created_by": "piezohybrid <version>",
+      "spec": NarxSpec.to_dict(),
+      "dt": sampling interval [s] or null,
+      "normalise": the model's normalise setting,
+      "x_normaliser": {"method": ...}, "y_normaliser": {"method": ...},
+      "estimator": the estimator's own to_dict() without its arrays,
+      "training": training metadata (JSON-safe; non-finite numbers as null),
+      "hybrid": null or {"n": N, "velocity_gain": K/Rs [output unit / (V_s unit s)], "dt": [s]},
+      "arrays": {name: {"shape": [...], "dtype": "float64", "sha256": hex digest}}
+    }
+
+NPZ (``numpy.savez``, read with ``allow_pickle=False``): float64 arrays named
+in ``"arrays"``: ``x_scale``, ``x_offset``, ``y_scale``, ``y_offset``,
+``kernel_params`` (the flat map of :func:`~piezohybrid.ident.narx.narx_eval`,
+checked bit for bit on load) and the estimator's arrays, e.g.
+``estimator.coef`` (ARX), ``estimator.params`` (semi-linear ANN),
+``estimator.fis.centres`` (Sugeno). The SHA-256 of each array's bytes is in
+the JSON, so a JSON and an NPZ from different saves are detected.
+
+Errors: a missing file is a ``FileNotFoundError``; every other problem (wrong
+format or version, missing key, damaged JSON, missing, extra-shaped or
+mismatched arrays, unknown kind) is a :class:`ModelFileError` naming the file
+and the problem.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+import piezohybrid
+from piezohybrid.errors import PiezoTypeError, PiezoValueError
+from piezohybrid.ident.arx import ARX
+from piezohybrid.ident.hybrid import HybridVelocity
+from piezohybrid.ident.narx import KIND_CODES, NarxModel, SugenoEstimator, as_narx_model
+from piezohybrid.ident.regressors import NarxSpec, Normaliser
+from piezohybrid.ident.semilinear import SemiLinearANN
+from piezohybrid.ident.sugeno import SugenoNarx
+from piezohybrid.io.atomic import atomic_path, atomic_write_text
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "save_model", "load_model", "model_paths"]
+
+FORMAT = "piezohybrid-narx-model"
+FORMAT_VERSION = 1
+
+_REQUIRED = ("format", "format_version", "kind", "spec", "dt", "normalise", "x_normaliser", "y_normaliser",
+             "estimator", "training", "arrays")
+#: Key paths (inside the estimator's to_dict) of the arrays moved to the NPZ, per kind.
+_ESTIMATOR_ARRAYS = {
+    "arx": (("coef",),),
+    "semilinear": (("x_min",), ("x_gain",), ("params",), ("train_error",), ("val_error",)),
+    "sugeno": (("fis", "centres"), ("fis", "sigmas"), ("fis", "consequents")),
+}
+_SUGENO_HISTORY = ("train_error", "check_error", "step_size")
+_ESTIMATOR_CLASSES = {"arx": ARX, "semilinear": SemiLinearANN, "sugeno": SugenoEstimator}
+
+
+class ModelFileError(PiezoValueError):
+    """A model file is damaged, of another format or version, or inconsistent with its NPZ."""
+
+
+def model_paths(path) -> tuple[Path, Path]:
+    """``(path.json, path.npz)`` for a model path (a ``.json``/``.npz`` ending is dropped)."""
+    if isinstance(path, bytes) or not isinstance(path, (str, os.PathLike)):
+        raise PiezoTypeError(f"path: expected a str or os.PathLike, got {path!r}")
+    p = Path(os.fspath(path))
+    if p.suffix.lower() in (".json", ".npz"):
+        p = p.with_suffix("")
+    if p.name in ("", ".", ".."):
+        raise PiezoValueError(f"path: expected a file path, got {str(path)!r}")
+    return p.with_name(p.name + ".json"), p.with_name(p.name + ".npz")
+
+
+# ---------------------------------------------------------------------------
+# Saving
+# ---------------------------------------------------------------------------
+def _digest(a: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a, dtype="<f8").tobytes()).hexdigest()
+
+
+def _json_safe(value):
+    """Copy of ``value`` with tuples as lists, numpy scalars as Python and non-finite floats as None."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    if value is None or isinstance(value, str):
+        return value
+    raise PiezoTypeError(f"training metadata: expected JSON-safe values, got {type(value).__name__}")
+
+
+def _pop_path(d: dict, path: tuple):
+    node = d
+    for key in path[:-1]:
+        node = node[key]
+    return node.pop(path[-1])
+
+
+def _put_path(d: dict, path: tuple, value) -> None:
+    node = d
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+
+
+def _split(model: NarxModel) -> tuple[dict, dict]:
+    """The model's JSON document (without the manifest) and its arrays."""
+    kind = model.kind_
+    est = model.estimator_.to_dict()
+    arrays = {}
+    for path in _ESTIMATOR_ARRAYS[kind]:
+        arrays["estimator." + ".".join(path)] = np.asarray(_pop_path(est, path), dtype=np.float64)
+    if kind == "sugeno" and est.get("anfis_history") is not None:
+        for key in _SUGENO_HISTORY:
+            arrays[f"estimator.anfis_history.{key}"] = np.asarray(est["anfis_history"].pop(key), dtype=np.float64)
+    xn, yn = model.x_normaliser_, model.y_normaliser_
+    arrays.update({
+        "x_scale": np.asarray(xn.scale_, dtype=np.float64), "x_offset": np.asarray(xn.offset_, dtype=np.float64),
+        "y_scale": np.asarray(yn.scale_, dtype=np.float64), "y_offset": np.asarray(yn.offset_, dtype=np.float64),
+        "kernel_params": np.asarray(model.estimator_.to_flat(), dtype=np.float64),
+    })
+    doc = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "kind": kind,
+        "created_by": f"piezohybrid {piezohybrid.__version__}",
+        "spec": model.spec.to_dict(),
+        "dt": model.dt,
+        "normalise": model.normalise,
+        "x_normaliser": {"method": xn.method},
+        "y_normaliser": {"method": yn.method},
+        "estimator": _json_safe(est),
+        "training": _json_safe(getattr(model, "training_", {})),
+        "hybrid": None,
+    }
+    return doc, arrays
+
+
+def save_model(model, path) -> tuple[Path, Path]:
+    """Write a fitted model as ``path.json`` + ``path.npz`` (each atomically).
+
+    Parameters
+    ----------
+    model : NarxModel, SugenoNarx or HybridVelocity
+        Fitted model (a SugenoNarx is saved as the equivalent Sugeno
+        NarxModel; a HybridVelocity saves its model plus N, the velocity gain
+        [output unit / (V_s unit s)] and dt [s]).
+    path : str or os.PathLike
+        Base path; missing directories are created.
+
+    Returns
+    -------
+    (Path, Path)
+        The JSON and NPZ paths written.
+    """
+    hybrid = None
+    if isinstance(model, HybridVelocity):
+        hybrid = {"n": model.n, "velocity_gain": model.velocity_gain, "dt": model.dt}
+        inner = model.model
+    elif isinstance(model, (NarxModel, SugenoNarx)):
+        inner = as_narx_model(model)
+    else:
+        raise PiezoTypeError(
+            f"model: expected a NarxModel, SugenoNarx or HybridVelocity, got {type(model).__name__}")
+    jpath, npath = model_paths(path)
+    doc, arrays = _split(inner)
+    doc["hybrid"] = hybrid
+    doc["arrays"] = {name: {"shape": list(a.shape), "dtype": "float64", "sha256": _digest(a)}
+                     for name, a in arrays.items()}
+    text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    with atomic_path(npath) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(buf.getvalue())
+    atomic_write_text(jpath, text)
+    return jpath, npath
+
+
+# ---------------------------------------------------------------------------
+# Loading
+# ---------------------------------------------------------------------------
+def _read_json(jpath: Path) -> dict:
+    if not jpath.is_file():
+        raise FileNotFoundError(f"{jpath}: model file not found (expected the JSON part of a saved model)")
+    try:
+        doc = json.loads(jpath.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ModelFileError(f"{jpath}: damaged model file: not UTF-8 text ({exc.reason})") from None
+    except json.JSONDecodeError as exc:
+        raise ModelFileError(f"{jpath}: damaged model file: invalid JSON at line {exc.lineno}, "
+                             f"column {exc.colno} ({exc.msg})") from None
+    if not isinstance(doc, dict):
+        raise ModelFileError(f"{jpath}: expected a JSON object, got a {type(doc).__name__}")
+    if doc.get("format") != FORMAT:
+        raise ModelFileError(f"{jpath}: expected format {FORMAT!r}, got {doc.get('format')!r}")
+    if doc.get("format_version") != FORMAT_VERSION:
+        raise ModelFileError(f"{jpath}: expected format_version {FORMAT_VERSION} (this piezohybrid reads only "
+                             f"that), got {doc.get('format_version')!r}")
+    missing = [k for k in _REQUIRED if k not in doc]
+    if missing:
+        raise ModelFileError(f"{jpath}: missing key(s) {missing}")
+    if doc["kind"] not in KIND_CODES:
+        raise ModelFileError(f"{jpath}: unknown model kind {doc['kind']!r}, expected one of {sorted(KIND_CODES)}")
+    if not isinstance(doc["arrays"], dict):
+        raise ModelFileError(f"{jpath}: 'arrays': expected an object name -> {{shape, dtype, sha256}}")
+    return doc
+
+
+def _read_arrays(npath: Path, manifest: dict) -> dict:
+    if not npath.is_file():
+        raise FileNotFoundError(f"{npath}: model array file not found (expected the NPZ part of a saved model)")
+    try:
+        with np.load(npath, allow_pickle=False) as z:
+            stored = {name: z[name] for name in z.files}
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+        raise ModelFileError(f"{npath}: damaged array file: {exc}") from None
+    out = {}
+    for name, info in manifest.items():
+        if name not in stored:
+            raise ModelFileError(f"{npath}: missing array {name!r} (listed in the JSON file)")
+        a = stored[name]
+        try:
+            shape = tuple(int(s) for s in info["shape"])
+            digest = str(info["sha256"])
+        except (KeyError, TypeError, ValueError):
+            raise ModelFileError(f"{npath.with_suffix('.json')}: 'arrays'[{name!r}]: expected shape and sha256")
+        if a.dtype != np.float64 or a.shape != shape:
+            raise ModelFileError(f"{npath}: array {name!r}: expected float64 of shape {shape}, "
+                                 f"got {a.dtype} of shape {a.shape}")
+        if _digest(a) != digest:
+            raise ModelFileError(f"{npath}: array {name!r} does not match the JSON file (SHA-256 differs): "
+                                 f"the two files are from different saves or one is damaged")
+        out[name] = a
+    return out
+
+
+def _rebuild_estimator(kind: str, est_doc: dict, arrays: dict):
+    est = json.loads(json.dumps(est_doc))  # deep copy
+    for path in _ESTIMATOR_ARRAYS[kind]:
+        _put_path(est, path, arrays["estimator." + ".".join(path)].tolist())
+    if kind == "sugeno" and est.get("anfis_history") is not None:
+        for key in _SUGENO_HISTORY:
+            est["anfis_history"][key] = arrays[f"estimator.anfis_history.{key}"].tolist()
+    if kind == "arx" and est.get("train_rmse") is None:
+        est.pop("train_rmse", None)
+    return _ESTIMATOR_CLASSES[kind].from_dict(est)
+
+
+def load_model(path):
+    """Read a model written by :func:`save_model`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Base path (``.json``/``.npz`` ending optional).
+
+    Returns
+    -------
+    NarxModel or HybridVelocity
+        An equivalent fitted model (bit-identical predictions).
+    """
+    jpath, npath = model_paths(path)
+    doc = _read_json(jpath)
+    kind = doc["kind"]
+    expected = {"x_scale", "x_offset", "y_scale", "y_offset", "kernel_params"}
+    expected |= {"estimator." + ".".join(p) for p in _ESTIMATOR_ARRAYS[kind]}
+    missing = sorted(expected - set(doc["arrays"]))
+    if missing:
+        raise ModelFileError(f"{jpath}: 'arrays': missing entries {missing} for a {kind!r} model")
+    arrays = _read_arrays(npath, doc["arrays"])
+    try:
+        spec = NarxSpec.from_dict(doc["spec"])
+        xn = Normaliser.from_dict({"method": doc["x_normaliser"]["method"], "scale": arrays["x_scale"].tolist(),
+                                   "offset": arrays["x_offset"].tolist()})
+        yn = Normaliser.from_dict({"method": doc["y_normaliser"]["method"], "scale": arrays["y_scale"].tolist(),
+                                   "offset": arrays["y_offset"].tolist()})
+        est = _rebuild_estimator(kind, doc["estimator"], arrays)
+        model = NarxModel.from_fitted(spec, est, xn, yn, doc["dt"], doc["normalise"], doc["training"] or {})
+    except ModelFileError:
+        raise
+    except (PiezoValueError, PiezoTypeError, KeyError, TypeError, ValueError) as exc:
+        what = f"missing key {exc.args[0]!r}" if isinstance(exc, KeyError) else str(exc)
+        raise ModelFileError(f"{jpath}: invalid {kind!r} model description: {what}") from None
+    flat = model.estimator_.to_flat()
+    if flat.shape != arrays["kernel_params"].shape or not np.array_equal(flat, arrays["kernel_params"]):
+        raise ModelFileError(f"{npath}: array 'kernel_params' disagrees with the parameters rebuilt from the files")
+    hyb = doc.get("hybrid")
+    if hyb is None:
+        return model
+    try:
+        return HybridVelocity(model, hyb["n"], hyb["velocity_gain"], hyb["dt"])
+    except (KeyError, TypeError) as exc:
+        raise ModelFileError(f"{jpath}: 'hybrid': expected n, velocity_gain and dt, got {hyb!r}") from None
+    except PiezoValueError as exc:
+        raise ModelFileError(f"{jpath}: 'hybrid': {exc}") from None
