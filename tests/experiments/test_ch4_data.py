@@ -17,7 +17,7 @@ def test_training_set_is_the_five_excitations_of_ch4(records):
     for r in tr:
         assert r.u.size == r.y.size == r.vs.size == int(round(2.0 / TS_MODEL))
         assert r.dt == TS_MODEL
-        assert np.max(np.abs(r.u)) <= 20.0 + 1e-9
+        assert np.max(np.abs(r.u)) <= 20.0 + 0.01  # amplifier noise and DAC steps
     # the slow triangle reaches +/-20 V; its slope is 80 V/s at the model rate
     slow = tr[0]
     assert np.max(slow.u) == pytest.approx(20.0, abs=0.1)
