@@ -34,20 +34,14 @@ N_EI = 14
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def outputs(CT, DT, z, u, y):
-    """y = C z + D u with C, D stored transposed (column-major), so the inner loop is contiguous."""
-    ny = y.shape[0]
-    for r in range(ny):
-        y[r] = 0.0
-    for c in range(z.shape[0]):
-        zc = z[c]
-        if zc != 0.0:
-            for r in range(ny):
-                y[r] += CT[c, r] * zc
-    for c in range(u.shape[0]):
-        uc = u[c]
-        if uc != 0.0:
-            for r in range(ny):
-                y[r] += DT[c, r] * uc
+    """y = C z + D u with C, D stored transposed (CT[c, r]); one register accumulator per row."""
+    for r in range(y.shape[0]):
+        acc = 0.0
+        for c in range(z.shape[0]):
+            acc += CT[c, r] * z[c]
+        for c in range(u.shape[0]):
+            acc += DT[c, r] * u[c]
+        y[r] = acc
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
@@ -111,16 +105,12 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hs_next, hmax, htheta, shr, shw,
             q0 = z[eidx[e, EI_Q]]
             u[eidx[e, EI_UH2]] = shfrac[e] * (pi_step(q0, shr[e, :nsh], shw[e, :nsh], shs[e, :nsh]) - q0)
     for r in range(nz):
-        znew[r] = 0.0
-    for c in range(nz):
-        zc = z[c]
-        for r in range(nz):
-            znew[r] += PhiT[c, r] * zc
-    for c in range(nu):
-        uc = u[c]
-        if uc != 0.0:
-            for r in range(nz):
-                znew[r] += GamT[c, r] * uc
+        acc = 0.0  # a register accumulator: znew may alias the other arrays, so no += into memory
+        for c in range(nz):
+            acc += PhiT[c, r] * z[c]
+        for c in range(nu):
+            acc += GamT[c, r] * u[c]
+        znew[r] = acc
     for e in range(E):
         nh = eidx[e, EI_NHYST]
         iq = eidx[e, EI_Q]
@@ -137,7 +127,7 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hs_next, hmax, htheta, shr, shw,
         hslope[e] = slope
         vmean = (1.0 - th) * vh0 + th * vh
         for r in range(nz):
-            znew[r] += GamT[ivh, r] * vmean
+            znew[r] = znew[r] + GamT[ivh, r] * vmean
         u[ivh] = vh
         qsol[e] = q
 
