@@ -160,6 +160,76 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_identify(args) -> int:
+    from .ident.modelfile import save_model
+    from .ident.workflow import IdentifyOptions, identify_trace
+    from .io.traces import read_trace
+    tr = _read_io_trace(read_trace, args.data, [args.input, args.output], args.time_column, args.dt)
+    opts = IdentifyOptions(model=args.model, input_lags=args.input_lags, output_lags=args.output_lags,
+                           delay=args.delay, extrema=args.extrema, threshold=args.threshold, holdout=args.holdout,
+                           radius=args.radius, accept=args.accept, reject=args.reject, epochs=args.epochs,
+                           hidden=args.hidden, seed=args.seed)
+    model, met = identify_trace(tr[args.input], tr[args.output], tr.dt, opts)
+    model.training_.update({"input_name": args.input, "output_name": args.output,
+                            "input_unit": tr.unit(args.input), "output_unit": tr.unit(args.output),
+                            "source": str(args.data)})
+    unit = tr.unit(args.output) or "output units"
+    print(f"{args.model} NARX fitted on {args.data} ({tr.n_samples} samples at dt = {tr.dt:g} s); "
+          f"held-out last {args.holdout:.0%}:")
+    for mode in ("one_step", "free_run"):
+        m = met[mode]
+        div = f"  (diverged at sample {m['diverged_at']})" if m.get("diverged_at") is not None else ""
+        print(f"  {mode:9s} MAE {m['mae']:.6g} {unit}  RMSE {m['rmse']:.6g} {unit}  NRMSE {m['nrmse']:.4g}  "
+              f"max {m['max_error']:.6g} {unit}{div}")
+    if args.out:
+        paths = save_model(model, args.out)
+        print("model written to " + " and ".join(str(p) for p in paths))
+    return 0
+
+
+def cmd_predict(args) -> int:
+    import numpy as np
+
+    from .ident.modelfile import load_model
+    from .io.traces import Trace, read_trace, write_trace
+    model = load_model(args.model)
+    meta = getattr(model, "training_", {}) or {}
+    in_name = args.input or meta.get("input_name")
+    out_name = args.output or meta.get("output_name")
+    if not in_name:
+        raise PiezoValueError("--input: expected the input column (the model file names none)")
+    cols = [in_name] + ([out_name] if out_name else [])
+    tr = _read_io_trace(read_trace, args.data, cols, args.time_column, args.dt)
+    if model.dt is not None and abs(tr.dt / model.dt - 1.0) > 1e-6:
+        raise PiezoValueError(f"--data: sampling interval {tr.dt:g} s differs from the model's dt = {model.dt:g} s")
+    if args.mode == "one-step" and not out_name:
+        raise PiezoValueError("--mode one-step: expected the measured output column (--output)")
+    y = tr[out_name] if out_name and out_name in tr.names else None
+    pred = model.predict(tr[in_name], y, steps_ahead=1 if args.mode == "one-step" else None)
+    name = f"{out_name or 'y'}_predicted"
+    columns = {in_name: tr[in_name], name: np.asarray(pred, dtype=float)}
+    units = {in_name: tr.unit(in_name), name: meta.get("output_unit", "")}
+    if y is not None:
+        columns[out_name] = y
+        units[out_name] = tr.unit(out_name)
+    bad = ~np.isfinite(columns[name])
+    if bad.any():
+        raise PiezoValueError(f"--model: the {args.mode} prediction diverged at sample {int(np.argmax(bad))}; "
+                              f"nothing written")
+    path = write_trace(Trace(columns, units, tr.dt, source=str(args.data)), args.out)
+    print(f"{args.mode} prediction of {len(pred)} samples written to {path}")
+    return 0
+
+
+def _read_io_trace(read_trace, path, columns, time_column, dt):
+    options = {"columns": columns}
+    if time_column:
+        options["time_column"] = time_column
+    if dt is not None:
+        options["dt"] = dt
+    return read_trace(path, **options)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="piezohybrid", description="Hybrid digital control of piezoelectric actuators")
     sub = p.add_subparsers(dest="command", required=True)
@@ -190,6 +260,37 @@ def build_parser() -> argparse.ArgumentParser:
     pr = sub.add_parser("presets", help="list presets or show one with the source of every value")
     pr.add_argument("--show", metavar="NAME")
     pr.set_defaults(func=cmd_presets)
+    i = sub.add_parser("identify", help="fit a NARX model to a recorded trace (CSV, .mat, HDF5)")
+    i.add_argument("--data", required=True, help="trace file")
+    i.add_argument("--input", required=True, help="input column")
+    i.add_argument("--output", required=True, help="output column")
+    i.add_argument("--time-column", help="time column (else --dt)")
+    i.add_argument("--dt", type=float, help="sampling interval [s] when there is no time column")
+    i.add_argument("--model", choices=("anfis", "fuzzy", "semilinear", "arx"), default="anfis")
+    i.add_argument("--input-lags", type=int, default=2, help="r_u: u(k-d) ... u(k-d-r_u)")
+    i.add_argument("--output-lags", type=int, default=3, help="r_y: y(k-1) ... y(k-r_y)")
+    i.add_argument("--delay", type=int, default=1, help="d [samples]")
+    i.add_argument("--extrema", choices=("none", "u", "both"), default="none", help="last-extremum features")
+    i.add_argument("--threshold", type=float, help="extremum threshold [input units] (default 1 %% of range)")
+    i.add_argument("--holdout", type=float, default=0.3, help="fraction at the end kept for validation")
+    i.add_argument("--radius", type=float, default=0.5, help="subtractive clustering range of influence")
+    i.add_argument("--accept", type=float, default=0.5)
+    i.add_argument("--reject", type=float, default=0.15)
+    i.add_argument("--epochs", type=int, default=30, help="ANFIS epochs")
+    i.add_argument("--hidden", type=int, default=7, help="sigmoid neurons of the semi-linear ANN")
+    i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--out", help="model file base path (writes .json and .npz)")
+    i.set_defaults(func=cmd_identify)
+    pd = sub.add_parser("predict", help="run a saved model on a trace")
+    pd.add_argument("--model", required=True, help="model file base path")
+    pd.add_argument("--data", required=True)
+    pd.add_argument("--mode", choices=("free-run", "one-step"), default="free-run")
+    pd.add_argument("--input", help="input column (default: the one the model was fitted on)")
+    pd.add_argument("--output", help="measured output column (initial conditions; needed for one-step)")
+    pd.add_argument("--time-column")
+    pd.add_argument("--dt", type=float)
+    pd.add_argument("--out", required=True, help="output trace file (.csv, .mat, .h5)")
+    pd.set_defaults(func=cmd_predict)
     b = sub.add_parser("bench", help="speed of the compiled loop against plain Python and python-control")
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true")
@@ -202,7 +303,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (PiezoValueError, PiezoTypeError) as exc:
+    except (PiezoValueError, PiezoTypeError, FileNotFoundError) as exc:
         print(f"piezohybrid: error: {exc}", file=sys.stderr)
         return 2
 

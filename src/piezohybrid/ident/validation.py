@@ -93,10 +93,14 @@ def prediction_metrics(reference, prediction, first: int = 0) -> dict:
     dict
         ``mae``, ``rmse``, ``max_error`` [output units] and ``nrmse`` (RMSE /
         (max - min) of the reference over the compared samples [fraction]; NaN
-        for a constant reference).
+        for a constant reference), and ``diverged_at``: the first sample index
+        where the prediction is not finite (a free run that blew up; the error
+        metrics are then inf), or None.
     """
     ref = require_signal("reference", reference)
-    pred = require_signal("prediction", prediction)
+    pred = np.asarray(prediction, dtype=np.float64)
+    if pred.ndim != 1:
+        raise PiezoValueError(f"prediction: expected a 1-D array, got shape {pred.shape}")
     if pred.size != ref.size:
         raise PiezoValueError(f"prediction: expected {ref.size} samples (the length of reference), got {pred.size}")
     first = require_int("first", first, minimum=0)
@@ -104,12 +108,18 @@ def prediction_metrics(reference, prediction, first: int = 0) -> dict:
         raise PiezoValueError(f"first: expected a sample index below {ref.size}, got {first}")
     r, p = ref[first:], pred[first:]
     span = float(r.max() - r.min())
+    bad = ~np.isfinite(p)
+    if bad.any():
+        inf = float("inf")
+        return {"mae": inf, "rmse": inf, "nrmse": inf, "max_error": inf,
+                "diverged_at": int(first + np.argmax(bad))}
     rmse = metrics.rmse(r, p)
     return {
         "mae": metrics.mae(r, p),
         "rmse": rmse,
         "nrmse": rmse / span if span > 0.0 else float("nan"),
         "max_error": metrics.max_error(r, p),
+        "diverged_at": None,
     }
 
 

@@ -1,0 +1,87 @@
+"""Identification from a recorded trace, as the ``identify`` and ``predict`` commands run it.
+
+Works on any single-input single-output record, at any sampling interval and in
+any units: the model keeps the trace's column names, units and dt, so a later
+prediction can check them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import PiezoValueError, require_choice, require_in_range, require_int, require_positive
+from .anfis import Anfis
+from .arx import ARX
+from .narx import NarxModel, SugenoEstimator
+from .regressors import NarxSpec
+from .semilinear import SemiLinearANN
+from .validation import validate
+
+MODELS = ("arx", "semilinear", "anfis", "fuzzy")
+EXTREMA = ("none", "u", "both")
+
+
+@dataclass
+class IdentifyOptions:
+    """Settings of :func:`identify_trace` (units of the trace's columns)."""
+
+    model: str = "anfis"
+    input_lags: int = 2
+    output_lags: int = 3
+    delay: int = 1
+    extrema: str = "none"
+    threshold: float | None = None
+    holdout: float = 0.3
+    radius: float = 0.5
+    accept: float = 0.5
+    reject: float = 0.15
+    epochs: int = 30
+    hidden: int = 7
+    seed: int = 0
+
+    def validate(self) -> None:
+        require_choice("model", self.model, MODELS)
+        require_choice("extrema", self.extrema, EXTREMA)
+        require_int("input_lags", self.input_lags, minimum=0)
+        require_int("output_lags", self.output_lags, minimum=0)
+        require_int("delay", self.delay, minimum=0)
+        require_in_range("holdout", self.holdout, 0.05, 0.9)
+        require_positive("radius", self.radius)
+        require_int("epochs", self.epochs, minimum=0)
+        require_int("hidden", self.hidden, minimum=1)
+
+
+def make_estimator(opts: IdentifyOptions):
+    """The static map the options name (ARX, semi-linear ANN, or Sugeno by clustering with/without ANFIS)."""
+    if opts.model == "arx":
+        return ARX()
+    if opts.model == "semilinear":
+        return SemiLinearANN(n_sigmoid=opts.hidden, n_linear=1, seed=opts.seed)
+    anfis = Anfis(n_epochs=opts.epochs) if opts.model == "anfis" and opts.epochs > 0 else None
+    return SugenoEstimator(radii=opts.radius, accept=opts.accept, reject=opts.reject, anfis=anfis)
+
+
+def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOptions) -> tuple[NarxModel, dict]:
+    """Fit on the first (1 - holdout) of the record, validate on the rest.
+
+    Returns the fitted model and ``{"one_step": {...}, "free_run": {...}}``
+    metrics on the held-out part [output units].
+    """
+    opts.validate()
+    u = np.asarray(u, dtype=float)
+    y = np.asarray(y, dtype=float)
+    threshold = opts.threshold
+    if threshold is None:
+        threshold = 0.01 * float(np.ptp(u))
+    spec = NarxSpec(input_lags=opts.input_lags, output_lags=opts.output_lags, delay=opts.delay,
+                    use_u_ext=opts.extrema in ("u", "both"), use_y_ext=opts.extrema == "both",
+                    extremum_threshold=threshold)
+    n_fit = int(round(u.size * (1.0 - opts.holdout)))
+    need = spec.first_index + 10
+    if n_fit < need or u.size - n_fit < need:
+        raise PiezoValueError(f"data: expected at least {need} samples in both the fit and the held-out part "
+                              f"(holdout {opts.holdout}), got {n_fit} and {u.size - n_fit}")
+    model = NarxModel(spec, make_estimator(opts), dt=dt).fit(u[:n_fit], y[:n_fit])
+    metrics = validate(model, u[n_fit:], y[n_fit:])
+    return model, metrics

@@ -1,0 +1,80 @@
+"""``piezohybrid identify`` and ``predict`` on CSV and .mat files in other units and at another rate."""
+import numpy as np
+import pytest
+
+from piezohybrid.cli import main
+from piezohybrid.io.traces import Trace, read_trace, write_trace
+
+DT = 5e-4  # 2 kHz, not the twin's rate
+
+
+def _system(n=6000):
+    """A known NARX system: y[k] = 1.5 y[k-1] - 0.6 y[k-2] + 0.05 u[k-1] + 2e-5 u[k-1]^2 (u in mV, y in nm)."""
+    t = np.arange(n) * DT
+    u = 1000 * np.sin(2 * np.pi * 3 * t) + 300 * np.sin(2 * np.pi * 17 * t)
+    y = np.zeros(n)
+    for k in range(2, n):
+        y[k] = 1.5 * y[k - 1] - 0.6 * y[k - 2] + 0.05 * u[k - 1] + 2e-5 * u[k - 1] ** 2
+    return u, y
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ident")
+    u, y = _system()
+    tr = Trace({"volts": u, "disp": y}, {"volts": "mV", "disp": "nm"}, DT)
+    write_trace(tr, d / "rec.csv")
+    write_trace(tr, d / "rec.mat")
+    write_trace(Trace({"volts": u, "disp": y}, {"volts": "mV", "disp": "nm"}, 2 * DT), d / "slow.csv")
+    return d
+
+
+def _run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_identify_semilinear_on_mat_reaches_a_small_free_run_error(files, capsys):
+    code, out, err = _run(capsys, "identify", "--data", str(files / "rec.mat"), "--input", "volts", "--output",
+                          "disp", "--model", "semilinear", "--input-lags", "1", "--output-lags", "2", "--out",
+                          str(files / "sl"))
+    assert code == 0, err
+    free = [line for line in out.splitlines() if "free_run" in line][0]
+    nrmse = float(free.split("NRMSE")[1].split()[0])
+    assert nrmse < 1e-3
+    assert "nm" in free  # the output's unit from the file
+    assert (files / "sl.json").exists() and (files / "sl.npz").exists()
+
+
+def test_predict_writes_the_free_run_of_a_saved_model(files, capsys):
+    _run(capsys, "identify", "--data", str(files / "rec.csv"), "--time-column", "time", "--input", "volts",
+         "--output", "disp", "--model", "arx", "--input-lags", "1", "--output-lags", "2", "--out",
+         str(files / "arx"))
+    code, out, err = _run(capsys, "predict", "--model", str(files / "arx"), "--data", str(files / "rec.mat"),
+                          "--output", "disp", "--mode", "one-step", "--out", str(files / "pred.csv"))
+    assert code == 0, err
+    pred = read_trace(files / "pred.csv", time_column="time")
+    assert pred.dt == pytest.approx(DT)
+    u, y = _system()
+    e = pred["disp_predicted"][3:] - y[3:]
+    assert np.sqrt(np.mean(e ** 2)) < 0.01 * np.ptp(y)  # an ARX one-step prediction of this system is close
+    assert pred.unit("disp_predicted") == "nm"
+
+
+def test_predict_rejects_data_at_another_sampling_interval(files, capsys):
+    _run(capsys, "identify", "--data", str(files / "rec.csv"), "--input", "volts", "--output", "disp",
+         "--model", "arx", "--out", str(files / "arx2"))
+    code, out, err = _run(capsys, "predict", "--model", str(files / "arx2"), "--data", str(files / "slow.csv"),
+                          "--out", str(files / "p2.csv"))
+    assert code == 2 and "sampling interval" in err and not (files / "p2.csv").exists()
+
+
+def test_identify_errors_name_the_problem(files, capsys):
+    code, _, err = _run(capsys, "identify", "--data", str(files / "rec.csv"), "--input", "nope", "--output", "disp")
+    assert code == 2 and "nope" in err
+    code, _, err = _run(capsys, "identify", "--data", str(files / "missing.csv"), "--input", "a", "--output", "b")
+    assert code == 2 and "missing.csv" in err
+    code, _, err = _run(capsys, "identify", "--data", str(files / "rec.csv"), "--input", "volts", "--output",
+                        "disp", "--holdout", "0.99")
+    assert code == 2 and "holdout" in err
