@@ -243,7 +243,8 @@ def voltage_drop(quick: bool = False, seed: int = 0) -> ExperimentResult:
 def dca_bandwidth(quick: bool = False, seed: int = 0) -> ExperimentResult:
     c, r, ts = 3.4e-6, 100.0, 1 / 40e3
     twin = Twin(STACK, {"sensing.sensing_resistor": r, "sensing.protection_resistor": 0.0,
-                        "sensing.adc_input_resistance": 1e15}).ideal_capacitor()
+                        "sensing.adc_input_resistance": 1e15, "amplifier.output_resistance": 0.0,
+                        "actuator.capacitance": c}).ideal_capacitor()
     drive = DCA(adc_timing="after_update", gain_fraction=0.5)
     k = drive.gain(twin, ts)
     g, p = adca.frequency_response(c, r, ts, k, [10e3])
