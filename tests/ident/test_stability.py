@@ -1,0 +1,162 @@
+"""Tests of the free-run stability tools: box clamping, output-error refinement, ARX poles."""
+import numpy as np
+import pytest
+
+from piezohybrid.errors import PiezoTypeError, PiezoValueError
+from piezohybrid.ident.arx import ARX
+from piezohybrid.ident.narx import NarxModel, SugenoEstimator
+from piezohybrid.ident.regressors import NarxSpec, build_regressors
+from piezohybrid.ident.stability import (
+    DomainClampedNarx,
+    _Problem,
+    arx_poles,
+    refinable_indices,
+    refine_output_error,
+    regressor_box,
+    simulation_residuals,
+)
+
+SPEC1 = NarxSpec(input_lags=0, output_lags=1, delay=1)   # features u[k-1], y[k-1]
+SPEC2 = NarxSpec(input_lags=0, output_lags=2, delay=1)   # u[k-1], y[k-1], y[k-2]
+
+
+def _arx_model(spec, coef, intercept=0.0):
+    est = ARX()
+    est.coef_ = np.asarray(coef, dtype=np.float64)
+    est.intercept_ = float(intercept)
+    est.n_features_in_ = len(coef)
+    est.train_rmse_ = 0.0
+    return NarxModel.from_fitted(spec, est, dt=1e-3)
+
+
+def _oe_data(n=400, seed=0, noise=0.0):
+    """y0[k] = 0.8 y0[k-1] + 0.5 u[k-1] (an output-error system), y = y0 + white noise."""
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.uniform(-1, 1, n // 10), 10)
+    y0 = np.zeros(n)
+    for k in range(1, n):
+        y0[k] = 0.8 * y0[k - 1] + 0.5 * u[k - 1]
+    return u, y0, y0 + noise * rng.standard_normal(n)
+
+
+def test_arx_poles_closed_form():
+    # y[k] = 1.5 y[k-1] - 0.56 y[k-2] + ...: z^2 - 1.5 z + 0.56 = (z - 0.8)(z - 0.7)
+    m = _arx_model(SPEC2, [0.3, 1.5, -0.56])
+    assert np.allclose(np.sort(arx_poles(m).real), [0.7, 0.8])
+    assert np.allclose(arx_poles(m).imag, 0.0)
+
+
+def test_arx_poles_in_physical_units_with_normalisation():
+    u, _, y = _oe_data(noise=0.01)
+    raw = NarxModel(SPEC2, ARX(), normalise=None).fit(u, y)
+    z = NarxModel(SPEC2, ARX(), normalise="zscore").fit(u, y)
+    assert np.allclose(np.sort_complex(arx_poles(raw)), np.sort_complex(arx_poles(z)), atol=1e-8)
+
+
+def test_empty_box_equals_model_and_inside_box_changes_nothing():
+    u, _, y = _oe_data(noise=0.01)
+    m = NarxModel(SPEC2, ARX()).fit(u, y)
+    big = DomainClampedNarx(m, np.full(3, -1e9), np.full(3, 1e9))
+    for h in (None, 1, 7):
+        assert np.array_equal(big.predict(u, y, steps_ahead=h), m.predict(u, y, steps_ahead=h))
+
+
+def test_degenerate_box_gives_map_at_the_point():
+    m = _arx_model(SPEC1, [0.5, 0.8], intercept=0.1)
+    p = np.array([0.3, -0.2])
+    cl = DomainClampedNarx(m, p, p)
+    out = cl.predict(np.linspace(-5, 5, 50), np.zeros(50))
+    assert np.allclose(out[1:], 0.1 + 0.5 * 0.3 + 0.8 * -0.2)
+
+
+def test_clamping_bounds_an_unstable_free_run():
+    m = _arx_model(SPEC1, [0.5, 1.5])                # pole 1.5: the plain free run explodes
+    u, y0, _ = _oe_data()
+    free = m.predict(u, y0)
+    assert not np.all(np.abs(free) < 1e6)
+    lo, hi = regressor_box(m, u, y0)
+    assert np.allclose(lo, [u[:-1].min(), y0[:-1].min()]) and np.allclose(hi, [u[:-1].max(), y0[:-1].max()])
+    out = DomainClampedNarx(m, lo, hi).predict(u, y0)
+    bound = 0.5 * np.abs(u).max() + 1.5 * np.abs(y0).max()
+    assert np.all(np.abs(out) <= bound + 1e-12)
+
+
+def test_regressor_box_margin():
+    u, y0, _ = _oe_data()
+    m = _arx_model(SPEC1, [0.5, 0.8])
+    lo, hi = regressor_box(m, u, y0)
+    lo2, hi2 = regressor_box(m, [u, u], [y0, y0], margin=0.1)
+    assert np.allclose(lo2, lo - 0.1 * (hi - lo)) and np.allclose(hi2, hi + 0.1 * (hi - lo))
+
+
+def test_fd_jacobian_of_one_step_arx_is_the_regressor_matrix():
+    u, _, y = _oe_data(noise=0.05)
+    m = NarxModel(SPEC2, ARX()).fit(u, y)
+    prob = _Problem(m, [u], [y], None, None, None)
+    idx = refinable_indices(m)
+    r0 = prob.residuals(prob.params0, 1)
+    X, t, _ = build_regressors(SPEC2, u, y)
+    assert np.allclose(r0, m.predict_regressors(X) - t)
+    J = prob.jacobian(prob.params0, idx, r0, 1, 1e-6)
+    assert np.allclose(J, np.c_[np.ones(len(t)), X], atol=1e-6)
+
+
+def test_refinement_removes_equation_error_bias():
+    # noisy outputs bias the one-step (equation-error) fit; the output-error fit is consistent
+    u, y0, y = _oe_data(n=2000, noise=0.1, seed=1)
+    m = NarxModel(SPEC1, ARX()).fit(u, y)
+    res = refine_output_error(m, u, y, horizons=(None,))
+    w0 = m.estimator_.coef_
+    w1 = res.model.estimator_.coef_
+    assert abs(w1[1] - 0.8) < abs(w0[1] - 0.8)
+    assert abs(w1[1] - 0.8) < 0.02 and abs(w1[0] - 0.5) < 0.03
+    assert res.free_run_rmse_after <= res.free_run_rmse_before
+    assert np.allclose(simulation_residuals(res.model, u, y) @ simulation_residuals(res.model, u, y) / (y.size - 1),
+                       res.free_run_rmse_after ** 2)
+    assert m.estimator_.coef_ is w0  # input model unchanged
+
+
+def test_refinement_starts_from_a_diverging_model():
+    u, y0, _ = _oe_data(n=600)
+    m = _arx_model(SPEC1, [0.5, 1.3])
+    skipped = refine_output_error(m, u, y0, horizons=(None,))
+    assert skipped.n_iter == (0,) and "skipped" in skipped.messages[0]
+    res = refine_output_error(m, u, y0, horizons=(3, 20, None), max_iter=50)
+    assert np.isfinite(res.rmse_start[0])
+    assert np.allclose(res.model.estimator_.coef_, [0.5, 0.8], atol=1e-4)
+    assert np.abs(arx_poles(res.model)).max() < 1.0
+    assert res.free_run_rmse_after < 1e-4
+
+
+def test_refinable_indices_of_a_sugeno_map_are_its_consequents():
+    u, _, y = _oe_data(noise=0.01)
+    m = NarxModel(SPEC1, SugenoEstimator(radii=0.5)).fit(u, y)
+    flat = m.estimator_.to_flat()
+    idx = refinable_indices(m)
+    assert np.array_equal(flat[idx], m.estimator_.model_.consequents.ravel())
+    res = refine_output_error(m, u, y, horizons=(None,), max_iter=3)
+    assert np.array_equal(res.model.estimator_.model_.centres, m.estimator_.model_.centres)
+    assert res.free_run_rmse_after <= res.free_run_rmse_before
+
+
+def test_bad_inputs():
+    u, y0, _ = _oe_data()
+    m = _arx_model(SPEC1, [0.5, 0.8])
+    with pytest.raises(PiezoTypeError, match="model"):
+        refine_output_error(ARX(), u, y0)
+    with pytest.raises(PiezoValueError, match="unfitted"):
+        regressor_box(NarxModel(SPEC1, ARX()), u, y0)
+    with pytest.raises(PiezoValueError, match="horizons"):
+        refine_output_error(m, u, y0, horizons=())
+    with pytest.raises(PiezoValueError, match="horizons"):
+        refine_output_error(m, u, y0, horizons=(0,))
+    with pytest.raises(PiezoValueError, match="lo"):
+        DomainClampedNarx(m, [0.0], [1.0])
+    with pytest.raises(PiezoValueError, match="lo <= hi"):
+        DomainClampedNarx(m, [1.0, 1.0], [0.0, 2.0])
+    with pytest.raises(PiezoValueError, match="margin"):
+        regressor_box(m, u, y0, margin=-0.1)
+    with pytest.raises(PiezoValueError, match="records"):
+        refine_output_error(m, [u, u], [y0])
+    with pytest.raises(PiezoTypeError, match="ARX"):
+        arx_poles(NarxModel(SPEC1, SugenoEstimator()).fit(u, y0 + 0.01 * np.sin(np.arange(u.size))))
