@@ -23,7 +23,7 @@ def results():
 
 
 def test_every_issue_experiment_is_registered():
-    for eid in ("ch2-creep-step", "ch3-hysteresis-10hz", "ch3-triangle-errors", "ch3-charge-displacement",
+    for eid in ("ch2-creep-step", "ch3-hysteresis-10hz", "ch3-triangle-errors", "ch3-charge-displacement", "ch4-fuzzy-rules",
                 "ch3-snr", "ch3-voltage-drop", "ch3-dca-bandwidth", "ch3-sensing-resistor"):
         assert eid in ids()
 
@@ -97,3 +97,15 @@ def test_results_are_json_with_published_values(results):
     d = json.loads(json.dumps(r.to_dict()))
     assert d["id"] == "ch3-hysteresis-10hz"
     assert set(d["published"]) <= set(d["metrics"])
+
+
+def test_fuzzy_rules_fall_as_the_ratios_rise_and_extrema_get_the_fewest_sets(results):
+    """ch4.2 Table 2: the findings of the thesis hold on the twin's data."""
+    from piezohybrid.experiments.ch4 import TABLE2, TABLE2_INPUTS
+    m = results("ch4-fuzzy-rules").metrics
+    tags = [f"a{a:g}_r{r:g}".replace(".", "p") for (a, r), _ in TABLE2]
+    rules = [m[f"rules_{t}"] for t in tags]
+    assert rules == sorted(rules, reverse=True) and rules[0] > rules[-1]
+    for t in tags:
+        lags = [m[f"sets_{s}_{t}"] for s, _ in TABLE2_INPUTS[:6]]
+        assert max(m[f"sets_u_ex_{t}"], m[f"sets_y_ex_{t}"]) < min(lags)

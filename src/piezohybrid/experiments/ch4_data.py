@@ -27,7 +27,7 @@ UM = 1e6
 
 @dataclass
 class Record:
-    """One record at the model rate: voltage u [V], displacement y [um], sensing voltage vs [V]."""
+    """One record at the model rate: commanded voltage u [V], displacement y [um], sensing voltage vs [V]."""
 
     name: str
     u: np.ndarray
@@ -44,7 +44,9 @@ def ch4_twin() -> Twin:
 def _record(twin: Twin, name: str, volts: np.ndarray, seed: int) -> Record:
     res = simulate(twin, VoltageDrive(), volts, ts=TS_SIM, seed=seed)
     n = volts.size // DECIMATE * DECIMATE
-    u = res["v_amp"][:n:DECIMATE]
+    # the model input is the voltage the DSP commands (DAC value times the amplifier gain), as a
+    # controller knows it: noise-free, so the input's extrema repeat exactly from cycle to cycle
+    u = res["dac"][:n:DECIMATE] * twin.value("amplifier.gain")
     y = res["x_sensor"][:n:DECIMATE] * UM
     # the sensing voltage averaged over each model period (integrate and dump), so its sum is the integral
     vs = res["vs_meas"][:n].reshape(-1, DECIMATE).mean(axis=1)
