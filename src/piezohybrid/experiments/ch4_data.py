@@ -48,8 +48,11 @@ def _record(twin: Twin, name: str, volts: np.ndarray, seed: int) -> Record:
     # controller knows it: noise-free, so the input's extrema repeat exactly from cycle to cycle
     u = res["dac"][:n:DECIMATE] * twin.value("amplifier.gain")
     y = res["x_sensor"][:n:DECIMATE] * UM
-    # the sensing voltage averaged over each model period (integrate and dump), so its sum is the integral
-    vs = res["vs_meas"][:n].reshape(-1, DECIMATE).mean(axis=1)
+    # the sensing voltage averaged over the model period that ends at each sample (integrate and dump):
+    # vs[k] covers (t_k-1, t_k], so the sum of vs[k-N+1..k-1] is the charge that moved from t_k-N to
+    # t_k-1, the alignment ch4.3 eq 21 needs (vs[0] = 0: no current before the record)
+    blocks = res["vs_meas"][:n].reshape(-1, DECIMATE).mean(axis=1)
+    vs = np.concatenate(([0.0], blocks[:-1]))
     return Record(name, np.ascontiguousarray(u), np.ascontiguousarray(y), np.ascontiguousarray(vs))
 
 
