@@ -7,8 +7,10 @@
 - python-control: ``control.input_output_response`` of a discrete-time
   ``NonlinearIOSystem`` whose update function runs one sample of the same loop
   (the compiled kernel, so the peer pays only python-control's own per-step cost);
-- batch: 256 parameter sets in one call (``simulate_batch``) against 256 single
-  ``simulate`` calls, per member-step, on all cores and on one;
+- batch: 256 parameter sets in one call (``simulate_batch``) against single
+  ``simulate`` calls, per member-step: a plant sweep (256 sensing resistors, every
+  member compiles its own plant) on all cores and on one, and a controller sweep
+  (256 DCA gains on one twin, one compiled plant);
 - cold start: a fresh process that imports the package and runs a short simulation
   with the kernels already cached.
 Timings are never asserted in tests; the targets are reported as met or missed.
@@ -64,7 +66,7 @@ def bench_compiled(duration: float) -> dict[str, float]:
         dp = drive.params(twin, ts)
         t0 = time.perf_counter()
         run_compiled(cp, st, native, drive.code, drive.init_state(dp), dp, 0, rec, np.zeros(el.N_EV, np.int64),
-                     np.zeros(el.N_EV), np.zeros(el.N_EV))
+                     np.zeros(el.N_EV), np.zeros(el.N_EV))  # records every signal, as simulate does
         best = min(best, time.perf_counter() - t0)
     e2e = np.inf
     for _ in range(2):  # the first run also pays the operating system for fresh result memory
@@ -145,6 +147,15 @@ def bench_batch(members: int, steps: int) -> dict[str, float]:
     for tw, dr in pairs[:n_single]:
         ph.simulate(tw, dr, ref, reference_kind="displacement")
     out["single_s_per_member_step"] = (time.perf_counter() - t0) / (n_single * steps)
+    # a controller sweep: one twin, 256 DCA gains (the plant is compiled once for all members)
+    gains = [(twin, ph.drive.DCA(offset=0.0, gain_fraction=0.5 + 1.0 * i / members)) for i in range(members)]
+    t0 = time.perf_counter()
+    simulate_batch(gains, ref, reference_kind="displacement")
+    out["batch_gain_sweep_s_per_member_step"] = (time.perf_counter() - t0) / (members * steps)
+    t0 = time.perf_counter()
+    for tw, dr in gains[:n_single]:
+        ph.simulate(tw, dr, ref, reference_kind="displacement")
+    out["single_gain_sweep_s_per_member_step"] = (time.perf_counter() - t0) / (n_single * steps)
     return out
 
 
@@ -172,8 +183,10 @@ def run_bench(quick: bool = False) -> dict:
            "real_time_factor_kernel": 2.5e-5 / k,
            **{f"{key.replace('_s_per_member_step', '')}_ns_per_member_step": v * 1e9 for key, v in batch.items()},
            "cold_start_s": cold}
-    best_batch = min(v for key, v in batch.items() if key.startswith("batch_"))
+    best_batch = min(v for key, v in batch.items() if key.startswith("batch_") and "sweep" not in key)
     res["batch_vs_single_per_member_step"] = batch["single_s_per_member_step"] / best_batch
+    res["batch_vs_single_gain_sweep"] = (batch["single_gain_sweep_s_per_member_step"]
+                                         / batch["batch_gain_sweep_s_per_member_step"])
     targets = {name: (res[name] >= goal if name != "cold_start_s" else res[name] <= goal)
                for name, goal in TARGETS.items()}
     return {"results": res, "targets": targets, "goals": TARGETS,

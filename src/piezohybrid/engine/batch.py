@@ -38,12 +38,12 @@ class BatchResult:
 def _batch_kernel(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hs_next, hmax,
                   htheta,
                   shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seeds, rec, evc, evf, eve, work,
-                  rng_s, rng_c, stride):
+                  rng_s, rng_c, rec_src, stride):
     for b in prange(PhiT.shape[0]):
         closed_loop(ref[b], kind, dstate[b], dparams[b], PhiT[b], GamT[b], CrT[b], DrT[b], CiT[b], DiT[b],
                     eidx[b], signs[b], hk[b], hf[b], hs[b], hs_next[b], hmax[b], htheta[b], shr[b], shw[b], shs[b], shfrac[b],
                     isens[b], elec[b], phis[b], gams[b], xs[b], z[b], u[b], seeds[b], rec[b], evc[b],
-                    evf[b], eve[b], work[b], rng_s[b], rng_c[b], stride)
+                    evf[b], eve[b], work[b], rng_s[b], rng_c[b], rec_src, stride)
 
 
 def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference_kind: str = "native",
@@ -67,7 +67,8 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
         ref = np.tile(require_signal("reference", ref, min_length=2), (B, 1))
     elif ref.ndim != 2 or ref.shape[0] != B:
         raise PiezoValueError(f"reference: expected shape (n,) or ({B}, n), got {ref.shape}")
-    packs = [_pack(twin, drive, ref[b], reference_kind, ts) for b, (twin, drive) in enumerate(members)]
+    compiled: dict = {}  # members that share a Twin and a plant configuration share one compiled plant
+    packs = [_pack(twin, drive, ref[b], reference_kind, ts, compiled) for b, (twin, drive) in enumerate(members)]
     first = packs[0]
     for b, p in enumerate(packs[1:], start=1):
         if p["code"] != first["code"]:
@@ -82,8 +83,8 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
     st = {k: np.ascontiguousarray(np.stack([p[k] for p in packs])) for k in first if k != "code"}
     n = ref.shape[1]
     rows = (n + stride - 1) // stride
-    n_cols = el.N_REC_BASE + first["n_modes"]
-    rec = np.zeros((B, rows, n_cols))
+    cols = [el.REC_NAMES.index(name) for name in record]
+    rec = np.zeros((B, rows, len(cols)))
     evc = np.zeros((B, el.N_EV), dtype=np.int64)
     evf = np.zeros((B, el.N_EV))
     eve = np.zeros((B, el.N_EV))
@@ -101,15 +102,18 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
                   st["hmax"], st["htheta"],
                   st["shr"], st["shw"], st["shs"], st["shfrac"], st["isens"], st["elec"], st["phis"], st["gams"],
                   st["xs"], st["z"], st["u"], seeds, rec, evc, evf, eve, work,
-                  np.zeros((B, 4), dtype=np.uint64), np.zeros((B, 2)), stride)
-    cols = {name: el.REC_NAMES.index(name) for name in record}
+                  np.zeros((B, 4), dtype=np.uint64), np.zeros((B, 2)), np.array(cols, dtype=np.int64), stride)
     ts_used = float(first["elec"][el.EL_TS])
-    return BatchResult(np.arange(rows) * stride * ts_used, {k: rec[:, :, c].copy() for k, c in cols.items()},
+    return BatchResult(np.arange(rows) * stride * ts_used, {k: rec[:, :, c].copy() for c, k in enumerate(record)},
                        evc, el.EVENT_KINDS)
 
 
-def _pack(twin: Twin, drive: Drive, ref: np.ndarray, reference_kind: str, ts) -> dict[str, Any]:
-    cp = twin.compile(ts, drive.plant_config())
+def _pack(twin: Twin, drive: Drive, ref: np.ndarray, reference_kind: str, ts, compiled: dict) -> dict[str, Any]:
+    cfg = drive.plant_config()
+    key = (id(twin), cfg.source, cfg.c_series, cfg.r_parallel, cfg.adc_timing, ts)
+    if key not in compiled:
+        compiled[key] = (twin, twin.compile(ts, cfg))  # the twin is kept so its id stays unique
+    cp = compiled[key][1]
     native = drive.reference_from_displacement(twin, ref, cp.ts) if reference_kind == "displacement" else ref
     dparams = drive.params(twin, cp.ts)
     st = cp.init_state()

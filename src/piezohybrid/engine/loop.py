@@ -41,7 +41,7 @@ from ..plant.kernels import (EI_Q, EI_UCMD, EI_UIINJ, EI_UVH, EI_VSRC_STATE, out
 
 def work_size(nz: int, n_electrodes: int, ny: int) -> int:
     """Length of the scratch array :func:`closed_loop` needs."""
-    return nz + 8 * n_electrodes + 5 + ny
+    return nz + 8 * n_electrodes + 5 + 2 * ny + N_REC_BASE
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
@@ -78,7 +78,7 @@ def _adc(vs_true, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c):
 def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hs_next, hmax,
                 htheta,
                 shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seed, rec,
-                ev_count, ev_first, ev_extreme, work, rng_s, rng_c, rec_stride=1):
+                ev_count, ev_first, ev_extreme, work, rng_s, rng_c, rec_src, rec_stride=1):
     """Run the closed loop over ``ref`` (one reference sample per controller sample).
 
     Arrays are built by ``Twin.compile`` and the drive's params functions; the
@@ -87,6 +87,8 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
     ``CrT``/``DrT`` are the transposed reduced output matrices (rows: the current
     of each electrode, then terminal voltage, source voltage and delivered charge
     of the sensing electrode, then each mode's displacement).
+    ``rec_src`` selects the recorded signals: column k of ``rec`` is internal signal
+    ``rec_src[k]`` (``REC_*``, then the modes); ``arange`` records everything.
     ``rec_stride`` writes one row of ``rec`` every that many samples (row n // stride).
     ``seed`` < 0 disables every noise source; otherwise the generator state
     (``rng_s`` uint64[4], ``rng_c`` float64[2], see ``plant.rng``) is seeded with it. ``rec`` has one row per sample,
@@ -115,7 +117,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
     rail_hi = elec[EL_RAIL_HI]
     near_hi = rail_hi - (1.0 - elec[EL_NEAR_RAIL]) * (rail_hi - rail_lo)
     near_lo = rail_lo + (1.0 - elec[EL_NEAR_RAIL]) * (rail_hi - rail_lo)
-    n_modes = rec.shape[1] - N_REC_BASE
+    n_modes = CrT.shape[1] - E - 3
     rt = elec[EL_RT]
     amp_noise = elec[EL_AMP_NOISE] / gain if noisy else 0.0
     sen_noise = elec[EL_SEN_NOISE] if noisy else 0.0
@@ -132,6 +134,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
     vh_prev = work[nz + 5 * E + 5 + ny:nz + 6 * E + 5 + ny]
     yi0 = work[nz + 6 * E + 5 + ny:nz + 7 * E + 5 + ny]
     yi0_out = work[nz + 7 * E + 5 + ny:nz + 8 * E + 5 + ny]
+    recv = work[nz + 8 * E + 5 + ny:nz + 8 * E + 5 + ny + N_REC_BASE + n_modes]
     for e in range(E):
         avg[e] = 0.0
         lim[e] = elec[EL_IPEAK]
@@ -227,19 +230,21 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
         # record the state at t_n and the command held over [t_n, t_n+1)
         if n % rec_stride == 0:
             row = n // rec_stride
-            rec[row, REC_REF] = ref[n]
-            rec[row, REC_DAC] = dac
-            rec[row, REC_VAMP] = v_amp
-            rec[row, REC_VPIEZO] = y[y_vpz]
-            rec[row, REC_CURRENT] = i_now
-            rec[row, REC_VS] = i_now * rt
-            rec[row, REC_VS_MEAS] = vs_now
-            rec[row, REC_QCORE] = q_core_now
-            rec[row, REC_QDEL] = y[y_qint]
-            rec[row, REC_X] = y[y_x]
-            rec[row, REC_XSENSOR] = disp
-            rec[row, REC_AUX] = dout[3]
-            rec[row, REC_VSENSE] = dout[2]
+            recv[REC_REF] = ref[n]
+            recv[REC_DAC] = dac
+            recv[REC_VAMP] = v_amp
+            recv[REC_VPIEZO] = y[y_vpz]
+            recv[REC_CURRENT] = i_now
+            recv[REC_VS] = i_now * rt
+            recv[REC_VS_MEAS] = vs_now
+            recv[REC_QCORE] = q_core_now
+            recv[REC_QDEL] = y[y_qint]
+            recv[REC_X] = y[y_x]
+            recv[REC_XSENSOR] = disp
+            recv[REC_AUX] = dout[3]
+            recv[REC_VSENSE] = dout[2]
             for j in range(n_modes):
-                rec[row, N_REC_BASE + j] = y[y_x + j]
+                recv[N_REC_BASE + j] = y[y_x + j]
+            for k in range(rec_src.shape[0]):
+                rec[row, k] = recv[rec_src[k]]
         sensor_step(phis, gams, xs, y[y_x])

@@ -54,7 +54,7 @@ def run_compiled(cp: CompiledPlant, st: dict, native: np.ndarray, code: int, dst
     closed_loop(native, code, dstate, dparams, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.CiT, cp.DiT, cp.eidx,
                 cp.signs, cp.hk, cp.hf, st["hs"], np.zeros_like(st["hs"]), cp.hmax, cp.htheta, cp.shr, cp.shw, st["shs"], cp.shfrac, cp.isens,
                 cp.elec, cp.phis, cp.gams, st["xs"], st["z"], st["u"], seed, rec, evc, evf, eve, work,
-                np.zeros(4, dtype=np.uint64), np.zeros(2))
+                np.zeros(4, dtype=np.uint64), np.zeros(2), np.arange(rec.shape[1], dtype=np.int64))
 
 
 def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "native", ts: float | None = None,
