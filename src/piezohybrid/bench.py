@@ -161,7 +161,6 @@ def bench_batch(members: int, steps: int) -> dict[str, float]:
 
 def bench_cold_start() -> float:
     """Wall time of a fresh process that imports piezohybrid and runs 1000 cached steps [s]."""
-    code = "import time; t=time.perf_counter(); import subprocess\n" + _CHILD
     subprocess.run([sys.executable, "-c", _CHILD, "1000"], capture_output=True, text=True, check=True)
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", _CHILD, "1000"], capture_output=True, text=True, check=True)

@@ -8,7 +8,7 @@ noise stream (seed + member index).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from numba import njit, prange

@@ -20,7 +20,6 @@ controller sample n (time t_n = n Ts):
 Every clamp is counted in ``ev_count`` with the time of its first occurrence
 (``ev_first``) and the most extreme value it met (``ev_extreme``).
 """
-import numpy as np
 from numba import njit
 
 from ..drive.dispatch import drive_step
@@ -28,7 +27,7 @@ from ..plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_AD
                                  EL_ADC_OFFSET, EL_ADC_RANGE, EL_AMP_NOISE, EL_AVG_ALPHA,
                                  EL_CURRENT_MODE, EL_DAC_LSB, EL_DAC_RANGE, EL_GAIN, EL_IAVG,
                                  EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL, EL_NSUB,
-                                 EL_RAIL_HI, EL_RAIL_LO, EL_ROW_X, EL_RT, EL_SEN_NOISE,
+                                 EL_RAIL_HI, EL_RAIL_LO, EL_RT, EL_SEN_NOISE,
                                  EL_SEN_RES, EL_SENSE_E, EL_TIMING, EL_TS, EV_ADC_CLIP,
                                  EV_AMP_INPUT, EV_CURRENT_AVG, EV_CURRENT_PEAK, EV_DAC_CLIP,
                                  EV_DRIVE_SAT, EV_NEAR_RAIL, EV_RAIL, REC_AUX, REC_CURRENT, REC_DAC, REC_QCORE,
@@ -107,7 +106,6 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
     E = eidx.shape[0]
     se = int(elec[EL_SENSE_E])
     y_vpz = E
-    y_vsrc = E + 1
     y_qint = E + 2
     y_x = E + 3
     current_mode = elec[EL_CURRENT_MODE] > 0.0

@@ -13,7 +13,7 @@ from ..engine import signals as sg
 from ..engine.runner import simulate
 from ..plant.twin import Twin
 from .base import ExperimentResult, experiment
-from .common import auto_zero_offset, calibrated_run, dca_for, steps, window
+from .common import calibrated_run, dca_for, steps, window
 
 STACK = "nec-ae0505d44h40"
 UM = 1e6

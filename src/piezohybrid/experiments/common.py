@@ -1,8 +1,6 @@
 """Helpers shared by the experiments: auto-zero, range-calibrated runs, analysis windows."""
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 
 from ..drive import DCA, Drive, VoltageDrive

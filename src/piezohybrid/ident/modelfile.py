@@ -318,7 +318,7 @@ def load_model(path):
         return model
     try:
         return HybridVelocity(model, hyb["n"], hyb["velocity_gain"], hyb["dt"])
-    except (KeyError, TypeError) as exc:
+    except (KeyError, TypeError):
         raise ModelFileError(f"{jpath}: 'hybrid': expected n, velocity_gain and dt, got {hyb!r}") from None
     except PiezoValueError as exc:
         raise ModelFileError(f"{jpath}: 'hybrid': {exc}") from None

@@ -124,6 +124,87 @@ def narx_eval(params, phi):
     return np.nan
 
 
+#: An empty training box: the box kernels then do not clip (the plain :func:`narx_step`).
+NO_BOX = np.zeros(0)
+
+
+@njit(cache=True)
+def narx_step_box(params, xnorm, ynorm, lo, hi, state, ispec, fspec, u_k, exog_k):
+    """One free-run sample (as :func:`~piezohybrid.ident.narx.narx_step`) with the regressor clipped to [lo, hi].
+
+    Parameters
+    ----------
+    params, xnorm, ynorm : float64[:]
+        Flat map and normaliser parameters (``NarxModel.kernel_args()``).
+    lo, hi : float64[n_features] or float64[0]
+        Box of the physical regressor [feature units]; empty arrays disable
+        the clipping (then this is exactly ``narx_step``).
+    state : float64[:]
+        Online regressor state, updated in place.
+    ispec, fspec : arrays
+        ``NarxSpec.to_arrays()``.
+    u_k : float
+        Input of sample k [input units].
+    exog_k : float64[n_exog]
+        Exogenous samples of sample k [their units].
+
+    Returns
+    -------
+    float
+        Predicted y[k] [output units], pushed as the output history. No allocation.
+    """
+    regressor_push_input(state, ispec, fspec, u_k, exog_k)
+    off = ispec[13]
+    nf = ispec[6]
+    phi = state[off:off + nf]
+    regressor_fill(state, ispec, fspec, phi)
+    if lo.shape[0] == nf:
+        for j in range(nf):
+            if phi[j] < lo[j]:
+                phi[j] = lo[j]
+            elif phi[j] > hi[j]:
+                phi[j] = hi[j]
+    normaliser_apply(xnorm, phi)
+    y = (narx_eval(params, phi) - ynorm[2]) / ynorm[1]
+    regressor_push_output(state, ispec, fspec, y)
+    return y
+
+
+@njit(cache=True)
+def narx_run_box(params, xnorm, ynorm, lo, hi, ispec, fspec, u, y, exog, first, horizon, out):
+    """Whole-signal prediction (as :func:`~piezohybrid.ident.narx.narx_run`) with box clipping.
+
+    Parameters
+    ----------
+    params, xnorm, ynorm, lo, hi, ispec, fspec : arrays
+        As :func:`narx_step_box`.
+    u, y : float64[n]
+        Input [input units] and measured output [output units] (only
+        ``y[:first]`` is read in free run).
+    exog : float64[n, n_exog]
+        Exogenous signals [their units].
+    first : int
+        Initial-condition samples [samples].
+    horizon : int
+        0 free run; h >= 1 reset the simulated state to the measured history
+        every h samples.
+    out : float64[n]
+        Prediction [output units], written in place.
+    """
+    n = u.shape[0]
+    true_state = np.zeros(ispec[14])
+    for k in range(first):
+        regressor_push(true_state, ispec, fspec, u[k], y[k], exog[k])
+        out[k] = y[k]
+    sim = true_state.copy()
+    for k in range(first, n):
+        if horizon > 0 and (k - first) % horizon == 0:
+            sim[:] = true_state
+        out[k] = narx_step_box(params, xnorm, ynorm, lo, hi, sim, ispec, fspec, u[k], exog[k])
+        if horizon > 0:
+            regressor_push(true_state, ispec, fspec, u[k], y[k], exog[k])
+
+
 @njit(cache=True)
 def narx_step(params, xnorm, ynorm, state, ispec, fspec, u_k, exog_k):
     """One sample of a NARX model: push u[k], predict y[k], feed the prediction back.
@@ -154,14 +235,7 @@ def narx_step(params, xnorm, ynorm, state, ispec, fspec, u_k, exog_k):
         For one-step or n-step prediction over a signal use :func:`narx_run`
         with a horizon (it keeps a second state fed with measured outputs).
     """
-    regressor_push_input(state, ispec, fspec, u_k, exog_k)
-    off = ispec[13]
-    phi = state[off:off + ispec[6]]
-    regressor_fill(state, ispec, fspec, phi)
-    normaliser_apply(xnorm, phi)
-    y = (narx_eval(params, phi) - ynorm[2]) / ynorm[1]
-    regressor_push_output(state, ispec, fspec, y)
-    return y
+    return narx_step_box(params, xnorm, ynorm, NO_BOX, NO_BOX, state, ispec, fspec, u_k, exog_k)
 
 
 @njit(cache=True)
@@ -188,18 +262,7 @@ def narx_run(params, xnorm, ynorm, ispec, fspec, u, y, exog, first, horizon, out
     out : float64[n]
         Prediction [output units], written in place.
     """
-    n = u.shape[0]
-    true_state = np.zeros(ispec[14])
-    for k in range(first):
-        regressor_push(true_state, ispec, fspec, u[k], y[k], exog[k])
-        out[k] = y[k]
-    sim = true_state.copy()
-    for k in range(first, n):
-        if horizon > 0 and (k - first) % horizon == 0:
-            sim[:] = true_state
-        out[k] = narx_step(params, xnorm, ynorm, sim, ispec, fspec, u[k], exog[k])
-        if horizon > 0:
-            regressor_push(true_state, ispec, fspec, u[k], y[k], exog[k])
+    narx_run_box(params, xnorm, ynorm, NO_BOX, NO_BOX, ispec, fspec, u, y, exog, first, horizon, out)
 
 
 # ---------------------------------------------------------------------------

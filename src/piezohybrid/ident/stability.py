@@ -49,16 +49,8 @@ from numba import njit, prange
 from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int, require_positive
 from piezohybrid.ident.arx import ARX
 from piezohybrid.ident.lm import levenberg_marquardt
-from piezohybrid.ident.narx import NarxModel, SugenoEstimator, narx_eval
-from piezohybrid.ident.regressors import (
-    build_regressors,
-    normaliser_apply,
-    regressor_fill,
-    regressor_push,
-    regressor_push_input,
-    regressor_push_output,
-    stack_exog,
-)
+from piezohybrid.ident.narx import NarxModel, SugenoEstimator, narx_run_box, narx_step_box
+from piezohybrid.ident.regressors import build_regressors, stack_exog
 from piezohybrid.ident.semilinear import SemiLinearANN
 from piezohybrid.ident.sugeno import SugenoFIS
 
@@ -80,83 +72,6 @@ DEFAULT_HORIZONS = (5, 20, 100, 500, None)
 # ---------------------------------------------------------------------------
 # Kernels
 # ---------------------------------------------------------------------------
-@njit(cache=True)
-def narx_step_box(params, xnorm, ynorm, lo, hi, state, ispec, fspec, u_k, exog_k):
-    """One free-run sample (as :func:`~piezohybrid.ident.narx.narx_step`) with the regressor clipped to [lo, hi].
-
-    Parameters
-    ----------
-    params, xnorm, ynorm : float64[:]
-        Flat map and normaliser parameters (``NarxModel.kernel_args()``).
-    lo, hi : float64[n_features] or float64[0]
-        Box of the physical regressor [feature units]; empty arrays disable
-        the clipping (then this is exactly ``narx_step``).
-    state : float64[:]
-        Online regressor state, updated in place.
-    ispec, fspec : arrays
-        ``NarxSpec.to_arrays()``.
-    u_k : float
-        Input of sample k [input units].
-    exog_k : float64[n_exog]
-        Exogenous samples of sample k [their units].
-
-    Returns
-    -------
-    float
-        Predicted y[k] [output units], pushed as the output history. No allocation.
-    """
-    regressor_push_input(state, ispec, fspec, u_k, exog_k)
-    off = ispec[13]
-    nf = ispec[6]
-    phi = state[off:off + nf]
-    regressor_fill(state, ispec, fspec, phi)
-    if lo.shape[0] == nf:
-        for j in range(nf):
-            if phi[j] < lo[j]:
-                phi[j] = lo[j]
-            elif phi[j] > hi[j]:
-                phi[j] = hi[j]
-    normaliser_apply(xnorm, phi)
-    y = (narx_eval(params, phi) - ynorm[2]) / ynorm[1]
-    regressor_push_output(state, ispec, fspec, y)
-    return y
-
-
-@njit(cache=True)
-def narx_run_box(params, xnorm, ynorm, lo, hi, ispec, fspec, u, y, exog, first, horizon, out):
-    """Whole-signal prediction (as :func:`~piezohybrid.ident.narx.narx_run`) with box clipping.
-
-    Parameters
-    ----------
-    params, xnorm, ynorm, lo, hi, ispec, fspec : arrays
-        As :func:`narx_step_box`.
-    u, y : float64[n]
-        Input [input units] and measured output [output units] (only
-        ``y[:first]`` is read in free run).
-    exog : float64[n, n_exog]
-        Exogenous signals [their units].
-    first : int
-        Initial-condition samples [samples].
-    horizon : int
-        0 free run; h >= 1 reset the simulated state to the measured history
-        every h samples.
-    out : float64[n]
-        Prediction [output units], written in place.
-    """
-    n = u.shape[0]
-    true_state = np.zeros(ispec[14])
-    for k in range(first):
-        regressor_push(true_state, ispec, fspec, u[k], y[k], exog[k])
-        out[k] = y[k]
-    sim = true_state.copy()
-    for k in range(first, n):
-        if horizon > 0 and (k - first) % horizon == 0:
-            sim[:] = true_state
-        out[k] = narx_step_box(params, xnorm, ynorm, lo, hi, sim, ispec, fspec, u[k], exog[k])
-        if horizon > 0:
-            regressor_push(true_state, ispec, fspec, u[k], y[k], exog[k])
-
-
 @njit(cache=True)
 def _residuals_kernel(params, xnorm, ynorm, lo, hi, ispec, fspec, U, Y, E, starts, first, horizon, scratch, res):
     """Simulation errors of all records, concatenated: res = (prediction - y)[first:] per record."""

@@ -21,7 +21,7 @@ and the numbers of Maxwell-slip elements and strain-hysteresis operators.
 import numpy as np
 from numba import njit
 
-from .hysteresis import maxwell_slip_trial, maxwell_slip_trial_next, pi_step
+from .hysteresis import maxwell_slip_trial_next, pi_step
 
 #: Magnitude below which states are flushed to zero (avoids subnormal arithmetic).
 TINY = 1e-200

@@ -429,20 +429,14 @@ def hysteresis_theta(g: float, elastance: float, damping: float = 0.05) -> float
 
 
 def _remove_back_coupling(net: Network, electrodes, M) -> None:
-    """Tube without coupling: keep the force on the modes but drop the back-EMF terms."""
-    for e, _ in enumerate(electrodes):
-        iq = net.state_q[e]
-        for j in range(M.shape[0]):
-            ix = net.output_row[("x", j)]
-            xs = int(np.argmax(net.C[ix]))
-            for row in range(net.A.shape[0]):
-                pass
-    # The simple, exact way: rebuild the electrical rows with t_p = 0 and keep the mechanical rows.
-    from .network import build_network as _build
+    """Tube without coupling: keep the force on the modes but drop the back-EMF terms.
+
+    The electrical rows are rebuilt with t_p = 0; the mechanical rows are kept.
+    """
     el0 = [copy.deepcopy(x) for x in electrodes]
     for x in el0:
         x.t_p = 0.0
-    n0 = _build(el0, [ModeSpec(1.0, 0.0, 1.0) for _ in range(M.shape[0])], M)
+    n0 = build_network(el0, [ModeSpec(1.0, 0.0, 1.0) for _ in range(M.shape[0])], M)
     mech_rows = set()
     for j in range(M.shape[0]):
         xs = int(np.argmax(net.C[net.output_row[("x", j)]]))
