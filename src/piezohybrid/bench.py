@@ -9,8 +9,13 @@
   (the compiled kernel, so the peer pays only python-control's own per-step cost);
 - batch: 256 parameter sets in one call (``simulate_batch``) against single
   ``simulate`` calls, per member-step: a plant sweep (256 sensing resistors, every
-  member compiles its own plant) on all cores and on one, and a controller sweep
-  (256 DCA gains on one twin, one compiled plant);
+  member compiles its own plant) with both batch kernels on all cores and on one,
+  end to end and for the simulation alone (``run_prepared`` on a prepared batch
+  against ``run_compiled`` on plants compiled beforehand, one recorded signal each:
+  the per-member set-up, mostly the plant's discretisation in ``Twin.compile``,
+  left out), and a controller sweep
+  (256 DCA gains on one twin, one compiled plant). The target
+  ``batch_vs_single_per_member_step`` is the end-to-end ratio;
 - cold start: a fresh process that imports the package and runs a short simulation
   with the kernels already cached.
 Timings are never asserted in tests; the targets are reported as met or missed.
@@ -123,39 +128,68 @@ def bench_control(steps: int) -> float:
     return (time.perf_counter() - t0) / native.size
 
 
+def _best(fn, repeats: int = 3) -> float:
+    """Best wall time of ``repeats`` calls of ``fn`` [s] (the machine may be shared)."""
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def bench_batch(members: int, steps: int) -> dict[str, float]:
-    """Per member-step cost of one batch call against single simulate calls [s]."""
+    """Per member-step cost of one batch call against single simulate calls [s].
+
+    End to end (plant compile per member included) for both batch kernels
+    ("lanes", the default, and "members") on one thread and on all, and the
+    single runs; then the simulation alone (a prepared batch against single
+    runs on plants compiled beforehand, each recording one signal).
+    """
     import numba
 
     import piezohybrid as ph
-    from .engine.batch import simulate_batch
+    from .engine.batch import prepare_batch, run_prepared, simulate_batch
+    from .engine.runner import run_compiled
+    from .plant import electronics as el
     twin, drive, _, ts = _stack_case(steps * 2.5e-5)
     ref = 1e-5 * (1 + np.sin(2 * np.pi * 10.0 * np.arange(steps) * ts)) / 2
     pairs = [(twin.with_overrides({"sensing.sensing_resistor": 45.0 + 20.0 * i / members}), drive)
              for i in range(members)]
-    simulate_batch(pairs[:2], ref[:50], reference_kind="displacement")
+    for kernel in ("lanes", "members"):
+        simulate_batch(pairs[:2], ref[:50], reference_kind="displacement", kernel=kernel)
     out = {}
     n_threads = numba.get_num_threads()
+    prep = prepare_batch(pairs, ref, reference_kind="displacement")
     for threads in sorted({1, n_threads}):
         numba.set_num_threads(threads)
-        t0 = time.perf_counter()
-        simulate_batch(pairs, ref, reference_kind="displacement")
-        out[f"batch_{threads}_threads_s_per_member_step"] = (time.perf_counter() - t0) / (members * steps)
+        for kernel in ("lanes", "members"):
+            full = _best(lambda k=kernel: simulate_batch(pairs, ref, reference_kind="displacement", kernel=k), 2)
+            sim = _best(lambda k=kernel: run_prepared(prep, k), 3)
+            out[f"batch_{kernel}_{threads}_threads_s_per_member_step"] = full / (members * steps)
+            out[f"batch_{kernel}_{threads}_threads_sim_s_per_member_step"] = sim / (members * steps)
     numba.set_num_threads(n_threads)
     n_single = min(members, 32)
-    t0 = time.perf_counter()
+    full = _best(lambda: [ph.simulate(tw, dr, ref, reference_kind="displacement") for tw, dr in pairs[:n_single]], 2)
+    out["single_s_per_member_step"] = full / (n_single * steps)
+    # the simulation alone: run_compiled on plants compiled beforehand, as the batch's run_prepared
+    cases = []
     for tw, dr in pairs[:n_single]:
-        ph.simulate(tw, dr, ref, reference_kind="displacement")
-    out["single_s_per_member_step"] = (time.perf_counter() - t0) / (n_single * steps)
+        cp = tw.compile(ts, dr.plant_config())
+        cases.append((cp, dr, dr.params(tw, ts), dr.reference_from_displacement(tw, ref, ts)))
+    rec = np.zeros((steps, 1), order="F")  # one recorded signal, as the batch records x_sensor only
+
+    def singles():
+        for cp, dr, dp, native in cases:
+            run_compiled(cp, cp.init_state(), native, dr.code, dr.init_state(dp), dp, 0, rec,
+                         np.zeros(el.N_EV, np.int64), np.zeros(el.N_EV), np.zeros(el.N_EV))
+    out["single_sim_s_per_member_step"] = _best(singles, 3) / (n_single * steps)
     # a controller sweep: one twin, 256 DCA gains (the plant is compiled once for all members)
     gains = [(twin, ph.drive.DCA(offset=0.0, gain_fraction=0.5 + 1.0 * i / members)) for i in range(members)]
-    t0 = time.perf_counter()
-    simulate_batch(gains, ref, reference_kind="displacement")
-    out["batch_gain_sweep_s_per_member_step"] = (time.perf_counter() - t0) / (members * steps)
-    t0 = time.perf_counter()
-    for tw, dr in gains[:n_single]:
-        ph.simulate(tw, dr, ref, reference_kind="displacement")
-    out["single_gain_sweep_s_per_member_step"] = (time.perf_counter() - t0) / (n_single * steps)
+    t = _best(lambda: simulate_batch(gains, ref, reference_kind="displacement"), 2)
+    out["batch_gain_sweep_s_per_member_step"] = t / (members * steps)
+    t = _best(lambda: [ph.simulate(tw, dr, ref, reference_kind="displacement") for tw, dr in gains[:n_single]], 2)
+    out["single_gain_sweep_s_per_member_step"] = t / (n_single * steps)
     return out
 
 
@@ -182,11 +216,20 @@ def run_bench(quick: bool = False) -> dict:
            "real_time_factor_kernel": 2.5e-5 / k,
            **{f"{key.replace('_s_per_member_step', '')}_ns_per_member_step": v * 1e9 for key, v in batch.items()},
            "cold_start_s": cold}
-    best_batch = min(v for key, v in batch.items() if key.startswith("batch_") and "sweep" not in key)
-    res["batch_vs_single_per_member_step"] = batch["single_s_per_member_step"] / best_batch
+    e2e = {k: v for k, v in batch.items() if k.startswith("batch_") and "sweep" not in k and "_sim_" not in k}
+    sim = {k: v for k, v in batch.items() if k.startswith("batch_") and "_sim_" in k}
+    res["batch_vs_single_per_member_step"] = batch["single_s_per_member_step"] / min(e2e.values())
+    res["batch_vs_single_simulation_only_per_member_step"] = batch["single_sim_s_per_member_step"] / min(sim.values())
+    res["batch_lanes_vs_single_simulation_only_1_thread"] = (batch["single_sim_s_per_member_step"]
+                                                             / batch["batch_lanes_1_threads_sim_s_per_member_step"])
     res["batch_vs_single_gain_sweep"] = (batch["single_gain_sweep_s_per_member_step"]
                                          / batch["batch_gain_sweep_s_per_member_step"])
-    targets = {name: (res[name] >= goal if name != "cold_start_s" else res[name] <= goal)
+    # the target counts as met only if the simulation alone also is 3x cheaper: the end-to-end ratio of a
+    # plant sweep is dominated by Twin.compile (1.6-4.4 s for 256 members on a shared machine, run to run)
+    res["batch_vs_single_target_ratio"] = min(res["batch_vs_single_per_member_step"],
+                                              res["batch_vs_single_simulation_only_per_member_step"])
+    checked = {"batch_vs_single_per_member_step": "batch_vs_single_target_ratio"}
+    targets = {name: (res[checked.get(name, name)] >= goal if name != "cold_start_s" else res[name] <= goal)
                for name, goal in TARGETS.items()}
     return {"results": res, "targets": targets, "goals": TARGETS,
             "setup": {"model": "nec-ae0505d44h40, every mechanism on, DCA, 40 kHz", "quick": quick,

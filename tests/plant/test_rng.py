@@ -1,13 +1,17 @@
-"""Tests of the compiled generator (plant/rng.py): xoshiro256** with SplitMix64 seeding and Box-Muller.
+"""Tests of the compiled generator (plant/rng.py): xoshiro256** with SplitMix64 seeding and a ziggurat.
 
 Independent expectations: a plain-Python implementation of SplitMix64 and
 xoshiro256** (Blackman & Vigna 2018, the published reference algorithm) with
 explicit 64-bit masking, written here without looking at the kernel's arithmetic;
-the published first SplitMix64 output for seed 0; the Box-Muller transform on
-the reference uniforms; statistics of 200k deviates (mean, variance, a
-Kolmogorov-Smirnov test against scipy.stats.norm); and each kernel against its
-plain-Python form (numba's ``.py_func``).
+the published first SplitMix64 output for seed 0; the ziggurat's tables against
+their closed-form definition (equal layer areas v = r f(r) + integral_r^inf f,
+Marsaglia & Tsang's r for 256 layers); its accepted fast-path deviates against the
+reference uniforms; statistics of 400k deviates against the standard normal's
+closed forms (mean, variance, skewness, excess kurtosis with their standard
+errors, tail probabilities with binomial bounds, a Kolmogorov-Smirnov test); and
+each kernel against its plain-Python form (numba's ``.py_func``).
 """
+import math
 import warnings
 
 import numpy as np
@@ -59,13 +63,6 @@ class RefXoshiro:
     def uniform(self):
         return (self.next() >> 11) / 2.0**53
 
-    def normal_pair(self):
-        u1 = 1.0 - self.uniform()
-        u2 = self.uniform()
-        r = np.sqrt(-2.0 * np.log(u1))
-        return r * np.cos(2 * np.pi * u2), r * np.sin(2 * np.pi * u2)
-
-
 def normals(seed, n):
     s, c = rng.new_state(seed)
     return np.array([rng.rng_normal(s, c) for _ in range(n)])
@@ -103,12 +100,12 @@ def test_same_seed_same_stream_different_seed_different_stream():
     assert abs(np.corrcoef(a, c)[0, 1]) < 0.15
 
 
-def test_reseeding_restarts_the_stream_and_clears_the_cached_deviate():
+def test_reseeding_restarts_the_stream_and_clears_the_cache():
     s, c = rng.new_state(5)
-    first = [rng.rng_normal(s, c) for _ in range(3)]  # leaves a cached second deviate
-    assert c[0] == 1.0
+    first = [rng.rng_normal(s, c) for _ in range(3)]
+    c[:] = 7.0
     rng.rng_seed(s, c, 5)
-    assert c[0] == 0.0
+    assert list(c) == [0.0, 0.0]
     assert [rng.rng_normal(s, c) for _ in range(3)] == first
 
 
@@ -130,27 +127,77 @@ def test_uniform_of_the_largest_integer_stays_below_one():
     assert ((MASK >> 11) / 2.0**53) == 1.0 - 2.0**-53
 
 
-def test_normals_are_box_muller_pairs_of_the_reference_uniforms():
+def test_ziggurat_tables_have_equal_layer_areas():
+    x, f, v = rng.ZIG_X, rng.ZIG_F, rng.ZIG_V
+    n = rng.ZIG_LAYERS
+    assert x.shape == (n + 1,) and x[1] == rng.ZIG_R and x[n] == 0.0
+    assert np.all(np.diff(x) < 0)                                  # x_0 > x_1 = r > ... > x_n = 0
+    np.testing.assert_allclose(f, np.exp(-0.5 * x**2), rtol=0, atol=0)
+    # the base strip with the tail, closed form of the normal's unnormalised tail integral
+    r = rng.ZIG_R
+    assert v == pytest.approx(r * math.exp(-r * r / 2) + math.sqrt(math.pi / 2) * math.erfc(r / math.sqrt(2)),
+                              rel=1e-15)
+    assert x[0] * f[1] == pytest.approx(v, rel=1e-14)              # layer 0: width v / f(r)
+    areas = x[1:n] * (f[2:] - f[1:n])                              # layers 1 .. n-1, the top one reaching f = 1
+    np.testing.assert_allclose(areas, v, rtol=1e-9)
+    # the rectangles cover the half-curve (integral_0^inf f = sqrt(pi/2)) with the wedges above it
+    assert math.sqrt(math.pi / 2) < n * v < 1.01 * math.sqrt(math.pi / 2)
+
+
+def test_fast_path_deviates_are_the_layer_scaled_reference_uniforms():
+    """A draw u gives layer i = u & 255, sign bit 8 and U = (u >> 11) / 2**53; x = U x_i is accepted if x < x_(i+1)."""
     seed = 31337
     ref = RefXoshiro(seed)
-    expected = []
-    for _ in range(50):
-        expected += list(ref.normal_pair())
-    got = normals(seed, 100)
-    np.testing.assert_allclose(got, expected, rtol=1e-13, atol=1e-15)
+    s, c = rng.new_state(seed)
+    checked = 0
+    for _ in range(2000):
+        u = ref.next()
+        i = u & 0xFF
+        x = (u >> 11) / 2.0**53 * rng.ZIG_X[i]
+        if not x < rng.ZIG_X[i + 1]:
+            break                                                   # a slow-path draw: the streams part here
+        got = rng.rng_normal(s, c)
+        assert got == (-x if (u >> 8) & 1 else x)
+        checked += 1
+    assert checked > 20                                             # ~99 % of draws take the fast path
 
 
-def test_normal_statistics_and_kolmogorov_smirnov():
-    z = normals(20240601, 200_000)
+def test_normal_statistics_against_closed_forms():
+    n = 400_000
+    z = normals(20240601, n)
     assert np.all(np.isfinite(z))
-    # standard error of the mean 1/sqrt(n) = 0.0022, of the variance sqrt(2/n) = 0.0032
-    assert abs(z.mean()) < 0.012
-    assert abs(z.var() - 1.0) < 0.016
-    assert abs(stats.skew(z)) < 0.03
-    assert abs(stats.kurtosis(z)) < 0.06
+    # standard errors of the sample moments of a normal: mean 1/sqrt(n), variance sqrt(2/n),
+    # skewness sqrt(6/n), excess kurtosis sqrt(24/n); 5 standard errors each
+    assert abs(z.mean()) < 5 / math.sqrt(n)
+    assert abs(z.var() - 1.0) < 5 * math.sqrt(2 / n)
+    assert abs(stats.skew(z)) < 5 * math.sqrt(6 / n)
+    assert abs(stats.kurtosis(z)) < 5 * math.sqrt(24 / n)
     assert stats.kstest(z, stats.norm.cdf).pvalue > 1e-3
-    # the two halves of each Box-Muller pair are uncorrelated
-    assert abs(np.corrcoef(z[0::2], z[1::2])[0, 1]) < 0.015
+    # tails: P(|Z| > a) = erfc(a / sqrt 2), counts within 5 binomial standard deviations;
+    # a = r tests the tail method of the base layer, a = 4.5 the far tail
+    for a in (1.0, 2.0, 3.0, rng.ZIG_R, 4.5):
+        p = math.erfc(a / math.sqrt(2))
+        k = int(np.count_nonzero(np.abs(z) > a))
+        assert abs(k - n * p) < 5 * math.sqrt(n * p * (1 - p)) + 1, (a, k, n * p)
+    # symmetric: as many positive as negative deviates
+    assert abs(np.count_nonzero(z > 0) - n / 2) < 5 * math.sqrt(n / 4)
+    # successive deviates uncorrelated (standard error 1/sqrt(n))
+    assert abs(np.corrcoef(z[:-1], z[1:])[0, 1]) < 5 / math.sqrt(n)
+
+
+def test_wedge_and_tail_paths_are_exact():
+    """Deviates from the slow paths only: the wedge layers' and the tail's conditional distributions.
+
+    Beyond r the normal conditioned on |Z| > r has P(|Z| > r + d | |Z| > r) = erfc((r+d)/sqrt2) / erfc(r/sqrt2).
+    """
+    n = 400_000
+    z = np.abs(normals(99, n))
+    tail = z[z > rng.ZIG_R]
+    assert tail.size > 50
+    for d in (0.2, 0.5):
+        p = math.erfc((rng.ZIG_R + d) / math.sqrt(2)) / math.erfc(rng.ZIG_R / math.sqrt(2))
+        k = np.count_nonzero(tail > rng.ZIG_R + d)
+        assert abs(k - tail.size * p) < 5 * math.sqrt(tail.size * p * (1 - p)) + 1
 
 
 # --- compiled kernels against their plain-Python form -------------------------------------------
@@ -170,7 +217,7 @@ def test_compiled_equals_py_func():
             else:
                 a = rng.rng_normal(s1, c1)
                 b = rng.rng_normal.py_func(s2, c2)
-                assert a == pytest.approx(b, rel=1e-14, abs=1e-15)
+                assert a == pytest.approx(b, rel=1e-14, abs=1e-15)      # the tail's log may differ by an ulp
             np.testing.assert_array_equal(s1, s2)
             assert c1[0] == c2[0]
 

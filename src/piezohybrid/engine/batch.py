@@ -2,8 +2,18 @@
 
 All members must share the structure of the first (same preset kind, the same
 mechanisms, hysteresis element counts and drive kind); their parameter values
-may differ. Members run in parallel with ``numba.prange``; each has its own
-noise stream (seed + member index).
+may differ. Each member has its own noise stream (seed + member index).
+
+Two kernels give the same result, member by member and bit for bit:
+
+- ``"lanes"`` (``engine.lanes``): blocks of ``LANES`` members advance together,
+  stage by stage, so the core overlaps the members' serial chains and the
+  network products vectorise across members; blocks run in parallel
+  (``numba.prange``). Needs one structure in the whole batch (the same index
+  table, sub-steps, ADC timing and source mode);
+- ``"members"``: ``loop.closed_loop`` once per member, members in parallel.
+
+``kernel="auto"`` takes the lanes kernel whenever the batch allows it.
 """
 from __future__ import annotations
 
@@ -14,10 +24,18 @@ import numpy as np
 from numba import njit, prange
 
 from ..drive.base import Drive
-from ..errors import PiezoValueError, require_int, require_signal
+from ..errors import PiezoValueError, require_choice, require_int, require_signal
 from ..plant import electronics as el
 from ..plant.twin import Twin
+from ..plant.kernels import slip_offsets
+from .lanes import LANES, from_lanes, lane_work_rows, lanes_batch, to_lanes
 from .loop import closed_loop, work_size
+
+_KERNELS = ("auto", "lanes", "members")
+# arrays whose member axis goes innermost in the lanes kernel (the others stay member-major)
+_LANE_INNER = ("PhiT", "GamT", "CrT", "DrT", "signs", "hmax", "htheta", "shfrac", "isens", "elec", "phis", "gams",
+               "xs", "z", "u", "native")
+_STRUCTURAL = (el.EL_NSUB, el.EL_TIMING, el.EL_CURRENT_MODE, el.EL_SENSE_E)
 
 
 @dataclass
@@ -35,26 +53,52 @@ class BatchResult:
 
 
 @njit(cache=True, parallel=True)
-def _batch_kernel(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hs_next, hmax,
+def _batch_kernel(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hfk, hs, hs_next, hmax,
                   htheta,
                   shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seeds, rec, evc, evf, eve, work,
                   rng_s, rng_c, rec_src, stride):
     for b in prange(PhiT.shape[0]):
         closed_loop(ref[b], kind, dstate[b], dparams[b], PhiT[b], GamT[b], CrT[b], DrT[b], CiT[b], DiT[b],
-                    eidx[b], signs[b], hk[b], hf[b], hs[b], hs_next[b], hmax[b], htheta[b], shr[b], shw[b], shs[b], shfrac[b],
+                    eidx[b], signs[b], hk[b], hf[b], hfk[b], hs[b], hs_next[b], hmax[b], htheta[b], shr[b], shw[b], shs[b], shfrac[b],
                     isens[b], elec[b], phis[b], gams[b], xs[b], z[b], u[b], seeds[b], rec[b], evc[b],
                     evf[b], eve[b], work[b], rng_s[b], rng_c[b], rec_src, stride)
 
 
 def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference_kind: str = "native",
                    ts: float | None = None, seed: int | None = 0, record: Sequence[str] = ("x_sensor",),
-                   stride: int = 1) -> BatchResult:
+                   stride: int = 1, kernel: str = "auto") -> BatchResult:
     """Run every (twin, drive) member on ``reference`` (1-D, or 2-D with one row per member).
 
     ``record`` names the signals kept (of ``electronics.REC_NAMES``); ``stride``
     keeps one sample in that many. ``seed`` None switches noise off; otherwise
-    member b uses seed + b.
+    member b uses seed + b. ``kernel``: "auto", "lanes" or "members" (module
+    docstring); "lanes" on a batch whose structure is not uniform is an error.
     """
+    require_choice("kernel", kernel, _KERNELS)
+    prep = prepare_batch(members, reference, reference_kind=reference_kind, ts=ts, seed=seed, record=record,
+                         stride=stride)
+    rec, evc = run_prepared(prep, kernel)
+    return BatchResult(prep.time, {k: rec[:, :, c].copy() for c, k in enumerate(prep.record)}, evc, el.EVENT_KINDS)
+
+
+@dataclass
+class PreparedBatch:
+    """The stacked per-member arrays of a batch, ready for a kernel (see :func:`prepare_batch`)."""
+
+    arrays: dict
+    code: int
+    seeds: np.ndarray
+    cols: np.ndarray
+    rows: int
+    stride: int
+    time: np.ndarray
+    record: tuple
+
+
+def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference_kind: str = "native",
+                  ts: float | None = None, seed: int | None = 0, record: Sequence[str] = ("x_sensor",),
+                  stride: int = 1) -> PreparedBatch:
+    """Validate a batch and compile and stack its members (arguments as :func:`simulate_batch`)."""
     if not members:
         raise PiezoValueError("members: expected at least one (twin, drive) pair, got none")
     stride = require_int("stride", stride, minimum=1)
@@ -83,12 +127,7 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
     st = {k: np.ascontiguousarray(np.stack([p[k] for p in packs])) for k in first if k != "code"}
     n = ref.shape[1]
     rows = (n + stride - 1) // stride
-    cols = [el.REC_NAMES.index(name) for name in record]
-    rec = np.zeros((B, rows, len(cols)))
-    evc = np.zeros((B, el.N_EV), dtype=np.int64)
-    evf = np.zeros((B, el.N_EV))
-    eve = np.zeros((B, el.N_EV))
-    work = np.zeros((B, work_size(first["PhiT"].shape[0], first["eidx"].shape[0], first["CrT"].shape[1])))
+    cols = np.array([el.REC_NAMES.index(name) for name in record], dtype=np.int64)
     if seed is None:
         seeds = np.full(B, -1, dtype=np.int64)
     else:
@@ -97,15 +136,68 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
             raise PiezoValueError(f"seed: expected a value <= {np.iinfo(np.int64).max - B + 1} for {B} members "
                                   f"(member b uses seed + b), got {seed}")
         seeds = seed + np.arange(B, dtype=np.int64)
-    _batch_kernel(st["native"], int(first["code"]), st["dstate"], st["dparams"], st["PhiT"], st["GamT"], st["CrT"],
-                  st["DrT"], st["CiT"], st["DiT"], st["eidx"], st["signs"], st["hk"], st["hf"], st["hs"], np.zeros_like(st["hs"]),
-                  st["hmax"], st["htheta"],
-                  st["shr"], st["shw"], st["shs"], st["shfrac"], st["isens"], st["elec"], st["phis"], st["gams"],
-                  st["xs"], st["z"], st["u"], seeds, rec, evc, evf, eve, work,
-                  np.zeros((B, 4), dtype=np.uint64), np.zeros((B, 2)), np.array(cols, dtype=np.int64), stride)
     ts_used = float(first["elec"][el.EL_TS])
-    return BatchResult(np.arange(rows) * stride * ts_used, {k: rec[:, :, c].copy() for c, k in enumerate(record)},
-                       evc, el.EVENT_KINDS)
+    return PreparedBatch(st, int(first["code"]), seeds, cols, rows, stride, np.arange(rows) * stride * ts_used,
+                         tuple(record))
+
+
+def run_prepared(prep: PreparedBatch, kernel: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+    """Run a prepared batch: (record (members, rows, signals), event counts (members, kinds))."""
+    require_choice("kernel", kernel, _KERNELS)
+    uniform = _uniform_structure(prep.arrays)
+    if kernel == "lanes" and uniform is not None:
+        raise PiezoValueError(f"kernel: 'lanes' needs one structure in the whole batch; {uniform}")
+    run = _run_lanes if (kernel == "lanes" or (kernel == "auto" and uniform is None)) else _run_members
+    return run(prep.arrays, prep.code, prep.seeds, prep.cols, prep.rows, prep.stride)
+
+
+def _uniform_structure(st: dict[str, np.ndarray]) -> str | None:
+    """None if every member has member 0's index table and structural electronics values, else what differs."""
+    if np.any(st["eidx"] != st["eidx"][:1]):
+        return "the members' plant index tables differ"
+    for k in _STRUCTURAL:
+        if np.any(st["elec"][:, k] != st["elec"][0, k]):
+            return f"electronics entry {k} (sub-steps, ADC timing, source mode or sensing electrode) differs"
+    return None
+
+
+def _run_members(st, code, seeds, cols, rows, stride):
+    """The per-member kernel: ``closed_loop`` for each member, members across threads (``st`` is not modified)."""
+    B = seeds.shape[0]
+    rec = np.zeros((B, rows, cols.size))
+    evc = np.zeros((B, el.N_EV), dtype=np.int64)
+    work = np.zeros((B, work_size(st["PhiT"].shape[1], st["eidx"].shape[1], st["CrT"].shape[2])))
+    _batch_kernel(st["native"], code, st["dstate"].copy(), st["dparams"], st["PhiT"], st["GamT"], st["CrT"],
+                  st["DrT"], st["CiT"], st["DiT"], st["eidx"], st["signs"], st["hk"], st["hf"],
+                  slip_offsets(st["hk"], st["hf"]), st["hs"].copy(), np.zeros_like(st["hs"]), st["hmax"], st["htheta"],
+                  st["shr"], st["shw"], st["shs"].copy(), st["shfrac"], st["isens"], st["elec"], st["phis"], st["gams"],
+                  st["xs"].copy(), st["z"].copy(), st["u"].copy(), seeds, rec, evc, np.zeros((B, el.N_EV)), np.zeros((B, el.N_EV)), work,
+                  np.zeros((B, 4), dtype=np.uint64), np.zeros((B, 2)), cols, stride)
+    return rec, evc
+
+
+def _run_lanes(st, code, seeds, cols, rows, stride):
+    """The lanes kernel: members padded to whole blocks of ``LANES`` (copies of the last member, dropped after)."""
+    B = seeds.shape[0]
+    Bp = -(-B // LANES) * LANES
+    pick = np.minimum(np.arange(Bp), B - 1)
+    lanes = {k: to_lanes(st[k][pick], k in _LANE_INNER) for k in _LANE_INNER + ("dstate", "dparams", "hk", "hf",
+                                                                               "hs", "shr", "shw", "shs")}
+    hfk = to_lanes(slip_offsets(st["hk"], st["hf"])[pick], False)
+    nb = Bp // LANES
+    nz, E, ny = st["PhiT"].shape[1], st["eidx"].shape[1], st["CrT"].shape[2]
+    seeds_b = to_lanes(seeds[pick], False)
+    rec = np.zeros((nb, rows, cols.size, LANES))
+    evc = np.zeros((nb, el.N_EV, LANES), dtype=np.int64)
+    w = np.zeros((nb, lane_work_rows(nz, E, ny, ny - E - 3), LANES))
+    lanes_batch(lanes["native"], code, lanes["dstate"], lanes["dparams"], lanes["PhiT"], lanes["GamT"], lanes["CrT"],
+                lanes["DrT"], np.ascontiguousarray(st["eidx"][0]), lanes["signs"], lanes["hk"], lanes["hf"], hfk,
+                lanes["hs"], np.zeros_like(lanes["hs"]), lanes["hmax"], lanes["htheta"], lanes["shr"], lanes["shw"],
+                lanes["shs"], lanes["shfrac"], lanes["isens"], lanes["elec"], lanes["phis"], lanes["gams"],
+                lanes["xs"], lanes["z"], lanes["u"], seeds_b, rec, evc, np.zeros((nb, el.N_EV, LANES)),
+                np.zeros((nb, el.N_EV, LANES)), w, np.zeros((nb, LANES, 5)),
+                np.zeros((nb, LANES, 4), dtype=np.uint64), np.zeros((nb, LANES, 2)), cols, stride)
+    return from_lanes(rec)[:B], from_lanes(evc)[:B]
 
 
 def _pack(twin: Twin, drive: Drive, ref: np.ndarray, reference_kind: str, ts, compiled: dict) -> dict[str, Any]:

@@ -74,7 +74,7 @@ def _adc(vs_true, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c):
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hs, hs_next, hmax,
+def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hfk, hs, hs_next, hmax,
                 htheta,
                 shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seed, rec,
                 ev_count, ev_first, ev_extreme, work, rng_s, rng_c, rec_src, rec_stride=1):
@@ -176,7 +176,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
                 u[eidx[e, EI_UIINJ]] = iinj
         # plant sub-steps; a step whose current would exceed the limit is re-solved with a lower command
         for s in range(nsub):
-            plant_substep(PhiT, GamT, eidx, hk, hf, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u, znew, qsol,
+            plant_substep(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u, znew, qsol,
                           hslope, vh_prev)
             outputs(CiT, DiT, znew, u, yi)
             if not current_mode:
@@ -191,7 +191,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
                             u[eidx[e, EI_UCMD]] += (target - yi[e]) / isens[e]
                     if not over:
                         break
-                    plant_substep(PhiT, GamT, eidx, hk, hf, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u,
+                    plant_substep(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u,
                                   znew, qsol, hslope, vh_prev)
                     outputs(CiT, DiT, znew, u, yi)
             if s == 0 and after_update:

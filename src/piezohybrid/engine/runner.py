@@ -16,6 +16,7 @@ from ..drive.base import Drive
 from ..errors import LimitError, PiezoTypeError, PiezoValueError, require_choice, require_int, require_signal
 from ..plant import electronics as el
 from ..plant.twin import CompiledPlant, Twin
+from ..plant.kernels import slip_offsets
 from .loop import closed_loop, work_size
 from .result import Event, SimulationResult
 
@@ -52,7 +53,7 @@ def run_compiled(cp: CompiledPlant, st: dict, native: np.ndarray, code: int, dst
     E = cp.eidx.shape[0]
     work = np.zeros(work_size(nz, E, cp.CrT.shape[1]))
     closed_loop(native, code, dstate, dparams, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.CiT, cp.DiT, cp.eidx,
-                cp.signs, cp.hk, cp.hf, st["hs"], np.zeros_like(st["hs"]), cp.hmax, cp.htheta, cp.shr, cp.shw, st["shs"], cp.shfrac, cp.isens,
+                cp.signs, cp.hk, cp.hf, slip_offsets(cp.hk, cp.hf), st["hs"], np.zeros_like(st["hs"]), cp.hmax, cp.htheta, cp.shr, cp.shw, st["shs"], cp.shfrac, cp.isens,
                 cp.elec, cp.phis, cp.gams, st["xs"], st["z"], st["u"], seed, rec, evc, evf, eve, work,
                 np.zeros(4, dtype=np.uint64), np.zeros(2), np.arange(rec.shape[1], dtype=np.int64))
 

@@ -204,11 +204,13 @@ def maxwell_slip_trial(q, k, f, s):
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def maxwell_slip_trial_next(q, k, f, s, s_next):
+def maxwell_slip_trial_next(q, k, f, fk, s, s_next):
     """As :func:`maxwell_slip_trial`, and write the slider positions a commit at ``q`` would leave.
 
-    ``s`` is not modified; ``s_next`` (same shape) receives the new positions, so
-    accepting the trial is a copy of ``s_next`` into ``s`` instead of a second pass.
+    ``fk`` holds ``f / k`` element by element [C] (the slider offset of a slipping
+    element, precomputed so the hot loop divides nothing). ``s`` is not modified;
+    ``s_next`` (same shape) receives the new positions, so accepting the trial is
+    a copy of ``s_next`` into ``s`` instead of a second pass.
 
     Returns
     -------
@@ -223,10 +225,10 @@ def maxwell_slip_trial_next(q, k, f, s, s_next):
         e = ki * (q - si)
         if e >= fi:
             v += fi
-            s_next[i] = q - fi / ki
+            s_next[i] = q - fk[i]
         elif e <= -fi:
             v -= fi
-            s_next[i] = q + fi / ki
+            s_next[i] = q + fk[i]
         else:
             v += e
             dv += ki

@@ -32,6 +32,15 @@ EI_Q, EI_UCMD, EI_UVH, EI_UH2, EI_UIINJ, EI_ROW_I, EI_ROW_VPZ, EI_ROW_VSRC, EI_R
 N_EI = 14
 
 
+def slip_offsets(hk: np.ndarray, hf: np.ndarray) -> np.ndarray:
+    """``hf / hk`` element by element [C]: the slider offset of a slipping element (0 where hk = 0)."""
+    hk = np.asarray(hk, dtype=float)
+    hf = np.asarray(hf, dtype=float)
+    out = np.zeros(np.broadcast(hk, hf).shape)
+    np.divide(hf, hk, out=out, where=hk != 0.0)
+    return out
+
+
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def outputs(CT, DT, z, u, y):
     """y = C z + D u with C, D stored transposed (CT[c, r]); one register accumulator per row."""
@@ -45,19 +54,19 @@ def outputs(CT, DT, z, u, y):
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def _solve_hysteresis(q_free, g, k, f, s, s_next, hmax, q_prev, v_prev, slope_prev):
+def _solve_hysteresis(q_free, g, k, f, fk, s, s_next, hmax, q_prev, v_prev, slope_prev):
     """Root of q = q_free + g * H(q) for the Maxwell-slip H (g <= 0). Returns (q, v_h, dv_h/dq).
 
     The first guess linearises H about the previous step (value ``v_prev``, slope
     ``slope_prev`` at ``q_prev``); it is exact unless an element changes between
     elastic and slipping within the step, so one trial evaluation usually
     confirms it. Otherwise a bracketed Newton iteration on the piecewise-linear H finishes.
-    ``s_next`` receives the slider positions at the returned charge.
+    ``s_next`` receives the slider positions at the returned charge; ``fk`` = f / k [C].
     """
     if k.shape[0] == 0:
         return q_free, 0.0, 0.0
     if g == 0.0:  # the charge does not depend on v_h (current source without a leakage path)
-        v, dv = maxwell_slip_trial_next(q_free, k, f, s, s_next)
+        v, dv = maxwell_slip_trial_next(q_free, k, f, fk, s, s_next)
         return q_free, v, dv
     q = (q_free + g * (v_prev - slope_prev * q_prev)) / (1.0 - g * slope_prev)
     lo = q_free + g * hmax
@@ -65,7 +74,7 @@ def _solve_hysteresis(q_free, g, k, f, s, s_next, hmax, q_prev, v_prev, slope_pr
     v = 0.0
     dv = 0.0
     for _ in range(60):
-        v, dv = maxwell_slip_trial_next(q, k, f, s, s_next)
+        v, dv = maxwell_slip_trial_next(q, k, f, fk, s, s_next)
         r = q - q_free - g * v
         if abs(r) <= 1e-13 * (abs(q) + abs(q_free) + 1e-18):
             break
@@ -81,7 +90,7 @@ def _solve_hysteresis(q_free, g, k, f, s, s_next, hmax, q_prev, v_prev, slope_pr
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u, znew, qsol,
+def plant_substep(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u, znew, qsol,
                   hslope, vh_prev):
     """Trial step: advance the plant state ``z`` by one sub-step into ``znew``.
 
@@ -92,7 +101,7 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hs_next, hmax, htheta, shr, shw,
     repeated trial from the same state). ``qsol`` receives each electrode's solved charge;
     ``hslope`` holds each electrode's hysteresis slope dv_h/dq, the first guess of the next step;
     ``vh_prev`` is scratch (the v_h of the previous step); ``hs_next`` (shape of ``hs``)
-    receives the slider positions of the trial.
+    receives the slider positions of the trial; ``hfk`` is ``hf / hk`` (see :func:`slip_offsets`).
     """
     nz = z.shape[0]
     nu = u.shape[0]
@@ -123,7 +132,7 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hs, hs_next, hmax, htheta, shr, shw,
         g = GamT[ivh, iq]
         vh0 = vh_prev[e]
         q, vh, slope = _solve_hysteresis(znew[iq] + (1.0 - th) * g * vh0, th * g, hk[e, :nh], hf[e, :nh],
-                                         hs[e, :nh], hs_next[e, :nh], hmax[e], z[iq], vh0, hslope[e])
+                                         hfk[e, :nh], hs[e, :nh], hs_next[e, :nh], hmax[e], z[iq], vh0, hslope[e])
         hslope[e] = slope
         vmean = (1.0 - th) * vh0 + th * vh
         for r in range(nz):

@@ -1,17 +1,52 @@
 """A small, fast, explicitly seeded random number generator for the compiled loops.
 
 xoshiro256** (Blackman & Vigna 2018) for uniform 64-bit integers, SplitMix64 to
-expand a seed into its state, and the Box-Muller transform for normal deviates.
+expand a seed into its state, and the ziggurat method (Marsaglia & Tsang 2000,
+256 layers) for normal deviates: one 64-bit draw gives the layer (8 bits), the
+sign (1 bit) and a 53-bit uniform; about 99 % of draws are accepted by one
+comparison, the rest by the exact wedge test or, in the base layer, by
+Marsaglia's exact tail method, so the deviates are exactly standard normal up to
+the 53-bit resolution of the uniforms.
 The state is owned by the caller, so a run's noise depends only on its seed: no
 global random state, and every member of a parallel batch has its own stream.
 
 State: ``s`` uint64 array of 4 (xoshiro state) and ``c`` float64 array of 2
-(``c[0]`` = 1 if ``c[1]`` holds the second deviate of the last Box-Muller pair).
+(kept for the engine's signature; the ziggurat needs no cached deviate, and
+:func:`rng_seed` zeroes it).
 """
+import math
+
 import numpy as np
 from numba import njit, uint64
 
 from ..errors import PiezoValueError, require_int
+
+#: Number of ziggurat layers (the low 8 bits of a draw pick one).
+ZIG_LAYERS = 256
+#: Start of the tail, x_1 = r of the 256-layer normal ziggurat (Marsaglia & Tsang 2000).
+ZIG_R = 3.6541528853610088
+
+
+def _ziggurat_tables(n: int = ZIG_LAYERS, r: float = ZIG_R) -> tuple[np.ndarray, np.ndarray, float]:
+    """Layer edges x_0 > x_1 = r > ... > x_n = 0 and heights f_i = exp(-x_i^2/2) of the normal ziggurat.
+
+    Every layer has the area v = r f(r) + integral_r^inf f (the base strip with
+    the tail); layer 0 is given the width x_0 = v / f(r). Returns (x, f, v).
+    """
+    fr = math.exp(-0.5 * r * r)
+    v = r * fr + math.sqrt(math.pi / 2.0) * math.erfc(r / math.sqrt(2.0))
+    x = np.zeros(n + 1)
+    x[0] = v / fr
+    x[1] = r
+    for i in range(1, n - 1):
+        x[i + 1] = math.sqrt(-2.0 * math.log(v / x[i] + math.exp(-0.5 * x[i] * x[i])))
+    x[n] = 0.0
+    return x, np.exp(-0.5 * x * x), v
+
+
+ZIG_X, ZIG_F, ZIG_V = _ziggurat_tables()
+_ZX = ZIG_X      # module globals are frozen into the compiled kernels as constants
+_ZF = ZIG_F
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
@@ -61,19 +96,41 @@ def rng_uniform(s):
     return (rng_next(s) >> uint64(11)) * (1.0 / 9007199254740992.0)
 
 
+@njit(cache=True, _nrt=False, error_model="numpy")
+def _normal_slow(s, i, x, neg):
+    """The rare ziggurat cases: tail (layer 0) or wedge test, then redraw until accepted."""
+    while True:
+        if i == 0:
+            # Marsaglia's tail method: r + a with a ~ Exp-tilted, exact for the normal beyond r
+            while True:
+                a = -math.log(1.0 - rng_uniform(s)) / ZIG_R
+                b = -math.log(1.0 - rng_uniform(s))
+                if b + b > a * a:
+                    break
+            x = ZIG_R + a
+            return -x if neg else x
+        y = _ZF[i] + rng_uniform(s) * (_ZF[i + 1] - _ZF[i])
+        if y < math.exp(-0.5 * x * x):
+            return -x if neg else x
+        # rejected: a fresh draw
+        u = rng_next(s)
+        i = np.int64(u & uint64(0xFF))
+        neg = (u & uint64(0x100)) != uint64(0)
+        x = (u >> uint64(11)) * (1.0 / 9007199254740992.0) * _ZX[i]
+        if x < _ZX[i + 1]:
+            return -x if neg else x
+
+
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def rng_normal(s, c):
-    """Standard normal deviate (Box-Muller; the second value of each pair is cached in ``c``)."""
-    if c[0] != 0.0:
-        c[0] = 0.0
-        return c[1]
-    u1 = 1.0 - rng_uniform(s)  # (0, 1]
-    u2 = rng_uniform(s)
-    r = np.sqrt(-2.0 * np.log(u1))
-    a = 2.0 * np.pi * u2
-    c[0] = 1.0
-    c[1] = r * np.sin(a)
-    return r * np.cos(a)
+    """Standard normal deviate (256-layer ziggurat; ``c`` is unused, see the module docstring)."""
+    u = rng_next(s)
+    i = np.int64(u & uint64(0xFF))
+    neg = (u & uint64(0x100)) != uint64(0)
+    x = (u >> uint64(11)) * (1.0 / 9007199254740992.0) * _ZX[i]
+    if x < _ZX[i + 1]:
+        return -x if neg else x
+    return _normal_slow(s, i, x, neg)
 
 
 def new_state(seed: int) -> tuple[np.ndarray, np.ndarray]:
