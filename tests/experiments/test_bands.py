@@ -24,6 +24,7 @@ def results():
 
 def test_every_issue_experiment_is_registered():
     for eid in ("ch2-creep-step", "ch3-hysteresis-10hz", "ch3-triangle-errors", "ch3-charge-displacement", "ch4-fuzzy-rules",
+                "ch4-fuzzy-orders", "ch4-hybrid-velocity",
                 "ch3-snr", "ch3-voltage-drop", "ch3-dca-bandwidth", "ch3-sensing-resistor"):
         assert eid in ids()
 
@@ -109,3 +110,62 @@ def test_fuzzy_rules_fall_as_the_ratios_rise_and_extrema_get_the_fewest_sets(res
     for t in tags:
         lags = [m[f"sets_{s}_{t}"] for s, _ in TABLE2_INPUTS[:6]]
         assert max(m[f"sets_u_ex_{t}"], m[f"sets_y_ex_{t}"]) < min(lags)
+
+
+def _orders():
+    return [(ry, ext) for ry in (1, 2, 3) for ext in ("none", "uex", "both")]
+
+
+def test_fuzzy_orders_reports_every_cell_of_table_1(results):
+    r = results("ch4-fuzzy-orders")
+    for ry, ext in _orders():
+        for kind in ("sim", "onestep"):
+            name = f"{kind}_error_um_ry{ry}_{ext}"
+            assert name in r.metrics and name in r.published
+        # a one-step error is finite and at least the sensor's quantisation floor (0.09 um / sqrt(12))
+        assert 0.09 / 12 ** 0.5 * 0.9 < r.metrics[f"onestep_error_um_ry{ry}_{ext}"] < 1.0
+
+
+def test_extrema_lower_the_free_run_error_at_every_output_order(results):
+    """ch4.2 Table 1: with extrema the free-run error is at least 3 times lower (best extrema choice)."""
+    m = results("ch4-fuzzy-orders").metrics
+    for ry in (1, 2, 3):
+        best = min(m[f"sim_error_um_ry{ry}_uex"], m[f"sim_error_um_ry{ry}_both"])
+        assert m[f"sim_error_um_ry{ry}_none"] >= 3.0 * best
+
+
+def test_one_step_errors_are_far_below_free_run_errors_without_extrema(results):
+    m = results("ch4-fuzzy-orders").metrics
+    for ry, ext in _orders():
+        one, sim = m[f"onestep_error_um_ry{ry}_{ext}"], m[f"sim_error_um_ry{ry}_{ext}"]
+        assert one <= 1.1 * sim  # feeding back measurements never makes a prediction much worse
+        if ext == "none":
+            assert one * 3.0 <= sim
+
+
+def test_consequent_cutoff_is_the_cross_validation_choice(results):
+    r = results("ch4-fuzzy-orders")
+    for tag, scores in r.params["rcond_cv_rmse_um"].items():
+        chosen = r.params["rcond"][tag]
+        key = "none" if chosen is None else f"{chosen:g}"
+        assert scores[key] == min(scores.values())
+
+
+def test_hybrid_velocity_reports_table_1_and_never_loses_at_its_best_n(results):
+    r = results("ch4-hybrid-velocity")
+    m = r.metrics
+    for f in (15, 20, 50, 75):
+        hyb = [m[f"mae_um_n{n}_f{f}"] for n in range(2, 9)]
+        assert set(f"mae_um_n{n}_f{f}" for n in range(2, 9)) <= set(r.published)
+        assert min(hyb) <= m[f"mae_um_fuzzy_f{f}"]
+        assert m[f"best_n_f{f}"] == 2 + hyb.index(min(hyb))
+        # the rebuilt feedback is measured, so the hybrid cannot beat the model's one-step error by much
+        assert min(hyb) >= 0.8 * m[f"onestep_mae_um_f{f}"]
+
+
+@pytest.mark.xfail(strict=True, reason="known miss: the twin's fuzzy model has a free-run MAE within 5-15 % of its "
+                   "one-step MAE on these triangles, so there is little accumulated error for the method to remove "
+                   "(the rig's model had 0.46-1.6 um); see the experiment's notes")
+def test_hybrid_velocity_cuts_the_mae_by_a_fifth_at_every_frequency(results):
+    m = results("ch4-hybrid-velocity").metrics
+    assert all(m[f"improvement_pct_f{f}"] >= 20.0 for f in (15, 20, 50, 75))

@@ -296,3 +296,77 @@ def test_narx_errors():
         SugenoNarx.from_dict({**model.to_dict(), "kind": "arx"})
     with pytest.raises(PiezoValueError, match="x_normaliser"):
         SugenoNarx(SPEC, model.fis, Normaliser().fit(np.zeros((3, 2))))
+
+
+# -- truncated least squares (rcond) -------------------------------------------------------------
+
+def _collinear_lags(n=400, seed=4):
+    """Three lags of a constant-rate ramp plus a tiny wiggle: u[k-1], u[k-2], u[k-3] nearly collinear."""
+    rng = np.random.default_rng(seed)
+    base = np.linspace(-1.0, 1.0, n)
+    wig = 1e-4 * rng.standard_normal((n, 3))
+    X = np.column_stack((base, base - 0.01, base - 0.02)) + wig
+    y = 2.0 * X[:, 0] + rng.normal(0.0, 1e-3, n)
+    return X, y
+
+
+def test_rcond_matches_a_truncated_svd_written_out():
+    X, y = _collinear_lags()
+    fis = SugenoFIS([[0.0, 0.0, 0.0]], [[1.0, 1.0, 1.0]]).fit_consequents(X, y, rcond=1e-3)
+    # one rule: the design is [x, 1]; truncated SVD of the column-normalised design, by numpy
+    A = np.column_stack((X, np.ones(len(y))))
+    norms = np.linalg.norm(A, axis=0)
+    U, s, Vt = np.linalg.svd(A / norms, full_matrices=False)
+    keep = s > 1e-3 * s[0]
+    theta = (Vt[keep].T @ ((U[:, keep].T @ y) / s[keep])) / norms
+    np.testing.assert_allclose(fis.consequents.ravel(), theta, rtol=1e-8, atol=1e-10)
+    assert keep.sum() < keep.size  # the cutoff really dropped a direction
+
+
+def test_rcond_shrinks_the_undetermined_directions_and_keeps_the_fit():
+    X, y = _collinear_lags()
+    plain = SugenoFIS([[0.0, 0.0, 0.0]], [[1.0, 1.0, 1.0]]).fit_consequents(X, y)
+    cut = SugenoFIS([[0.0, 0.0, 0.0]], [[1.0, 1.0, 1.0]]).fit_consequents(X, y, rcond=1e-2)
+    # the cut solution spreads the slope over the three lags (minimum norm in the kept subspace)
+    assert np.linalg.norm(cut.consequents[0, :3]) < 0.6 * np.linalg.norm(plain.consequents[0, :3])
+    np.testing.assert_allclose(cut.consequents[0, :3], 2.0 / 3.0, rtol=0.02)
+    rms = lambda f: float(np.sqrt(np.mean((f.predict(X) - y) ** 2)))  # noqa: E731
+    assert rms(cut) < 2.0 * rms(plain) + 1e-3  # the data barely see the dropped direction
+    # the second-difference direction (1, -2, 1) amplifies into a free run: the cut model barely responds to it
+    d = np.array([[1.0, -2.0, 1.0]]) * 0.05
+    x0 = X[200:201]
+    assert abs(float(cut.predict(x0 + d)[0] - cut.predict(x0)[0])) < \
+        0.1 * abs(float(plain.predict(x0 + d)[0] - plain.predict(x0)[0]))
+
+
+def test_rcond_small_equals_plain_least_squares_on_a_well_posed_design():
+    rng = np.random.default_rng(5)
+    X = rng.uniform(-1, 1, (300, 2))
+    y = np.sin(2 * X[:, 0]) * X[:, 1]
+    a = SugenoFIS(C2 / 2, S2, None).fit_consequents(X, y)
+    b = SugenoFIS(C2 / 2, S2, None).fit_consequents(X, y, rcond=1e-10)
+    np.testing.assert_allclose(a.consequents, b.consequents, rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("bad", [0.0, 1.0, -1e-3, float("nan"), "x"])
+def test_rcond_errors_name_the_field(bad):
+    X, y = _collinear_lags(50)
+    with pytest.raises((PiezoValueError, PiezoTypeError), match="rcond"):
+        SugenoFIS([[0.0, 0.0, 0.0]], [[1.0, 1.0, 1.0]]).fit_consequents(X, y, rcond=bad)
+
+
+def test_rcond_reaches_genfis2_anfis_and_the_model_file():
+    from piezohybrid.ident.anfis import Anfis
+    from piezohybrid.ident.narx import SugenoEstimator
+    X, y = _collinear_lags(300)
+    est = SugenoEstimator(radii=0.8, anfis=Anfis(n_epochs=2), rcond=1e-2).fit(X, y)
+    assert est.anfis_.rcond == 1e-2
+    ref = sugeno_from_subclust(X, y, 0.8, rcond=1e-2)
+    direct_cut = SugenoFIS(ref.centres, ref.sigmas).fit_consequents(X, y, rcond=1e-2)
+    np.testing.assert_allclose(ref.consequents, direct_cut.consequents)
+    back = SugenoEstimator.from_dict(json.loads(json.dumps(est.to_dict())))
+    assert back.rcond == 1e-2 and back.hyperparameters()["rcond"] == 1e-2
+    with pytest.raises(PiezoValueError, match="rcond"):
+        SugenoEstimator(rcond=2.0).fit(X, y)
+    with pytest.raises(PiezoValueError, match="rcond"):
+        Anfis(rcond=0.0).fit(X, y)

@@ -1,12 +1,18 @@
 """Chapter 4 on the stack twin: fuzzy NARX models of the actuator (ch4.2) and the hybrid velocity method (ch4.3)."""
 from __future__ import annotations
 
+import copy
+import math
+
 import numpy as np
 
+from ..ident.anfis import Anfis
+from ..ident.hybrid import HybridVelocity, fit_velocity_gain
+from ..ident.narx import NarxModel, SugenoEstimator
 from ..ident.regressors import NarxSpec, build_regressors
 from ..ident.sugeno import sugeno_from_subclust
 from .base import ExperimentResult, experiment
-from .ch4_data import training_records
+from .ch4_data import training_records, triangle_record, validation_record
 
 #: (accept, reject) pairs of ch4.2 Table 2 and the rule counts printed there.
 TABLE2 = (((0.05, 0.01), 31), ((0.2, 0.05), 24), ((0.5, 0.15), 20), ((0.8, 0.3), 13), ((0.95, 0.5), 10))
@@ -65,3 +71,214 @@ def fuzzy_rules(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "quick mode clusters every second training row."]
     return ExperimentResult("ch4-fuzzy-rules", "Rules and fuzzy sets per input", metrics, published, notes,
                             {"rows": int(X.shape[0]), "inputs": names, "radius": 0.5, "squash": 1.25})
+
+
+# ---------------------------------------------------------------------------
+# Model selection shared by the two model experiments
+# ---------------------------------------------------------------------------
+#: Singular-value cutoffs of the consequent least squares tried by cross-validation (None: plain least squares).
+RCOND_GRID = (None, 1e-4, 1e-3, 1e-2, 1e-1)
+ANFIS_EPOCHS = 20
+
+
+def _free_run_rmse(model, u: np.ndarray, y: np.ndarray) -> float:
+    """Free-run RMSE over one record [um], capped at the record's output range (a diverging run scores that)."""
+    p = model.predict(u, y, steps_ahead=None)
+    f = model.first_index
+    cap = float(np.ptp(y))
+    with np.errstate(over="ignore", invalid="ignore"):
+        r = float(np.sqrt(np.mean((p[f:] - y[f:]) ** 2)))
+    return min(r, cap) if np.isfinite(r) else cap
+
+
+def choose_rcond(spec: NarxSpec, records, accept: float = 0.5, reject: float = 0.15,
+                 grid=RCOND_GRID) -> tuple[float | None, dict]:
+    """The consequent cutoff with the lowest leave-one-record-out free-run RMSE.
+
+    For each training record left out, the clustering model (genfis2, no ANFIS,
+    to keep this cheap) is built on the others once, its consequents are refitted
+    with each cutoff of ``grid``, and each version runs free on the record left
+    out. A fold's error is capped at that record's output range, so a diverging
+    run counts as a bad run and not as an infinite one; the score is the mean over
+    the folds [um]. Only training records are used: the validation data stay unseen.
+
+    Returns
+    -------
+    (rcond, scores)  The chosen cutoff (None: plain least squares) and the score of every cutoff [um].
+    """
+    errs = np.zeros((len(grid), len(records)))
+    for i, held in enumerate(records):
+        rest = [r for j, r in enumerate(records) if j != i]
+        est = SugenoEstimator(radii=0.5, squash=1.25, accept=accept, reject=reject)
+        base = NarxModel(spec, est, dt=held.dt).fit([r.u for r in rest], [r.y for r in rest])
+        rows = [build_regressors(spec, r.u, r.y) for r in rest]
+        Xn = base.x_normaliser_.transform(np.vstack([x for x, _, _ in rows]))
+        tn = base.y_normaliser_.transform(np.concatenate([t for _, t, _ in rows]))
+        for g, rc in enumerate(grid):
+            m = copy.deepcopy(base)
+            m.estimator_.model_.fit_consequents(Xn, tn, rc)
+            errs[g, i] = _free_run_rmse(m, held.u, held.y)
+    score = errs.mean(axis=1)
+    scores = {("none" if rc is None else f"{rc:g}"): float(v) for rc, v in zip(grid, score)}
+    return grid[int(np.argmin(score))], scores
+
+
+def _fit_fuzzy(spec: NarxSpec, records, rcond, accept=0.5, reject=0.15, epochs=ANFIS_EPOCHS, check=None):
+    """genfis2 + ANFIS on ``records``; ``check`` (a Record) picks the best epoch by one-step checking error."""
+    est = SugenoEstimator(radii=0.5, squash=1.25, accept=accept, reject=reject, anfis=Anfis(n_epochs=epochs),
+                          rcond=rcond)
+    kw = {} if check is None else {"u_val": check.u, "y_val": check.y}
+    return NarxModel(spec, est, dt=records[0].dt).fit([r.u for r in records], [r.y for r in records], **kw)
+
+
+# ---------------------------------------------------------------------------
+# ch4.2 Table 1: output orders and extrema
+# ---------------------------------------------------------------------------
+#: ch4.2 Table 1: (simulation, one-step) errors [um] by output order and extrema.
+TABLE1 = {(1, "none"): (2.2227, 0.0837), (1, "uex"): (0.2184, 0.0222), (1, "both"): (0.2421, 0.0290),
+          (2, "none"): (8.0331, 0.0339), (2, "uex"): (0.1145, 0.0185), (2, "both"): (0.1866, 0.0292),
+          (3, "none"): (1.2911, 0.0362), (3, "uex"): (0.1747, 0.0194), (3, "both"): (0.1025, 0.0259)}
+
+
+def orders_spec(ry: int, extrema: str) -> NarxSpec:
+    """eq 14 (and eq 17 with its extrema): u(t-1..3 ms), y(t-1..ry ms) and the chosen extrema."""
+    return NarxSpec(input_lags=2, output_lags=ry, delay=1, use_u_ext=extrema != "none", use_y_ext=extrema == "both",
+                    extremum_threshold=EXTREMUM_THRESHOLD_V)
+
+
+def _rmse(p: np.ndarray, y: np.ndarray, first: int) -> float:
+    with np.errstate(over="ignore", invalid="ignore"):
+        r = float(np.sqrt(np.mean((p[first:] - y[first:]) ** 2)))
+    return r if np.isfinite(r) else math.inf
+
+
+@experiment("ch4-fuzzy-orders", "Free-run and one-step errors by output order, with and without extrema "
+            "(ch4.2 Table 1)")
+def fuzzy_orders(quick: bool = False, seed: int = 0) -> ExperimentResult:
+    train = training_records(seed=seed)
+    val = validation_record(seed=seed + 100)
+    epochs = 5 if quick else ANFIS_EPOCHS
+    grid = RCOND_GRID
+    metrics, published, params = {}, {}, {"rcond": {}, "rcond_cv_rmse_um": {}, "rules": {}}
+    runs: dict[int, dict[str, np.ndarray]] = {}
+    for (ry, ext), (sim_pub, one_pub) in TABLE1.items():
+        spec = orders_spec(ry, ext)
+        rc, scores = choose_rcond(spec, train, grid=grid)
+        m = _fit_fuzzy(spec, train, rc, epochs=epochs, check=val)
+        tag = f"ry{ry}_{ext}"
+        f = m.first_index
+        free = m.predict(val.u, val.y, steps_ahead=None)
+        runs.setdefault(ry, {})[ext] = free
+        metrics[f"sim_error_um_{tag}"] = _rmse(free, val.y, f)
+        metrics[f"onestep_error_um_{tag}"] = _rmse(m.predict(val.u, val.y, steps_ahead=1), val.y, f)
+        published[f"sim_error_um_{tag}"] = sim_pub
+        published[f"onestep_error_um_{tag}"] = one_pub
+        params["rcond"][tag] = rc
+        params["rcond_cv_rmse_um"][tag] = scores
+        params["rules"][tag] = int(m.estimator_.model_.n_rules)
+    for ry in (1, 2, 3):
+        none = metrics[f"sim_error_um_ry{ry}_none"]
+        for ext in ("uex", "both"):
+            metrics[f"sim_ratio_none_over_{ext}_ry{ry}"] = none / metrics[f"sim_error_um_ry{ry}_{ext}"]
+            published[f"sim_ratio_none_over_{ext}_ry{ry}"] = (TABLE1[(ry, "none")][0] / TABLE1[(ry, ext)][0])
+    notes = ["Error metric: RMSE over the 2 s validation record 20 sin(10 t) V (2000 samples at Ts = 1 ms), in um. "
+             "The thesis calls its numbers 'errors' without naming the metric; MATLAB's anfis reports RMSE, and "
+             "its one-step errors sit at the RMSE of its 0.09 um sensor resolution, so RMSE is the likely one.",
+             "Model: genfis2 (radius 0.5, squash 1.25, accept 0.5, reject 0.15) on the five training records, "
+             f"then {epochs} ANFIS epochs, the epoch with the lowest one-step checking error on the validation "
+             "record kept. A diverging free run is reported as inf (null in JSON).",
+             "The consequent least squares are truncated at the singular-value cutoff rcond chosen by "
+             "leave-one-record-out free-run RMSE on the training records (params.rcond, scores in "
+             "params.rcond_cv_rmse_um); plain least squares puts large opposite coefficients on the nearly "
+             "collinear input lags, which one-step data do not determine and a free run amplifies.",
+             "sim_ratio_none_over_* is the free-run error without extrema over that with them (the thesis's "
+             "finding: extrema lower the free-run error)."]
+    if quick:
+        notes.append("quick mode: 5 ANFIS epochs.")
+
+    def figures():
+        from ..report.figures import free_run_figure
+        panels = {f"r_y = {ry}": {f"free run, {ext}": p for ext, p in runs[ry].items()} for ry in runs}
+        return {"free_runs": free_run_figure(val.y, panels, val.dt, "validation 20 sin(10 t) V")}
+    return ExperimentResult("ch4-fuzzy-orders", "Output orders and extrema (ch4.2 Table 1)", metrics, published,
+                            notes, params, figures)
+
+
+# ---------------------------------------------------------------------------
+# ch4.3 Table 1: the hybrid velocity method
+# ---------------------------------------------------------------------------
+#: ch4.3 Table 1: MAE [um] of the fuzzy model alone and hybrid N = 2..8, by triangle frequency [Hz].
+HYBRID_TABLE = {15: (0.6242, 0.5102, 0.4774, 0.4601, 0.4549, 0.4588, 0.4541, 0.4677),
+                20: (0.4586, 0.3151, 0.2787, 0.2818, 0.3360, 0.3170, 0.3589, 0.3900),
+                50: (0.6824, 0.5260, 0.5213, 0.5332, 0.4349, 0.4528, 0.3777, 0.6854),
+                75: (1.6075, 1.0656, 1.0219, 1.1294, 1.1741, 1.1046, 0.8524, 1.7515)}
+HYBRID_N = tuple(range(2, 9))
+#: (accept, reject) for about the 25 rules of ch4.3 section 4 (Table 2's second pair).
+HYBRID_RATIOS = (0.2, 0.05)
+
+
+def eq26_spec() -> NarxSpec:
+    """ch4.3 eq 26: V_P(k-1..k-3), V_Pext and d(k-1)."""
+    return NarxSpec(input_lags=2, output_lags=1, delay=1, use_u_ext=True, use_y_ext=False,
+                    extremum_threshold=EXTREMUM_THRESHOLD_V)
+
+
+def _mae(p: np.ndarray, y: np.ndarray, first: int) -> float:
+    with np.errstate(over="ignore", invalid="ignore"):
+        r = float(np.mean(np.abs(p[first:] - y[first:])))
+    return r if np.isfinite(r) else math.inf
+
+
+@experiment("ch4-hybrid-velocity", "The hybrid velocity method against the fuzzy model alone (ch4.3 Table 1)")
+def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
+    # ch4.3 section 4: the model is fitted to +/-20 V triangles at 1, 10 and 100 Hz, 2 s each
+    train = training_records(seed=seed)[:3]
+    spec = eq26_spec()
+    acc, rej = HYBRID_RATIOS
+    grid = RCOND_GRID
+    rc, scores = choose_rcond(spec, train, acc, rej, grid=grid)
+    model = _fit_fuzzy(spec, train, rc, acc, rej, epochs=5 if quick else ANFIS_EPOCHS)
+    # K / Rs from the training records by least squares (eq 17 with eq 12), in um / (V s)
+    gain = float(np.mean([fit_velocity_gain(r.vs, r.y, r.dt) for r in train]))
+    metrics, published = {}, {}
+    first = max(spec.first_index, max(HYBRID_N))
+    for f, pub in HYBRID_TABLE.items():
+        rec = triangle_record(float(f), seed=seed + 200 + f)
+        alone = _mae(model.predict(rec.u, rec.y, steps_ahead=None), rec.y, first)
+        metrics[f"mae_um_fuzzy_f{f}"] = alone
+        published[f"mae_um_fuzzy_f{f}"] = pub[0]
+        hyb = []
+        for n, p in zip(HYBRID_N, pub[1:]):
+            e = _mae(HybridVelocity(model, n, gain, rec.dt).predict(rec.u, rec.vs, rec.y), rec.y, first)
+            hyb.append(e)
+            metrics[f"mae_um_n{n}_f{f}"] = e
+            published[f"mae_um_n{n}_f{f}"] = p
+        k = int(np.argmin(hyb))
+        metrics[f"best_n_f{f}"] = float(HYBRID_N[k])
+        published[f"best_n_f{f}"] = float(HYBRID_N[int(np.argmin(pub[1:]))])
+        metrics[f"improvement_pct_f{f}"] = 100.0 * (1.0 - hyb[k] / alone)
+        published[f"improvement_pct_f{f}"] = 100.0 * (1.0 - min(pub[1:]) / pub[0])
+        metrics[f"onestep_mae_um_f{f}"] = _mae(model.predict(rec.u, rec.y, steps_ahead=1), rec.y, first)
+    notes = ["Error metric: MAE over 1 s (1000 samples at Ts = 1 ms) of +/-20 V triangles, in um, as the thesis "
+             f"states; the first {first} samples (the longest window) are left out of every column alike.",
+             f"Model eq 26 (V_P(k-1..k-3), V_Pext, d(k-1)) fitted to the 1, 10 and 100 Hz triangles of ch4.3 "
+             f"section 4: genfis2 (radius 0.5, squash 1.25, accept {acc}, reject {rej}) and "
+             f"{5 if quick else ANFIS_EPOCHS} ANFIS epochs; consequent cutoff rcond by leave-one-record-out "
+             "free-run RMSE on the training records (params).",
+             "Velocity gain K/Rs by least squares of the displacement increments on the summed sensing voltage "
+             "of the training records (fit_velocity_gain); the hybrid replaces d(k-1) by d^(k-N) plus the scaled "
+             "sum of V_s(k-N+1..k-1) (eq 21).",
+             "onestep_mae_um_* is the model's one-step MAE: a hybrid with exact increments cannot do much "
+             "better than it, so where the free run is not worse than one-step prediction the method has "
+             "nothing to remove."]
+    params = {"rules": int(model.estimator_.model_.n_rules), "rcond": rc, "rcond_cv_rmse_um": scores,
+              "velocity_gain_um_per_v_s": gain, "first_sample": first}
+
+    def figures():
+        from ..report.figures import hybrid_figure
+        twin = {f: (metrics[f"mae_um_fuzzy_f{f}"], [metrics[f"mae_um_n{n}_f{f}"] for n in HYBRID_N])
+                for f in HYBRID_TABLE}
+        pub = {f: (v[0], list(v[1:])) for f, v in HYBRID_TABLE.items()}
+        return {"mae_vs_n": hybrid_figure(HYBRID_N, twin, pub)}
+    return ExperimentResult("ch4-hybrid-velocity", "Hybrid velocity method (ch4.3 Table 1)", metrics, published,
+                            notes, params, figures)

@@ -41,6 +41,7 @@ from piezohybrid.ident.sugeno import (
     SugenoNarx,
     _finite_matrix,
     _solve_lstsq,
+    check_rcond,
     consequent_design,
     normalised_weights,
     sugeno_from_subclust,
@@ -170,6 +171,10 @@ class Anfis:
     min_sigma_ratio : float
         Floor of each sigma as a fraction of its initial value, keeping the
         widths positive [dimensionless, in (0, 1)].
+    rcond : float, optional
+        Singular-value cutoff of the consequent least squares each epoch
+        [relative, in (0, 1)]; None is plain least squares (see
+        ``sugeno._solve_lstsq``).
 
     Attributes (after fit)
     ----------------------
@@ -190,8 +195,9 @@ class Anfis:
 
     def __init__(self, n_epochs: int = 100, initial_step: float = 0.01, step_increase: float = 1.1,
                  step_decrease: float = 0.9, tol: float = 0.0, verbose: bool = False, report_every: int = 10,
-                 min_sigma_ratio: float = 1e-3) -> None:
+                 min_sigma_ratio: float = 1e-3, rcond: float | None = None) -> None:
         self.n_epochs = n_epochs
+        self.rcond = rcond
         self.initial_step = initial_step
         self.step_increase = step_increase
         self.step_decrease = step_decrease
@@ -214,6 +220,7 @@ class Anfis:
         ratio = require_finite("min_sigma_ratio", self.min_sigma_ratio)
         if not 0.0 < ratio < 1.0:
             raise PiezoValueError(f"min_sigma_ratio: expected a value in (0, 1), got {ratio!r}")
+        check_rcond(self.rcond)
         return n_epochs, step, inc, dec, tol, every, ratio
 
     def fit(self, X, y, X_check=None, y_check=None, init: SugenoFIS | None = None) -> "Anfis":
@@ -238,7 +245,7 @@ class Anfis:
         n_epochs, step, inc, dec, tol, every, ratio = self._validated()
         if init is None:
             A0 = _finite_matrix("X", X)
-            init = sugeno_from_subclust(A0, y)
+            init = sugeno_from_subclust(A0, y, rcond=self.rcond)
         if not isinstance(init, SugenoFIS):
             raise PiezoTypeError(f"init: expected a SugenoFIS, got {type(init).__name__}")
         A, t = _check_xy(X, y, init.n_inputs, "X", "y")
@@ -256,7 +263,7 @@ class Anfis:
         last_dec = last_inc = 0
         for epoch in range(n_epochs):
             W = normalised_weights(C, S, A)
-            Q = np.ascontiguousarray(_solve_lstsq(consequent_design(W, A), t).reshape(C.shape[0], -1))
+            Q = np.ascontiguousarray(_solve_lstsq(consequent_design(W, A), t, self.rcond).reshape(C.shape[0], -1))
             E, gC, gS = _gradient(C, S, Q, A, t, W)
             rmse = float(np.sqrt(E / t.size))
             train.append(rmse)

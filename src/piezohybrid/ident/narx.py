@@ -73,7 +73,7 @@ from piezohybrid.ident.regressors import (
     stack_exog,
 )
 from piezohybrid.ident.semilinear import SEMILINEAR_KIND, SemiLinearANN, semilinear_eval
-from piezohybrid.ident.sugeno import SugenoFIS, SugenoNarx, sugeno_eval, sugeno_from_subclust
+from piezohybrid.ident.sugeno import SugenoFIS, SugenoNarx, check_rcond, sugeno_eval, sugeno_from_subclust
 
 __all__ = [
     "SUGENO_KIND",
@@ -287,6 +287,10 @@ class SugenoEstimator:
         Accept and reject ratios [dimensionless, 0 <= reject <= accept <= 1].
     anfis : Anfis, optional
         ANFIS trainer settings; ``None`` keeps the clustering model.
+    rcond : float, optional
+        Singular-value cutoff of the consequent least squares [relative, in
+        (0, 1)], for the clustering model and every ANFIS epoch (it overrides
+        the trainer's own); None is plain least squares.
 
     Attributes (after fit)
     ----------------------
@@ -301,8 +305,9 @@ class SugenoEstimator:
     """
 
     def __init__(self, radii=0.5, squash: float = 1.25, accept: float = 0.5, reject: float = 0.15,
-                 anfis: Anfis | None = None) -> None:
+                 anfis: Anfis | None = None, rcond: float | None = None) -> None:
         self.radii = radii
+        self.rcond = rcond
         self.squash = squash
         self.accept = accept
         self.reject = reject
@@ -317,6 +322,7 @@ class SugenoEstimator:
         require_finite("reject", self.reject)
         if self.anfis is not None and not isinstance(self.anfis, Anfis):
             raise PiezoTypeError(f"anfis: expected an Anfis or None, got {type(self.anfis).__name__}")
+        check_rcond(self.rcond)
 
     def fit(self, X, y, X_val=None, y_val=None, input_names=None) -> "SugenoEstimator":
         """Cluster, build and (optionally) train the FIS on rows X (N, n) and targets y (N,).
@@ -334,10 +340,12 @@ class SugenoEstimator:
         if (X_val is None) != (y_val is None):
             raise PiezoValueError("X_val, y_val: expected both or neither")
         radii = self.radii if np.ndim(self.radii) == 0 else np.asarray(self.radii, dtype=np.float64)
-        fis = sugeno_from_subclust(X, y, radii, self.squash, self.accept, self.reject, input_names=input_names)
+        fis = sugeno_from_subclust(X, y, radii, self.squash, self.accept, self.reject, input_names=input_names,
+                                   rcond=self.rcond)
         trainer = None
         if self.anfis is not None:
             trainer = copy.deepcopy(self.anfis)
+            trainer.rcond = self.rcond
             trainer.fit(X, y, X_val, y_val, init=fis)
             fis = trainer.model_
         self.model_ = fis
@@ -371,8 +379,9 @@ class SugenoEstimator:
             "step_decrease": a.step_decrease, "tol": a.tol, "verbose": bool(a.verbose),
             "report_every": a.report_every, "min_sigma_ratio": a.min_sigma_ratio,
         }
+        rcond = None if self.rcond is None else float(self.rcond)
         return {"radii": radii, "squash": float(self.squash), "accept": float(self.accept),
-                "reject": float(self.reject), "anfis": anfis}
+                "reject": float(self.reject), "anfis": anfis, "rcond": rcond}
 
     def to_dict(self) -> dict:
         """JSON-safe description: hyperparameters, the FIS and the ANFIS history."""
@@ -407,7 +416,7 @@ class SugenoEstimator:
         try:
             h = d["hyperparameters"]
             anfis = None if h["anfis"] is None else Anfis(**h["anfis"])
-            est = cls(h["radii"], h["squash"], h["accept"], h["reject"], anfis)
+            est = cls(h["radii"], h["squash"], h["accept"], h["reject"], anfis, h.get("rcond"))
             est._check_hyper()
             fis = SugenoFIS.from_dict(d["fis"])
             hist = d.get("anfis_history")
@@ -432,7 +441,7 @@ class SugenoEstimator:
 
     def __repr__(self) -> str:
         return (f"SugenoEstimator(radii={self.radii!r}, squash={self.squash!r}, accept={self.accept!r}, "
-                f"reject={self.reject!r}, anfis={self.anfis!r})")
+                f"reject={self.reject!r}, anfis={self.anfis!r}, rcond={self.rcond!r})")
 
 
 # ---------------------------------------------------------------------------

@@ -175,7 +175,17 @@ def consequent_design(W: np.ndarray, X: np.ndarray) -> np.ndarray:
 _NORMAL_EQ_MIN_RATIO = 1e-5  # min/max diagonal of the Cholesky factor for the fast path
 
 
-def _solve_lstsq(A: np.ndarray, y: np.ndarray) -> np.ndarray:
+def check_rcond(rcond) -> float | None:
+    """Validate a singular-value cutoff: None, or a number in (0, 1) [relative to the largest]."""
+    if rcond is None:
+        return None
+    r = require_finite("rcond", rcond)
+    if not 0.0 < r < 1.0:
+        raise PiezoValueError(f"rcond: expected None or a number in (0, 1), got {rcond!r}")
+    return r
+
+
+def _solve_lstsq(A: np.ndarray, y: np.ndarray, rcond: float | None = None) -> np.ndarray:
     """Least-squares solution of A theta = y.
 
     Fast path: normal equations on unit-norm columns, solved by Cholesky
@@ -183,6 +193,15 @@ def _solve_lstsq(A: np.ndarray, y: np.ndarray) -> np.ndarray:
     factorisation fails or the factor's diagonal spread shows a condition
     number of A above about 1e5, the minimum-norm SVD solution (LAPACK gelsd)
     is returned instead, so ill-conditioned designs lose no accuracy.
+
+    ``rcond`` (None or in (0, 1)) truncates the SVD of the column-normalised
+    design: directions whose singular value is below ``rcond`` times the
+    largest are dropped (truncated-SVD regularisation). With first-order
+    consequents on lagged inputs the columns are nearly collinear (u[k-1],
+    u[k-2], u[k-3] of a constant-rate ramp differ by a constant), and the
+    exact solution puts large opposite coefficients on those directions, which
+    one-step data do not determine but a free run amplifies. None keeps every
+    direction above machine precision (plain least squares).
     """
     norms = np.sqrt(np.einsum("ij,ij->j", A, A))
     if np.all(norms > 0):
@@ -194,11 +213,18 @@ def _solve_lstsq(A: np.ndarray, y: np.ndarray) -> np.ndarray:
             L = None
         if L is not None:
             d = np.abs(np.diag(L))
-            if d.min() > _NORMAL_EQ_MIN_RATIO * d.max():
+            # diag(L) bounds the singular values from both sides only loosely: with a cutoff, take the fast path
+            # only when even the squared spread is far above it
+            floor = _NORMAL_EQ_MIN_RATIO if rcond is None else max(_NORMAL_EQ_MIN_RATIO, math.sqrt(rcond))
+            if d.min() > floor * d.max():
                 z = scipy.linalg.solve_triangular(L, As.T @ y, lower=True, check_finite=False)
                 return scipy.linalg.solve_triangular(L.T, z, lower=False, check_finite=False) / norms
-    theta, *_ = scipy.linalg.lstsq(A, y, lapack_driver="gelsd", check_finite=False)
-    return theta
+    if rcond is None:
+        theta, *_ = scipy.linalg.lstsq(A, y, lapack_driver="gelsd", check_finite=False)
+        return theta
+    safe = np.where(norms > 0, norms, 1.0)
+    theta, *_ = scipy.linalg.lstsq(A / safe, y, cond=rcond, lapack_driver="gelsd", check_finite=False)
+    return theta / safe
 
 
 # ---------------------------------------------------------------------------
@@ -283,7 +309,7 @@ class SugenoFIS:
         _predict_kernel(normalised_weights(self.centres, self.sigmas, A), self.consequents, A, out)
         return out
 
-    def fit_consequents(self, X, y) -> "SugenoFIS":
+    def fit_consequents(self, X, y, rcond: float | None = None) -> "SugenoFIS":
         """Fit all consequents at once by linear least squares, premises fixed.
 
         Parameters
@@ -304,7 +330,8 @@ class SugenoFIS:
         if t.size != A.shape[0]:
             raise PiezoValueError(f"y: expected {A.shape[0]} samples (the rows of X), got {t.size}")
         D = consequent_design(normalised_weights(self.centres, self.sigmas, A), A)
-        self.consequents = np.ascontiguousarray(_solve_lstsq(D, t).reshape(self.n_rules, self.n_inputs + 1))
+        self.consequents = np.ascontiguousarray(
+            _solve_lstsq(D, t, check_rcond(rcond)).reshape(self.n_rules, self.n_inputs + 1))
         return self
 
     # -- flat form ---------------------------------------------------------------
@@ -434,7 +461,7 @@ def _finite_matrix(name, X) -> np.ndarray:
 
 def sugeno_from_subclust(X, y, radii=0.5, squash: float = 1.25, accept: float = 0.5, reject: float = 0.15,
                          x_bounds=None, input_names: Sequence[str] | None = None,
-                         output_name: str = "y") -> SugenoFIS:
+                         output_name: str = "y", rcond: float | None = None) -> SugenoFIS:
     """Initial FIS from subtractive clustering of the joint data [X y] (genfis2).
 
     Parameters
@@ -451,6 +478,9 @@ def sugeno_from_subclust(X, y, radii=0.5, squash: float = 1.25, accept: float = 
         Hyperbox bounds of [X y] [data units].
     input_names, output_name : optional
         Names for inspection.
+    rcond : float, optional
+        Singular-value cutoff of the consequent least squares [relative, in (0, 1)]
+        (see :func:`_solve_lstsq`); None is plain least squares.
 
     Returns
     -------
@@ -465,7 +495,7 @@ def sugeno_from_subclust(X, y, radii=0.5, squash: float = 1.25, accept: float = 
     centres, sigmas = subclust(np.column_stack((A, t)), radii, x_bounds, squash, accept, reject)
     n = A.shape[1]
     fis = SugenoFIS(centres[:, :n], sigmas[:n], None, input_names, output_name)
-    return fis.fit_consequents(A, t)
+    return fis.fit_consequents(A, t, rcond)
 
 
 # ---------------------------------------------------------------------------

@@ -91,3 +91,46 @@ def comparison_figure(metrics: dict, published: dict, title: str) -> Figure:
     ax.set_title(title)
     ax.grid(True, axis="y", alpha=0.3)
     return fig
+
+
+def free_run_figure(y, panels, dt: float, title: str) -> Figure:
+    """Measured output and free-run predictions: ``panels[name] = {label: prediction}`` [y units, dt in s].
+
+    Predictions that leave five times the measured range are cut at that level so a
+    diverging run stays visible without hiding the others.
+    """
+    names = list(panels)
+    fig, axes = _fig(ncols=len(names), width=4.6)
+    t = np.arange(np.asarray(y).size) * dt
+    span = 5.0 * float(np.ptp(y))
+    mid = float(np.mean(y))
+    for ax, name in zip(axes, names):
+        ax.plot(t, y, "k", lw=1.2, label="measured")
+        for label, p in panels[name].items():
+            p = np.clip(np.nan_to_num(np.asarray(p), nan=mid + span, posinf=mid + span, neginf=mid - span),
+                        mid - span, mid + span)
+            ax.plot(t, p, lw=0.8, label=label)
+        ax.set_ylim(mid - 0.8 * np.ptp(y), mid + 0.8 * np.ptp(y))
+        ax.set_title(f"{title}: {name}")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("displacement [um]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    return fig
+
+
+def hybrid_figure(ns, twin: dict, published: dict) -> Figure:
+    """MAE against N per frequency: ``twin[f] = (mae_alone, [mae per N])``, ``published`` alike [um]."""
+    freqs = list(twin)
+    fig, axes = _fig(ncols=len(freqs), width=3.6)
+    for ax, f in zip(axes, freqs):
+        for data, style, who in ((twin, "o-", "twin"), (published, "s--", "thesis")):
+            alone, per_n = data[f]
+            line, = ax.plot(ns, per_n, style, label=f"{who} hybrid")
+            ax.axhline(alone, color=line.get_color(), ls=":", label=f"{who} fuzzy alone")
+        ax.set_title(f"{f} Hz")
+        ax.set_xlabel("N [samples]")
+        ax.set_ylabel("MAE [um]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    return fig
