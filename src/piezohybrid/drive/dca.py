@@ -49,9 +49,9 @@ def dca_init_state(params: np.ndarray) -> np.ndarray:
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def dca_step(state, params, ref, vs, disp, t, out):
     """One DSP sample of the DCA: integrate V_s (eq 5), V_o = k (q_d - q_m) (eq 8)."""
-    state[S_Q] += params[P_TS] * (vs - params[P_OFFSET]) / params[P_RT]
+    state[S_Q] += params[P_TS] * (vs - params[P_OFFSET]) * (1.0 / params[P_RT])
     v_o = params[P_K] * (ref - state[S_Q])
-    out[OUT_DAC] = v_o / params[P_GAIN]
+    out[OUT_DAC] = v_o * (1.0 / params[P_GAIN])
     out[OUT_IINJ] = 0.0
     out[OUT_VSENSE] = vs
     out[OUT_AUX] = state[S_Q]

@@ -58,7 +58,7 @@ def pid_step(state, params, ref, vs, disp, t, out):
     elif u < params[P_UMIN]:
         u = params[P_UMIN]
         out[OUT_SAT] = 1.0
-    out[OUT_DAC] = u / params[P_GAIN]
+    out[OUT_DAC] = u * (1.0 / params[P_GAIN])
     out[OUT_IINJ] = 0.0
     out[OUT_VSENSE] = 0.0
     out[OUT_AUX] = state[S_I]

@@ -21,7 +21,7 @@ def voltage_params(amp_gain: float) -> np.ndarray:
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def voltage_step(state, params, ref, vs, disp, t, out):
     """One sample of open-loop voltage drive (see module docstring)."""
-    out[OUT_DAC] = ref / params[P_GAIN]
+    out[OUT_DAC] = ref * (1.0 / params[P_GAIN])
     out[OUT_IINJ] = 0.0
     out[OUT_VSENSE] = 0.0
     out[OUT_AUX] = ref

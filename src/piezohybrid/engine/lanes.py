@@ -88,7 +88,7 @@ def _adc(vs_true, elec, j, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_
         v += elec[EL_ADC_NOISE, j] * rng_normal(rng_s[j], rng_c[j])
     r = elec[EL_ADC_RANGE, j]
     v = _clip(v, -r, r, ev_count, ev_first, ev_extreme, EV_ADC_CLIP, j, t)
-    return quantize(v, elec[EL_ADC_LSB, j]) / elec[EL_ADC_GAIN_NOM, j]
+    return quantize(v, elec[EL_ADC_LSB, j]) * (1.0 / elec[EL_ADC_GAIN_NOM, j])
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
@@ -281,7 +281,7 @@ def lane_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, hk,
                 if amp_noise > 0.0:
                     cmd += amp_noise * rng_normal(rng_s[j], rng_c[j])
                 if eidx[e, EI_VSRC_STATE] < 0 and not current_mode:
-                    cmd = _clip(cmd * gain, rail_lo, rail_hi, ev_count, ev_first, ev_extreme, EV_RAIL, j, t) / gain
+                    cmd = _clip(cmd * gain, rail_lo, rail_hi, ev_count, ev_first, ev_extreme, EV_RAIL, j, t) * (1.0 / gain)
                 u[eidx[e, EI_UCMD], j] = cmd
                 if current_mode:
                     iinj = signs[e, j] * dout[j, 1]

@@ -70,7 +70,7 @@ def _adc(vs_true, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c):
         v += elec[EL_ADC_NOISE] * rng_normal(rng_s, rng_c)
     r = elec[EL_ADC_RANGE]
     v = _clip(v, -r, r, ev_count, ev_first, ev_extreme, EV_ADC_CLIP, t)
-    return quantize(v, elec[EL_ADC_LSB]) / elec[EL_ADC_GAIN_NOM]
+    return quantize(v, elec[EL_ADC_LSB]) * (1.0 / elec[EL_ADC_GAIN_NOM])
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
@@ -161,7 +161,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
             if amp_noise > 0.0:
                 cmd += amp_noise * rng_normal(rng_s, rng_c)
             if eidx[e, EI_VSRC_STATE] < 0 and not current_mode:
-                cmd = _clip(cmd * gain, rail_lo, rail_hi, ev_count, ev_first, ev_extreme, EV_RAIL, t) / gain
+                cmd = _clip(cmd * gain, rail_lo, rail_hi, ev_count, ev_first, ev_extreme, EV_RAIL, t) * (1.0 / gain)
             u[eidx[e, EI_UCMD]] = cmd
             if current_mode:
                 iinj = signs[e] * dout[1]

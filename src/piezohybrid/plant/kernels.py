@@ -166,7 +166,11 @@ def sensor_step(phis, gams, xs, x_true):
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def quantize(v, lsb):
-    """Round ``v`` to the nearest multiple of ``lsb`` (no quantisation if lsb <= 0)."""
+    """Round ``v`` to the nearest multiple of ``lsb`` (no quantisation if lsb <= 0).
+
+    The reciprocal is a multiplication off the loop's serial chain (a division on it
+    costs about 15 cycles); the result differs from ``v / lsb`` only within one ulp of a tie.
+    """
     if lsb <= 0.0:
         return v
-    return np.floor(v / lsb + 0.5) * lsb
+    return np.floor(v * (1.0 / lsb) + 0.5) * lsb
