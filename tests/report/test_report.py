@@ -180,3 +180,31 @@ def test_experiment_figures_have_the_expected_axes(results):
     figs = results[1].figures()
     assert set(figs) == {"loops"}
     assert isinstance(figs["loops"], Figure) and len(figs["loops"].axes) == 4  # 1, 20, 100, 500 Hz
+
+
+def test_free_run_figure_keeps_diverging_runs_visible_and_finite():
+    y = np.sin(np.linspace(0, 6, 300))
+    bad = y.copy()
+    bad[150:] = np.inf
+    bad[100] = np.nan
+    fig = F.free_run_figure(y, {"a": {"good": y, "bad": bad}, "b": {"good": y}}, 1e-3, "t")
+    axes = fig.get_axes()
+    assert len(axes) == 2
+    lines = axes[0].get_lines()
+    assert len(lines) == 3  # measured + two predictions
+    cut = lines[2].get_ydata()
+    assert np.all(np.isfinite(cut)) and cut.max() <= 5 * np.ptp(y) + np.mean(y) + 1e-12
+    np.testing.assert_allclose(lines[1].get_xdata()[-1], 299e-3)
+
+
+def test_hybrid_figure_one_panel_per_frequency_with_both_sources():
+    ns = list(range(2, 9))
+    twin = {15: (0.5, [0.4] * 7), 75: (1.0, [0.9] * 7)}
+    pub = {15: (0.6, [0.45] * 7), 75: (1.6, [0.85] * 7)}
+    fig = F.hybrid_figure(ns, twin, pub)
+    axes = fig.get_axes()
+    assert [a.get_title() for a in axes] == ["15 Hz", "75 Hz"]
+    labels = [line.get_label() for line in axes[1].get_lines()]
+    assert "twin hybrid" in labels and "thesis hybrid" in labels
+    hyb = [line for line in axes[1].get_lines() if line.get_label() == "thesis hybrid"][0]
+    np.testing.assert_allclose(hyb.get_ydata(), [0.85] * 7)
