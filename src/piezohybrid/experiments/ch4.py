@@ -229,50 +229,84 @@ def _mae(p: np.ndarray, y: np.ndarray, first: int) -> float:
     return r if np.isfinite(r) else math.inf
 
 
-@experiment("ch4-hybrid-velocity", "The hybrid velocity method against the fuzzy model alone (ch4.3 Table 1)")
-def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
+#: Noise realisations of the hybrid experiment (training and test records re-made with each seed).
+HYBRID_REALISATIONS = 5
+
+
+def _hybrid_realisation(seed: int, epochs: int) -> dict:
+    """One realisation: fit eq 26 on the three ch4.3 training triangles, run every test triangle.
+
+    Returns the fitted model's summary and, per frequency [Hz], the MAE [um] of the
+    model alone, of the hybrid for each N of ``HYBRID_N`` and of one-step prediction.
+    """
     # ch4.3 section 4: the model is fitted to +/-20 V triangles at 1, 10 and 100 Hz, 2 s each
     train = training_records(seed=seed)[:3]
     spec = eq26_spec()
     acc, rej = HYBRID_RATIOS
-    grid = RCOND_GRID
-    rc, scores = choose_rcond(spec, train, acc, rej, grid=grid)
-    model = _fit_fuzzy(spec, train, rc, acc, rej, epochs=5 if quick else ANFIS_EPOCHS)
+    rc, scores = choose_rcond(spec, train, acc, rej)
+    model = _fit_fuzzy(spec, train, rc, acc, rej, epochs=epochs)
     # K / Rs from the training records by least squares (eq 17 with eq 12), in um / (V s)
     gain = float(np.mean([fit_velocity_gain(r.vs, r.y, r.dt) for r in train]))
-    metrics, published = {}, {}
     first = max(spec.first_index, max(HYBRID_N))
-    for f, pub in HYBRID_TABLE.items():
+    out = {"rules": int(model.estimator_.model_.n_rules), "rcond": rc, "rcond_cv_rmse_um": scores,
+           "velocity_gain_um_per_v_s": gain, "first_sample": first, "mae": {}}
+    for f in HYBRID_TABLE:
         rec = triangle_record(float(f), seed=seed + 200 + f)
         alone = _mae(model.predict(rec.u, rec.y, steps_ahead=None), rec.y, first)
-        metrics[f"mae_um_fuzzy_f{f}"] = alone
+        hyb = [_mae(HybridVelocity(model, n, gain, rec.dt).predict(rec.u, rec.vs, rec.y), rec.y, first)
+               for n in HYBRID_N]
+        one = _mae(model.predict(rec.u, rec.y, steps_ahead=1), rec.y, first)
+        out["mae"][f] = (alone, hyb, one)
+    return out
+
+
+@experiment("ch4-hybrid-velocity", "The hybrid velocity method against the fuzzy model alone (ch4.3 Table 1)")
+def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
+    n_real = 1 if quick else HYBRID_REALISATIONS
+    epochs = 5 if quick else ANFIS_EPOCHS
+    runs = [_hybrid_realisation(seed + 1000 * i, epochs) for i in range(n_real)]
+    metrics, published = {}, {}
+    cuts = {}
+    for f, pub in HYBRID_TABLE.items():
+        alone = np.array([r["mae"][f][0] for r in runs])
+        hyb = np.array([r["mae"][f][1] for r in runs])  # (realisations, N)
+        one = np.array([r["mae"][f][2] for r in runs])
+        med = np.median(hyb, axis=0)
+        metrics[f"mae_um_fuzzy_f{f}"] = float(np.median(alone))
         published[f"mae_um_fuzzy_f{f}"] = pub[0]
-        hyb = []
-        for n, p in zip(HYBRID_N, pub[1:]):
-            e = _mae(HybridVelocity(model, n, gain, rec.dt).predict(rec.u, rec.vs, rec.y), rec.y, first)
-            hyb.append(e)
-            metrics[f"mae_um_n{n}_f{f}"] = e
+        for n, v, p in zip(HYBRID_N, med, pub[1:]):
+            metrics[f"mae_um_n{n}_f{f}"] = float(v)
             published[f"mae_um_n{n}_f{f}"] = p
-        k = int(np.argmin(hyb))
+        k = int(np.argmin(med))
         metrics[f"best_n_f{f}"] = float(HYBRID_N[k])
         published[f"best_n_f{f}"] = float(HYBRID_N[int(np.argmin(pub[1:]))])
-        metrics[f"improvement_pct_f{f}"] = 100.0 * (1.0 - hyb[k] / alone)
+        metrics[f"improvement_pct_f{f}"] = 100.0 * (1.0 - med[k] / metrics[f"mae_um_fuzzy_f{f}"])
         published[f"improvement_pct_f{f}"] = 100.0 * (1.0 - min(pub[1:]) / pub[0])
-        metrics[f"onestep_mae_um_f{f}"] = _mae(model.predict(rec.u, rec.y, steps_ahead=1), rec.y, first)
+        metrics[f"onestep_mae_um_f{f}"] = float(np.median(one))
+        # each realisation's own best-N cut, to show the spread
+        cuts[f] = [float(100.0 * (1.0 - h.min() / a)) for h, a in zip(hyb, alone)]
+    first = runs[0]["first_sample"]
     notes = ["Error metric: MAE over 1 s (1000 samples at Ts = 1 ms) of +/-20 V triangles, in um, as the thesis "
              f"states; the first {first} samples (the longest window) are left out of every column alike.",
+             f"Each number is the median over {n_real} noise realisation(s): training and test records re-made "
+             "with seeds seed + 1000 i, the model refitted each time. params.improvement_pct_per_realisation "
+             "gives each realisation's own best-N cut; the model's quality, and with it the cut, varies between "
+             "realisations.",
              f"Model eq 26 (V_P(k-1..k-3), V_Pext, d(k-1)) fitted to the 1, 10 and 100 Hz triangles of ch4.3 "
-             f"section 4: genfis2 (radius 0.5, squash 1.25, accept {acc}, reject {rej}) and "
-             f"{5 if quick else ANFIS_EPOCHS} ANFIS epochs; consequent cutoff rcond by leave-one-record-out "
-             "free-run RMSE on the training records (params).",
+             f"section 4: genfis2 (radius 0.5, squash 1.25, accept {HYBRID_RATIOS[0]}, reject "
+             f"{HYBRID_RATIOS[1]}) and {epochs} ANFIS epochs; consequent cutoff rcond by "
+             "leave-one-record-out free-run RMSE on the training records.",
              "Velocity gain K/Rs by least squares of the displacement increments on the summed sensing voltage "
              "of the training records (fit_velocity_gain); the hybrid replaces d(k-1) by d^(k-N) plus the scaled "
              "sum of V_s(k-N+1..k-1) (eq 21).",
              "onestep_mae_um_* is the model's one-step MAE: a hybrid with exact increments cannot do much "
              "better than it, so where the free run is not worse than one-step prediction the method has "
              "nothing to remove."]
-    params = {"rules": int(model.estimator_.model_.n_rules), "rcond": rc, "rcond_cv_rmse_um": scores,
-              "velocity_gain_um_per_v_s": gain, "first_sample": first}
+    if quick:
+        notes.append("quick mode: one realisation, 5 ANFIS epochs.")
+    params = {"realisations": n_real, "rules": [r["rules"] for r in runs], "rcond": [r["rcond"] for r in runs],
+              "velocity_gain_um_per_v_s": [r["velocity_gain_um_per_v_s"] for r in runs], "first_sample": first,
+              "improvement_pct_per_realisation": {str(f): c for f, c in cuts.items()}}
 
     def figures():
         from ..report.figures import hybrid_figure
