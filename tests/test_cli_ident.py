@@ -78,3 +78,17 @@ def test_identify_errors_name_the_problem(files, capsys):
     code, _, err = _run(capsys, "identify", "--data", str(files / "rec.csv"), "--input", "volts", "--output",
                         "disp", "--holdout", "0.99")
     assert code == 2 and "holdout" in err
+
+
+def test_identify_fuzzy_with_automatic_cutoff(files, capsys):
+    code, out, err = _run(capsys, "identify", "--data", str(files / "rec.csv"), "--time-column", "time", "--input",
+                          "volts", "--output", "disp", "--model", "fuzzy", "--input-lags", "1", "--output-lags",
+                          "2", "--rcond", "auto", "--out", str(files / "fz"))
+    assert code == 0, err
+    assert "NARX fitted on" in out
+    import json
+    meta = json.loads((files / "fz.json").read_text())
+    assert "rcond" in json.dumps(meta)
+    code, out, err = _run(capsys, "identify", "--data", str(files / "rec.csv"), "--time-column", "time", "--input",
+                          "volts", "--output", "disp", "--model", "fuzzy", "--rcond", "tiny")
+    assert code == 2 and "--rcond" in err

@@ -160,6 +160,16 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _rcond_arg(text):
+    """--rcond: None, 'auto' or a number (range checked by IdentifyOptions)."""
+    if text is None or text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise PiezoValueError(f"--rcond: expected 'auto' or a number in (0, 1), got {text!r}") from None
+
+
 def cmd_identify(args) -> int:
     from .ident.modelfile import save_model
     from .ident.workflow import IdentifyOptions, identify_trace
@@ -168,13 +178,15 @@ def cmd_identify(args) -> int:
     opts = IdentifyOptions(model=args.model, input_lags=args.input_lags, output_lags=args.output_lags,
                            delay=args.delay, extrema=args.extrema, threshold=args.threshold, holdout=args.holdout,
                            radius=args.radius, accept=args.accept, reject=args.reject, epochs=args.epochs,
-                           hidden=args.hidden, seed=args.seed)
+                           hidden=args.hidden, seed=args.seed, rcond=_rcond_arg(args.rcond))
     model, met = identify_trace(tr[args.input], tr[args.output], tr.dt, opts)
     model.training_.update({"input_name": args.input, "output_name": args.output,
                             "input_unit": tr.unit(args.input), "output_unit": tr.unit(args.output),
                             "source": str(args.data)})
     unit = tr.unit(args.output) or "output units"
-    print(f"{args.model} NARX fitted on {args.data} ({tr.n_samples} samples at dt = {tr.dt:g} s); "
+    cut = model.training_.get("rcond")
+    cut_text = f", consequent cutoff {cut:g}" if cut is not None else ""
+    print(f"{args.model} NARX fitted on {args.data} ({tr.n_samples} samples at dt = {tr.dt:g} s{cut_text}); "
           f"held-out last {args.holdout:.0%}:")
     for mode in ("one_step", "free_run"):
         m = met[mode]
@@ -279,6 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--epochs", type=int, default=30, help="ANFIS epochs")
     i.add_argument("--hidden", type=int, default=7, help="sigmoid neurons of the semi-linear ANN")
     i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--rcond", help="fuzzy/anfis consequent cutoff: a relative singular value in (0, 1), or 'auto' "
+                   "(chosen by free-run cross-validation on the fit data); default plain least squares")
     i.add_argument("--out", help="model file base path (writes .json and .npz)")
     i.set_defaults(func=cmd_identify)
     pd = sub.add_parser("predict", help="run a saved model on a trace")

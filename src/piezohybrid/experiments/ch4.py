@@ -1,7 +1,6 @@
 """Chapter 4 on the stack twin: fuzzy NARX models of the actuator (ch4.2) and the hybrid velocity method (ch4.3)."""
 from __future__ import annotations
 
-import copy
 import math
 
 import numpy as np
@@ -10,6 +9,8 @@ from ..ident.anfis import Anfis
 from ..ident.hybrid import HybridVelocity, fit_velocity_gain
 from ..ident.narx import NarxModel, SugenoEstimator
 from ..ident.regressors import NarxSpec, build_regressors
+from ..ident.selection import RCOND_GRID
+from ..ident.selection import choose_rcond as select_rcond
 from ..ident.sugeno import sugeno_from_subclust
 from .base import ExperimentResult, experiment
 from .ch4_data import training_records, triangle_record, validation_record
@@ -76,51 +77,18 @@ def fuzzy_rules(quick: bool = False, seed: int = 0) -> ExperimentResult:
 # ---------------------------------------------------------------------------
 # Model selection shared by the two model experiments
 # ---------------------------------------------------------------------------
-#: Singular-value cutoffs of the consequent least squares tried by cross-validation (None: plain least squares).
-RCOND_GRID = (None, 1e-4, 1e-3, 1e-2, 1e-1)
 ANFIS_EPOCHS = 20
-
-
-def _free_run_rmse(model, u: np.ndarray, y: np.ndarray) -> float:
-    """Free-run RMSE over one record [um], capped at the record's output range (a diverging run scores that)."""
-    p = model.predict(u, y, steps_ahead=None)
-    f = model.first_index
-    cap = float(np.ptp(y))
-    with np.errstate(over="ignore", invalid="ignore"):
-        r = float(np.sqrt(np.mean((p[f:] - y[f:]) ** 2)))
-    return min(r, cap) if np.isfinite(r) else cap
 
 
 def choose_rcond(spec: NarxSpec, records, accept: float = 0.5, reject: float = 0.15,
                  grid=RCOND_GRID) -> tuple[float | None, dict]:
-    """The consequent cutoff with the lowest leave-one-record-out free-run RMSE.
+    """The consequent cutoff by leave-one-record-out free-run RMSE over the training ``records`` [um].
 
-    For each training record left out, the clustering model (genfis2, no ANFIS,
-    to keep this cheap) is built on the others once, its consequents are refitted
-    with each cutoff of ``grid``, and each version runs free on the record left
-    out. A fold's error is capped at that record's output range, so a diverging
-    run counts as a bad run and not as an infinite one; the score is the mean over
-    the folds [um]. Only training records are used: the validation data stay unseen.
-
-    Returns
-    -------
-    (rcond, scores)  The chosen cutoff (None: plain least squares) and the score of every cutoff [um].
+    :func:`piezohybrid.ident.selection.choose_rcond` on the records' u and y: only
+    training records are used, the validation data stay unseen.
     """
-    errs = np.zeros((len(grid), len(records)))
-    for i, held in enumerate(records):
-        rest = [r for j, r in enumerate(records) if j != i]
-        est = SugenoEstimator(radii=0.5, squash=1.25, accept=accept, reject=reject)
-        base = NarxModel(spec, est, dt=held.dt).fit([r.u for r in rest], [r.y for r in rest])
-        rows = [build_regressors(spec, r.u, r.y) for r in rest]
-        Xn = base.x_normaliser_.transform(np.vstack([x for x, _, _ in rows]))
-        tn = base.y_normaliser_.transform(np.concatenate([t for _, t, _ in rows]))
-        for g, rc in enumerate(grid):
-            m = copy.deepcopy(base)
-            m.estimator_.model_.fit_consequents(Xn, tn, rc)
-            errs[g, i] = _free_run_rmse(m, held.u, held.y)
-    score = errs.mean(axis=1)
-    scores = {("none" if rc is None else f"{rc:g}"): float(v) for rc, v in zip(grid, score)}
-    return grid[int(np.argmin(score))], scores
+    return select_rcond(spec, [r.u for r in records], [r.y for r in records], records[0].dt,
+                        radius=0.5, squash=1.25, accept=accept, reject=reject, grid=grid)
 
 
 def _fit_fuzzy(spec: NarxSpec, records, rcond, accept=0.5, reject=0.15, epochs=ANFIS_EPOCHS, check=None):
@@ -158,12 +126,11 @@ def fuzzy_orders(quick: bool = False, seed: int = 0) -> ExperimentResult:
     train = training_records(seed=seed)
     val = validation_record(seed=seed + 100)
     epochs = 5 if quick else ANFIS_EPOCHS
-    grid = RCOND_GRID
     metrics, published, params = {}, {}, {"rcond": {}, "rcond_cv_rmse_um": {}, "rules": {}}
     runs: dict[int, dict[str, np.ndarray]] = {}
     for (ry, ext), (sim_pub, one_pub) in TABLE1.items():
         spec = orders_spec(ry, ext)
-        rc, scores = choose_rcond(spec, train, grid=grid)
+        rc, scores = choose_rcond(spec, train)
         m = _fit_fuzzy(spec, train, rc, epochs=epochs, check=val)
         tag = f"ry{ry}_{ext}"
         f = m.first_index

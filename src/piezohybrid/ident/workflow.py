@@ -15,11 +15,15 @@ from .anfis import Anfis
 from .arx import ARX
 from .narx import NarxModel, SugenoEstimator
 from .regressors import NarxSpec
+from .selection import choose_rcond, split_record
 from .semilinear import SemiLinearANN
+from .sugeno import check_rcond
 from .validation import validate
 
 MODELS = ("arx", "semilinear", "anfis", "fuzzy")
 EXTREMA = ("none", "u", "both")
+#: Folds of the fit data for ``rcond="auto"``.
+AUTO_RCOND_FOLDS = 3
 
 
 @dataclass
@@ -39,6 +43,7 @@ class IdentifyOptions:
     epochs: int = 30
     hidden: int = 7
     seed: int = 0
+    rcond: float | str | None = None  # consequent cutoff of the fuzzy models: None, a number in (0, 1), or "auto"
 
     def validate(self) -> None:
         require_choice("model", self.model, MODELS)
@@ -50,16 +55,26 @@ class IdentifyOptions:
         require_positive("radius", self.radius)
         require_int("epochs", self.epochs, minimum=0)
         require_int("hidden", self.hidden, minimum=1)
+        if self.rcond is not None:
+            if self.model not in ("anfis", "fuzzy"):
+                raise PiezoValueError(f"rcond: applies to the anfis and fuzzy models, got model {self.model!r}")
+            if self.rcond != "auto":
+                if isinstance(self.rcond, str):
+                    raise PiezoValueError(f"rcond: expected None, 'auto' or a number in (0, 1), got {self.rcond!r}")
+                check_rcond(self.rcond)
 
 
-def make_estimator(opts: IdentifyOptions):
-    """The static map the options name (ARX, semi-linear ANN, or Sugeno by clustering with/without ANFIS)."""
+def make_estimator(opts: IdentifyOptions, rcond: float | None = None):
+    """The static map the options name (ARX, semi-linear ANN, or Sugeno by clustering with/without ANFIS).
+
+    ``rcond`` is the consequent cutoff of the Sugeno models (a number, not "auto").
+    """
     if opts.model == "arx":
         return ARX()
     if opts.model == "semilinear":
         return SemiLinearANN(n_sigmoid=opts.hidden, n_linear=1, seed=opts.seed)
     anfis = Anfis(n_epochs=opts.epochs) if opts.model == "anfis" and opts.epochs > 0 else None
-    return SugenoEstimator(radii=opts.radius, accept=opts.accept, reject=opts.reject, anfis=anfis)
+    return SugenoEstimator(radii=opts.radius, accept=opts.accept, reject=opts.reject, anfis=anfis, rcond=rcond)
 
 
 def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOptions) -> tuple[NarxModel, dict]:
@@ -82,6 +97,15 @@ def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOption
     if n_fit < need or u.size - n_fit < need:
         raise PiezoValueError(f"data: expected at least {need} samples in both the fit and the held-out part "
                               f"(holdout {opts.holdout}), got {n_fit} and {u.size - n_fit}")
-    model = NarxModel(spec, make_estimator(opts), dt=dt).fit(u[:n_fit], y[:n_fit])
+    rcond = opts.rcond
+    if rcond == "auto":
+        # three contiguous parts of the fit data, each left out in turn (the held-out part stays unseen)
+        us, ys = split_record(u[:n_fit], y[:n_fit], AUTO_RCOND_FOLDS)
+        if min(p.size for p in us) < need:
+            raise PiezoValueError(f"rcond: 'auto' needs at least {need * AUTO_RCOND_FOLDS} samples in the fit part, "
+                                  f"got {n_fit}")
+        rcond, _ = choose_rcond(spec, us, ys, dt, radius=opts.radius, accept=opts.accept, reject=opts.reject)
+    model = NarxModel(spec, make_estimator(opts, rcond), dt=dt).fit(u[:n_fit], y[:n_fit])
+    model.training_["rcond"] = rcond
     metrics = validate(model, u[n_fit:], y[n_fit:])
     return model, metrics
