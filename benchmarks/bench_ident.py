@@ -1,7 +1,9 @@
 """Identification benchmark against peers: ``python benchmarks/bench_ident.py [--quick] [--json]``.
 
 Measures, in one run and on the same data, piezohybrid's NARX models (ARX, the
-subtractive-clustering Sugeno FIS, ANFIS, the semi-linear ANN of ch6 eq 23)
+subtractive-clustering Sugeno FIS, ANFIS with plain and with cross-validated consequent
+least squares (``ident.selection.choose_rcond``, its search counted in the fit time), the semi-linear
+ANN of ch6 eq 23)
 against the optional peers sysidentpy (polynomial NARX, FROLS structure
 selection) and anfis-toolbox (ANFISRegressor, Jang hybrid trainer):
 
@@ -58,6 +60,7 @@ from piezohybrid.ident.regressors import (
     regressor_push_input,
     regressor_push_output,
 )
+from piezohybrid.ident.selection import choose_rcond
 from piezohybrid.ident.semilinear import SemiLinearANN
 from piezohybrid.metrics import nrmse as _nrmse
 
@@ -175,13 +178,21 @@ def stacked(spec, model, us, ys):
 
 # ----------------------------------------------------------------------------- ours
 def our_estimators(cfg: dict) -> dict:
+    """Factories ``make(spec, us, ys)`` of our models (the data are used by the cross-validated cutoff only)."""
+    def sugeno(anfis=None, rcond=None):
+        return SugenoEstimator(radii=cfg["radii"], accept=cfg["accept"], reject=cfg["reject"], anfis=anfis,
+                               rcond=rcond)
+
+    def anfis_cv(spec, us, ys):
+        rc, _ = choose_rcond(spec, us, ys, radius=cfg["radii"], accept=cfg["accept"], reject=cfg["reject"])
+        return sugeno(Anfis(n_epochs=cfg["anfis_epochs"]), rc)
     return {
-        "arx": lambda: ARX(),
-        "fuzzy (subclust)": lambda: SugenoEstimator(radii=cfg["radii"], accept=cfg["accept"], reject=cfg["reject"]),
-        "anfis": lambda: SugenoEstimator(radii=cfg["radii"], accept=cfg["accept"], reject=cfg["reject"],
-                                         anfis=Anfis(n_epochs=cfg["anfis_epochs"])),
-        "semilinear": lambda: SemiLinearANN(n_sigmoid=cfg["semilinear_sigmoid"], n_linear=1,
-                                            max_epochs=cfg["semilinear_epochs"], seed=0),
+        "arx": lambda spec, us, ys: ARX(),
+        "fuzzy (subclust)": lambda spec, us, ys: sugeno(),
+        "anfis": lambda spec, us, ys: sugeno(Anfis(n_epochs=cfg["anfis_epochs"])),
+        "anfis, cutoff by CV": anfis_cv,
+        "semilinear": lambda spec, us, ys: SemiLinearANN(n_sigmoid=cfg["semilinear_sigmoid"], n_linear=1,
+                                                         max_epochs=cfg["semilinear_epochs"], seed=0),
     }
 
 
@@ -192,8 +203,10 @@ def bench_ours(ds, spec, label, cfg, rows, fitted):
     long_y = np.resize(yv, LONG_RUN)
     for name, make in our_estimators(cfg).items():
         try:
-            NarxModel(spec, make(), dt=TS).fit(ds["u"][0][:400], ds["y"][0][:400])  # warm-up (numba load/compile)
-            fit_s, m = best_time(lambda: NarxModel(spec, make(), dt=TS).fit(ds["u"], ds["y"]),
+            wu = [ds["u"][0][:400], ds["u"][0][400:800]]
+            wy = [ds["y"][0][:400], ds["y"][0][400:800]]
+            NarxModel(spec, make(spec, wu, wy), dt=TS).fit(wu, wy)  # warm-up (numba load/compile)
+            fit_s, m = best_time(lambda: NarxModel(spec, make(spec, ds["u"], ds["y"]), dt=TS).fit(ds["u"], ds["y"]),
                                  cfg["repeats"], cfg["time_budget_s"])
             m.predict(uv, yv)
             run_s, p = best_time(lambda: m.predict(uv, yv), 5, 1.0)
