@@ -169,3 +169,19 @@ def test_hybrid_velocity_reports_table_1_and_never_loses_at_its_best_n(results):
 def test_hybrid_velocity_cuts_the_mae_by_a_fifth_at_every_frequency(results):
     m = results("ch4-hybrid-velocity").metrics
     assert all(m[f"improvement_pct_f{f}"] >= 20.0 for f in (15, 20, 50, 75))
+
+
+def test_error_grows_with_the_horizon_from_one_step_to_free_run(results):
+    """The error-accumulation picture: h = 1 is the one-step error, the longest horizon the free run."""
+    r = results("ch4-fuzzy-orders")
+    hs = r.params["horizons"]
+    assert hs[0] == 1 and hs[-1] >= 2000
+    for ry, ext in _orders():
+        tag = f"ry{ry}_{ext}"
+        curve = r.params["rmse_um_vs_horizon"][tag]
+        assert curve[0] == pytest.approx(r.metrics[f"onestep_error_um_{tag}"], rel=1e-9)
+        sim = r.metrics[f"sim_error_um_{tag}"]
+        if curve[-1] is not None and sim != float("inf"):
+            assert curve[-1] == pytest.approx(sim, rel=1e-9)
+        finite = [c for c in curve if c is not None]
+        assert max(finite) >= curve[0]  # longer horizons never beat one-step prediction overall

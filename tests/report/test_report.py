@@ -208,3 +208,14 @@ def test_hybrid_figure_one_panel_per_frequency_with_both_sources():
     assert "twin hybrid" in labels and "thesis hybrid" in labels
     hyb = [line for line in axes[1].get_lines() if line.get_label() == "thesis hybrid"][0]
     np.testing.assert_allclose(hyb.get_ydata(), [0.85] * 7)
+
+
+def test_horizon_figure_log_axes_and_diverged_points_left_out():
+    h = [1, 10, 100, 1000]
+    fig = F.horizon_figure(h, {"a": [0.01, 0.05, 0.2, 0.3], "b": [0.02, float("inf"), float("nan"), 1.0]}, "t")
+    (ax,) = fig.get_axes()
+    assert ax.get_xscale() == "log" and ax.get_yscale() == "log"
+    a, b = ax.get_lines()
+    np.testing.assert_allclose(a.get_xdata(), h)
+    np.testing.assert_allclose(b.get_xdata(), [1, 1000])
+    np.testing.assert_allclose(b.get_ydata(), [0.02, 1.0])

@@ -12,6 +12,7 @@ from ..ident.regressors import NarxSpec, build_regressors
 from ..ident.selection import RCOND_GRID
 from ..ident.selection import choose_rcond as select_rcond
 from ..ident.sugeno import sugeno_from_subclust
+from ..ident.validation import error_vs_horizon
 from .base import ExperimentResult, experiment
 from .ch4_data import training_records, triangle_record, validation_record
 
@@ -108,6 +109,10 @@ TABLE1 = {(1, "none"): (2.2227, 0.0837), (1, "uex"): (0.2184, 0.0222), (1, "both
           (3, "none"): (1.2911, 0.0362), (3, "uex"): (0.1747, 0.0194), (3, "both"): (0.1025, 0.0259)}
 
 
+#: Prediction horizons of the error-accumulation picture [samples]; 2000 covers the whole validation record.
+HORIZONS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 2000)
+
+
 def orders_spec(ry: int, extrema: str) -> NarxSpec:
     """eq 14 (and eq 17 with its extrema): u(t-1..3 ms), y(t-1..ry ms) and the chosen extrema."""
     return NarxSpec(input_lags=2, output_lags=ry, delay=1, use_u_ext=extrema != "none", use_y_ext=extrema == "both",
@@ -126,7 +131,9 @@ def fuzzy_orders(quick: bool = False, seed: int = 0) -> ExperimentResult:
     train = training_records(seed=seed)
     val = validation_record(seed=seed + 100)
     epochs = 5 if quick else ANFIS_EPOCHS
-    metrics, published, params = {}, {}, {"rcond": {}, "rcond_cv_rmse_um": {}, "rules": {}}
+    metrics, published = {}, {}
+    params = {"rcond": {}, "rcond_cv_rmse_um": {}, "rules": {}, "horizons": list(HORIZONS),
+              "rmse_um_vs_horizon": {}}
     runs: dict[int, dict[str, np.ndarray]] = {}
     for (ry, ext), (sim_pub, one_pub) in TABLE1.items():
         spec = orders_spec(ry, ext)
@@ -143,6 +150,9 @@ def fuzzy_orders(quick: bool = False, seed: int = 0) -> ExperimentResult:
         params["rcond"][tag] = rc
         params["rcond_cv_rmse_um"][tag] = scores
         params["rules"][tag] = int(m.estimator_.model_.n_rules)
+        # the error-accumulation picture: predictions reset to the measurement every h samples
+        curve = error_vs_horizon(m, val.u, val.y, HORIZONS, mode="reset", metric="rmse")
+        params["rmse_um_vs_horizon"][tag] = [float(v) if np.isfinite(v) else None for v in curve]
     for ry in (1, 2, 3):
         none = metrics[f"sim_error_um_ry{ry}_none"]
         for ext in ("uex", "both"):
@@ -159,14 +169,19 @@ def fuzzy_orders(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "params.rcond_cv_rmse_um); plain least squares puts large opposite coefficients on the nearly "
              "collinear input lags, which one-step data do not determine and a free run amplifies.",
              "sim_ratio_none_over_* is the free-run error without extrema over that with them (the thesis's "
-             "finding: extrema lower the free-run error)."]
+             "finding: extrema lower the free-run error).",
+             "params.rmse_um_vs_horizon: RMSE of the prediction reset to the measurement every h samples "
+             "(params.horizons; h = 1 is one-step, 2000 the free run), the error-accumulation picture."]
     if quick:
         notes.append("quick mode: 5 ANFIS epochs.")
 
     def figures():
-        from ..report.figures import free_run_figure
+        from ..report.figures import free_run_figure, horizon_figure
         panels = {f"r_y = {ry}": {f"free run, {ext}": p for ext, p in runs[ry].items()} for ry in runs}
-        return {"free_runs": free_run_figure(val.y, panels, val.dt, "validation 20 sin(10 t) V")}
+        curves = {tag: [math.nan if v is None else v for v in c] for tag, c in params["rmse_um_vs_horizon"].items()}
+        return {"free_runs": free_run_figure(val.y, panels, val.dt, "validation 20 sin(10 t) V"),
+                "error_vs_horizon": horizon_figure(HORIZONS, curves, "validation 20 sin(10 t) V: error "
+                                                   "accumulation (reset every h samples)")}
     return ExperimentResult("ch4-fuzzy-orders", "Output orders and extrema (ch4.2 Table 1)", metrics, published,
                             notes, params, figures)
 

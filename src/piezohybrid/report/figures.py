@@ -134,3 +134,25 @@ def hybrid_figure(ns, twin: dict, published: dict) -> Figure:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
     return fig
+
+
+def horizon_figure(horizons, curves: dict, title: str, unit: str = "um") -> Figure:
+    """Prediction error against horizon (the error-accumulation picture): ``curves[label] = errors``.
+
+    ``horizons`` [samples]; errors [``unit``]; both axes logarithmic; non-finite
+    errors (a diverged prediction) are left out of their curve.
+    """
+    fig, (ax,) = _fig()
+    h = np.asarray(horizons, dtype=float)
+    for label, e in curves.items():
+        e = np.asarray(e, dtype=float)
+        ok = np.isfinite(e) & (e > 0)
+        ax.plot(h[ok], e[ok], "o-", ms=3, label=label)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("horizon [samples]")
+    ax.set_ylabel(f"RMSE [{unit}]")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=3)
+    return fig
