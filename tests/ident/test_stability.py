@@ -160,3 +160,84 @@ def test_bad_inputs():
         refine_output_error(m, [u, u], [y0])
     with pytest.raises(PiezoTypeError, match="ARX"):
         arx_poles(NarxModel(SPEC1, SugenoEstimator()).fit(u, y0 + 0.01 * np.sin(np.arange(u.size))))
+
+
+# -- forward-sensitivity Jacobian ------------------------------------------------------------------
+
+def _hyst_data(n=500, seed=3):
+    """A well-damped nonlinear first-order system driven by bounded ramps, two records."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(2):
+        u = np.clip(np.cumsum(rng.choice([-1.0, 1.0], n // 25).repeat(25) * 0.04), -1.0, 1.0)
+        y = np.zeros(n)
+        for k in range(1, n):
+            y[k] = 0.7 * y[k - 1] + 0.3 * np.tanh(2.0 * u[k - 1])
+        out.append((u, y + 0.002 * rng.standard_normal(n)))
+    return [o[0] for o in out], [o[1] for o in out]
+
+
+def _fd_and_sensitivity(model, us, ys, horizon, box=None):
+    lo, hi = (None, None) if box is None else box
+    prob = _Problem(model, us, ys, None, lo, hi)
+    idx = refinable_indices(model)
+    # reference: central differences (second order), independent of the kernels under test
+    p0 = prob.params0
+    Jf = np.empty((prob.n_res, idx.size))
+    for c, i in enumerate(idx):
+        h = 1e-6 * max(abs(p0[i]), 1.0)  # the difference error falls as h^2: 2e-8 of max |J| here
+        pp, pm = p0.copy(), p0.copy()
+        pp[i] += h
+        pm[i] -= h
+        Jf[:, c] = (prob.residuals(pp, horizon) - prob.residuals(pm, horizon)) / (2 * h)
+    Js = prob.sensitivity_jacobian(p0, horizon)
+    return Jf, Js
+
+
+@pytest.mark.parametrize("kind", ["arx", "sugeno"])
+@pytest.mark.parametrize("horizon", [0, 7])
+def test_sensitivity_jacobian_equals_finite_differences(kind, horizon):
+    us, ys = _hyst_data()
+    spec = NarxSpec(input_lags=1, output_lags=2, delay=1, use_u_ext=True, extremum_threshold=0.05)
+    est = ARX() if kind == "arx" else SugenoEstimator(radii=0.6)
+    m = NarxModel(spec, est).fit(us, ys)
+    Jf, Js = _fd_and_sensitivity(m, us, ys, horizon)
+    assert Js.shape == Jf.shape and np.abs(Js).max() > 0
+    np.testing.assert_allclose(Js, Jf, rtol=1e-5, atol=1e-7 * np.abs(Jf).max())
+
+
+def test_sensitivity_jacobian_with_the_training_box_clip():
+    us, ys = _hyst_data()
+    spec = NarxSpec(input_lags=1, output_lags=1, delay=1)
+    m = NarxModel(spec, SugenoEstimator(radii=0.6)).fit(us, ys)
+    lo, hi = regressor_box(m, us, ys)
+    # a box narrower than the data in the output lag, so that the clip is active on part of the run
+    mid = 0.5 * (lo + hi)
+    lo2, hi2 = lo.copy(), hi.copy()
+    lo2[2], hi2[2] = mid[2] - 0.2 * (hi[2] - lo[2]), mid[2] + 0.2 * (hi[2] - lo[2])
+    Jf, Js = _fd_and_sensitivity(m, us, ys, 0, (lo2, hi2))
+    np.testing.assert_allclose(Js, Jf, rtol=1e-5, atol=1e-7 * np.abs(Jf).max())
+
+
+def test_refinement_with_sensitivities_reaches_what_differences_reach():
+    us, ys = _hyst_data(seed=5)
+    spec = NarxSpec(input_lags=1, output_lags=2, delay=1)
+    m = NarxModel(spec, SugenoEstimator(radii=0.6)).fit(us, ys)
+    a = refine_output_error(m, us, ys, horizons=(20, None), max_iter=8, jacobian="sensitivity")
+    b = refine_output_error(m, us, ys, horizons=(20, None), max_iter=8, jacobian="fd")
+    assert a.free_run_rmse_after <= a.free_run_rmse_before
+    # exact derivatives reach at least what forward differences reach
+    assert a.free_run_rmse_after <= 1.05 * b.free_run_rmse_after
+
+
+def test_sensitivity_jacobian_refuses_maps_it_does_not_cover():
+    us, ys = _hyst_data()
+    spec = NarxSpec(input_lags=1, output_lags=1, delay=1, use_u_ext=True, use_y_ext=True, extremum_threshold=0.05)
+    m = NarxModel(spec, ARX()).fit(us, ys)
+    with pytest.raises(PiezoValueError, match="jacobian"):
+        refine_output_error(m, us, ys, horizons=(None,), jacobian="sensitivity")
+    with pytest.raises(PiezoValueError, match="jacobian"):
+        refine_output_error(m, us, ys, horizons=(None,), jacobian="exact")
+    # "auto" falls back to differences for the y_ex map and still runs
+    res = refine_output_error(m, us, ys, horizons=(None,), max_iter=2)
+    assert np.isfinite(res.free_run_rmse_after)

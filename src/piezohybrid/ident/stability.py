@@ -30,8 +30,10 @@ This module provides, for any :class:`~piezohybrid.ident.narx.NarxModel`:
   simulation horizon is lengthened in stages (reset to the measured outputs
   every h samples, h = 5, 20, ... then free run), so a one-step fit whose
   free run diverges is a valid starting point (multiple shooting).
-  The Jacobian is by forward differences, one compiled simulation per
-  parameter (parallel over parameters).
+  The Jacobian comes from forward sensitivities carried along the
+  prediction in one compiled pass (ARX and Sugeno maps without y_ex), or by
+  forward differences, one compiled simulation per parameter (parallel over
+  parameters), for the other maps.
 
 Units: every signal in the units the model was fitted in (the ch4 data: u in
 V, y in um); the box in those units; errors in output units.
@@ -46,11 +48,13 @@ from typing import Mapping, Sequence
 import numpy as np
 from numba import njit, prange
 
-from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int, require_positive
+from piezohybrid.errors import (PiezoTypeError, PiezoValueError, require_choice, require_finite, require_int,
+                               require_positive)
 from piezohybrid.ident.arx import ARX
 from piezohybrid.ident.lm import levenberg_marquardt
 from piezohybrid.ident.narx import NarxModel, SugenoEstimator, narx_run_box, narx_step_box
-from piezohybrid.ident.regressors import build_regressors, stack_exog
+from piezohybrid.ident.regressors import (build_regressors, normaliser_apply, regressor_fill, regressor_push,
+                                         regressor_push_input, regressor_push_output, stack_exog)
 from piezohybrid.ident.semilinear import SemiLinearANN
 from piezohybrid.ident.sugeno import SugenoFIS
 
@@ -97,6 +101,139 @@ def _fd_jacobian_kernel(params, idx, steps, r0, xnorm, ynorm, lo, hi, ispec, fsp
         _residuals_kernel(p, xnorm, ynorm, lo, hi, ispec, fspec, U, Y, E, starts, first, horizon, scratch, col)
         for m in range(r0.shape[0]):
             J[m, c] = (col[m] - r0[m]) / steps[c]
+
+
+@njit(cache=True, inline="always")
+def _map_gradient(params, phi, dfdphi, dfdq):
+    """Value f(phi) of an ARX or Sugeno map, d f / d phi into ``dfdphi`` and d f / d theta into ``dfdq``.
+
+    theta are the refinable parameters of :func:`refinable_indices`: ARX the
+    intercept then the weights; Sugeno the consequents rule by rule, each
+    [q_r1 .. q_rn, q_r0]. For the Sugeno map (ch4.2 eq 9) with normalised
+    firing strengths wb_r and rule outputs f_r:
+    d f / d phi_j = sum_r wb_r (q_rj + a_rj (f_r - f)), a_rj = -(phi_j - c_rj) / s_rj^2,
+    and d f / d q_rj = wb_r phi_j (wb_r for the constant).
+    """
+    nf = phi.shape[0]
+    if params[0] == 1.0:  # ARX: f = c + w . phi
+        acc = params[2]
+        dfdq[0] = 1.0
+        for j in range(nf):
+            w = params[3 + j]
+            acc += w * phi[j]
+            dfdphi[j] = w
+            dfdq[1 + j] = phi[j]
+        return acc
+    n = int(params[1])
+    nr = int(params[2])
+    oc = 3
+    os_ = 3 + nr * n
+    oq = 3 + 2 * nr * n
+    zmax = -np.inf
+    for r in range(nr):
+        z = 0.0
+        for j in range(n):
+            t = (phi[j] - params[oc + r * n + j]) / params[os_ + r * n + j]
+            z -= 0.5 * t * t
+        dfdq[r * (n + 1)] = z  # scratch: the log firing strength
+        if z > zmax:
+            zmax = z
+    tot = 0.0
+    for r in range(nr):
+        w = math.exp(dfdq[r * (n + 1)] - zmax)
+        dfdq[r * (n + 1)] = w
+        tot += w
+    fbar = 0.0
+    for r in range(nr):
+        wb = dfdq[r * (n + 1)] / tot
+        fr = params[oq + r * (n + 1) + n]
+        for j in range(n):
+            fr += params[oq + r * (n + 1) + j] * phi[j]
+        fbar += wb * fr
+        dfdq[r * (n + 1)] = wb
+        dfdq[r * (n + 1) + n] = fr  # scratch: the rule output
+    for j in range(n):
+        dfdphi[j] = 0.0
+    for r in range(nr):
+        wb = dfdq[r * (n + 1)]
+        fr = dfdq[r * (n + 1) + n]
+        for j in range(n):
+            sg = params[os_ + r * n + j]
+            a = -(phi[j] - params[oc + r * n + j]) / (sg * sg)
+            dfdphi[j] += wb * (params[oq + r * (n + 1) + j] + a * (fr - fbar))
+        for j in range(n):
+            dfdq[r * (n + 1) + j] = wb * phi[j]
+        dfdq[r * (n + 1) + n] = wb
+    return fbar
+
+
+@njit(cache=True)
+def _sensitivity_jacobian_kernel(params, xnorm, ynorm, lo, hi, ispec, fspec, U, Y, E, starts, first, horizon, J):
+    """d res / d theta of :func:`_residuals_kernel` by forward sensitivities, one pass (ARX or Sugeno map).
+
+    Along the prediction the sensitivity of each fed-back output lag is carried:
+    d y^(k) / d theta = (d f / d theta + sum_i d f / d phi_(y, i) * scale_i * S_i) / a,
+    where S_i is the sensitivity of y^(k - i), ``scale_i`` the regressor
+    normalisation of that lag (zero where the training box clips it) and ``a``
+    the output normalisation. A reset to the measured outputs (``horizon``)
+    zeroes the carried sensitivities. Maps with a y_ex feature are not handled
+    here (their extremum output depends on theta through the detector).
+    """
+    n_u = ispec[0]
+    ry = ispec[1]
+    nf = ispec[6]
+    off = ispec[13]
+    P = J.shape[1]
+    S = np.zeros((max(ry, 1), P))
+    snew = np.empty(P)
+    dfdphi = np.empty(nf)
+    dfdq = np.empty(P)
+    clip = np.ones(nf)
+    has_box = lo.shape[0] == nf
+    row = 0
+    for rec in range(starts.shape[0] - 1):
+        a0, b0 = starts[rec], starts[rec + 1]
+        true_state = np.zeros(ispec[14])
+        for k in range(a0, a0 + first):
+            regressor_push(true_state, ispec, fspec, U[k], Y[k], E[k])
+        sim = true_state.copy()
+        S[:, :] = 0.0
+        for k in range(a0 + first, b0):
+            if horizon > 0 and (k - a0 - first) % horizon == 0:
+                sim[:] = true_state
+                S[:, :] = 0.0
+            regressor_push_input(sim, ispec, fspec, U[k], E[k])
+            phi = sim[off:off + nf]
+            regressor_fill(sim, ispec, fspec, phi)
+            for j in range(nf):
+                clip[j] = 1.0
+                if has_box:
+                    if phi[j] < lo[j]:
+                        phi[j] = lo[j]
+                        clip[j] = 0.0
+                    elif phi[j] > hi[j]:
+                        phi[j] = hi[j]
+                        clip[j] = 0.0
+            normaliser_apply(xnorm, phi)
+            f = _map_gradient(params, phi, dfdphi, dfdq)
+            y = (f - ynorm[2]) / ynorm[1]
+            for c in range(P):
+                g = dfdq[c]
+                for i in range(ry):
+                    jp = n_u + i
+                    g += dfdphi[jp] * xnorm[1 + jp] * clip[jp] * S[i, c]
+                snew[c] = g / ynorm[1]
+            for i in range(ry - 1, 0, -1):
+                for c in range(P):
+                    S[i, c] = S[i - 1, c]
+            for c in range(P):
+                if ry > 0:
+                    S[0, c] = snew[c]
+                J[row, c] = snew[c]
+            row += 1
+            regressor_push_output(sim, ispec, fspec, y)
+            if horizon > 0:
+                regressor_push(true_state, ispec, fspec, U[k], Y[k], E[k])
 
 
 # ---------------------------------------------------------------------------
@@ -297,12 +434,21 @@ class _Problem:
         self.lo = np.zeros(0) if lo is None else np.ascontiguousarray(lo, dtype=np.float64)
         self.hi = np.zeros(0) if hi is None else np.ascontiguousarray(hi, dtype=np.float64)
         self.scratch = np.empty(self.U.size)
+        self.n_theta = int(refinable_indices(model).size)
+        self.analytic = isinstance(model.estimator_, (ARX, SugenoEstimator)) and not model.spec.use_y_ext
 
     def residuals(self, flat: np.ndarray, horizon: int) -> np.ndarray:
         res = np.empty(self.n_res)
         _residuals_kernel(flat, self.xn, self.yn, self.lo, self.hi, self.ispec, self.fspec, self.U, self.Y,
                           self.E, self.starts, self.first, horizon, self.scratch, res)
         return res
+
+    def sensitivity_jacobian(self, flat, horizon):
+        """d res / d theta by forward sensitivities (ARX or Sugeno map without y_ex)."""
+        J = np.zeros((self.n_res, self.n_theta))
+        _sensitivity_jacobian_kernel(flat, self.xn, self.yn, self.lo, self.hi, self.ispec, self.fspec, self.U,
+                                     self.Y, self.E, self.starts, self.first, horizon, J)
+        return J
 
     def jacobian(self, flat, idx, r0, horizon, rel_step):
         steps = rel_step * np.maximum(np.abs(flat[idx]), 1.0)
@@ -386,7 +532,8 @@ def _rmse(r: np.ndarray) -> float:
 
 
 def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence = DEFAULT_HORIZONS,
-                        max_iter: int = 30, rel_step: float = 1e-6, tol: float = 1e-8, box=None) -> RefineResult:
+                        max_iter: int = 30, rel_step: float = 1e-6, tol: float = 1e-8, box=None,
+                        jacobian: str = "auto") -> RefineResult:
     """Refine a fitted NARX map by minimising its simulation error on training records.
 
     Stage s minimises ``0.5 * sum (yhat_h - y)^2`` over the records, where
@@ -417,6 +564,11 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
     box : (lo, hi), optional
         Simulate with the regressor clipped to this box [feature units]
         (:func:`regressor_box`), e.g. to refine a :class:`DomainClampedNarx`.
+    jacobian : {"auto", "sensitivity", "fd"}
+        ``"sensitivity"``: exact derivatives by forward sensitivities in one
+        compiled pass (ARX and Sugeno maps without the y_ex feature);
+        ``"fd"``: forward differences, one simulation per parameter (any map);
+        ``"auto"``: sensitivities where they apply, else differences.
 
     Returns
     -------
@@ -437,7 +589,12 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
         hi = np.ascontiguousarray(hi, dtype=np.float64)
         if lo.shape != (nf,) or hi.shape != (nf,) or np.any(lo > hi) or not np.all(np.isfinite(lo + hi)):
             raise PiezoValueError(f"box: expected (lo, hi) of {nf} finite values each with lo <= hi")
+    require_choice("jacobian", jacobian, ("auto", "sensitivity", "fd"))
     prob = _Problem(model, u, y, exog, lo, hi)
+    if jacobian == "sensitivity" and not prob.analytic:
+        raise PiezoValueError("jacobian: 'sensitivity' needs an ARX or Sugeno map without the y_ex feature, got "
+                              f"a {type(model.estimator_).__name__} map (use_y_ext={model.spec.use_y_ext})")
+    use_sens = prob.analytic and jacobian != "fd"
     idx = refinable_indices(model)
     flat = prob.params0.copy()
     diverged = 1e3 * max(float(np.std(prob.Y)), np.finfo(float).tiny)
@@ -460,13 +617,15 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
             r = prob.residuals(full, horizon)
             return r if np.all(np.abs(r) < 1e150) else np.full(r.size, np.inf)
 
-        def jacobian(p, horizon=horizon):
+        def jac(p, horizon=horizon):
             full = flat.copy()
             full[idx] = p
+            if use_sens:
+                return prob.sensitivity_jacobian(full, horizon)
             r = prob.residuals(full, horizon)
             return prob.jacobian(full, idx, r, horizon, rel_step)
 
-        res = levenberg_marquardt(residual, jacobian, flat[idx], max_iter=max_iter, tol=tol)
+        res = levenberg_marquardt(residual, jac, flat[idx], max_iter=max_iter, tol=tol)
         flat[idx] = res.p
         r_start.append(c0)
         r_end.append(_rmse(prob.residuals(flat, horizon)))
