@@ -230,14 +230,44 @@ def test_refinement_with_sensitivities_reaches_what_differences_reach():
     assert a.free_run_rmse_after <= 1.05 * b.free_run_rmse_after
 
 
-def test_sensitivity_jacobian_refuses_maps_it_does_not_cover():
-    us, ys = _hyst_data()
+def _triangle_data(n=480):
+    """Triangles of changing amplitude (turning points every 20-40 samples) into a play-like system."""
+    out = []
+    for shift in (0.0, 0.3):
+        k = np.arange(n)
+        amp = 0.5 + 0.4 * np.sin(2 * np.pi * k / n + shift)
+        u = amp * (2.0 * np.abs(((k / 30.0 + shift) % 2.0) - 1.0) - 1.0)
+        y = np.zeros(n)
+        for i in range(1, n):
+            y[i] = 0.6 * y[i - 1] + 0.4 * np.tanh(1.5 * u[i - 1]) + 0.1 * (u[i - 1] - u[max(i - 2, 0)])
+        out.append((u, y))
+    return [o[0] for o in out], [o[1] for o in out]
+
+
+@pytest.mark.parametrize("kind", ["arx", "sugeno"])
+@pytest.mark.parametrize("horizon", [0, 9])
+def test_sensitivity_jacobian_through_the_output_extremum(kind, horizon):
+    """y_ex copies a past predicted output: its sensitivity is carried with it (eq 17 models)."""
+    us, ys = _triangle_data()
     spec = NarxSpec(input_lags=1, output_lags=1, delay=1, use_u_ext=True, use_y_ext=True, extremum_threshold=0.05)
-    m = NarxModel(spec, ARX()).fit(us, ys)
+    est = ARX() if kind == "arx" else SugenoEstimator(radii=0.6)
+    m = NarxModel(spec, est).fit(us, ys)
+    Jf, Js = _fd_and_sensitivity(m, us, ys, horizon)
+    np.testing.assert_allclose(Js, Jf, rtol=1e-5, atol=1e-7 * np.abs(Jf).max())
+    # the y_ex path matters: dropping it (a model without y_ex sensitivity) would not match
+    X, _, _ = build_regressors(spec, us[0], ys[0])
+    assert np.ptp(X[:, -1]) > 0
+
+
+def test_sensitivity_jacobian_refuses_maps_it_does_not_cover():
+    from piezohybrid.ident.semilinear import SemiLinearANN
+    us, ys = _hyst_data()
+    spec = NarxSpec(input_lags=1, output_lags=1, delay=1)
+    m = NarxModel(spec, SemiLinearANN(n_sigmoid=2, n_linear=1, max_epochs=3, seed=0)).fit(us, ys)
     with pytest.raises(PiezoValueError, match="jacobian"):
         refine_output_error(m, us, ys, horizons=(None,), jacobian="sensitivity")
     with pytest.raises(PiezoValueError, match="jacobian"):
         refine_output_error(m, us, ys, horizons=(None,), jacobian="exact")
-    # "auto" falls back to differences for the y_ex map and still runs
+    # "auto" falls back to differences for the ANN and still runs
     res = refine_output_error(m, us, ys, horizons=(None,), max_iter=2)
     assert np.isfinite(res.free_run_rmse_after)

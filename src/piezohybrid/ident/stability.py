@@ -31,7 +31,7 @@ This module provides, for any :class:`~piezohybrid.ident.narx.NarxModel`:
   every h samples, h = 5, 20, ... then free run), so a one-step fit whose
   free run diverges is a valid starting point (multiple shooting).
   The Jacobian comes from forward sensitivities carried along the
-  prediction in one compiled pass (ARX and Sugeno maps without y_ex), or by
+  prediction in one compiled pass (ARX and Sugeno maps), or by
   forward differences, one compiled simulation per parameter (parallel over
   parameters), for the other maps.
 
@@ -171,20 +171,31 @@ def _map_gradient(params, phi, dfdphi, dfdq):
 def _sensitivity_jacobian_kernel(params, xnorm, ynorm, lo, hi, ispec, fspec, U, Y, E, starts, first, horizon, J):
     """d res / d theta of :func:`_residuals_kernel` by forward sensitivities, one pass (ARX or Sugeno map).
 
-    Along the prediction the sensitivity of each fed-back output lag is carried:
-    d y^(k) / d theta = (d f / d theta + sum_i d f / d phi_(y, i) * scale_i * S_i) / a,
-    where S_i is the sensitivity of y^(k - i), ``scale_i`` the regressor
-    normalisation of that lag (zero where the training box clips it) and ``a``
-    the output normalisation. A reset to the measured outputs (``horizon``)
-    zeroes the carried sensitivities. Maps with a y_ex feature are not handled
-    here (their extremum output depends on theta through the detector).
+    Along the prediction the sensitivity of every fed-back output is carried:
+    d y^(k) / d theta = (d f / d theta + sum_i d f / d phi_i * scale_i * S_i) / a,
+    over the regressor entries i that hold a predicted output (the output lags,
+    and y_ex, the output at the last input extremum), with S_i their
+    sensitivities, ``scale_i`` their normalisation (zero where the training box
+    clips them) and ``a`` the output normalisation. The extremum detector's
+    decisions depend on the input alone, so y_ex only copies a past output: its
+    sensitivity is copied with it (the candidate's when the detector takes a new
+    candidate, the candidate's when it confirms a turning point). A reset to the
+    measured outputs (``horizon``) zeroes every carried sensitivity.
     """
     n_u = ispec[0]
     ry = ispec[1]
+    use_uex = ispec[3] != 0
+    use_yex = ispec[4] != 0
     nf = ispec[6]
+    e = ispec[7]
+    ly = ispec[9]
+    off_ext = ispec[10]
     off = ispec[13]
+    j_yex = n_u + ry + (1 if use_uex else 0)
     P = J.shape[1]
-    S = np.zeros((max(ry, 1), P))
+    S = np.zeros((ly, P))  # sensitivities of the output buffer, newest first
+    s_cand = np.zeros(P)
+    s_yex = np.zeros(P)
     snew = np.empty(P)
     dfdphi = np.empty(nf)
     dfdq = np.empty(P)
@@ -198,10 +209,14 @@ def _sensitivity_jacobian_kernel(params, xnorm, ynorm, lo, hi, ispec, fspec, U, 
             regressor_push(true_state, ispec, fspec, U[k], Y[k], E[k])
         sim = true_state.copy()
         S[:, :] = 0.0
+        s_cand[:] = 0.0
+        s_yex[:] = 0.0
         for k in range(a0 + first, b0):
             if horizon > 0 and (k - a0 - first) % horizon == 0:
                 sim[:] = true_state
                 S[:, :] = 0.0
+                s_cand[:] = 0.0
+                s_yex[:] = 0.0
             regressor_push_input(sim, ispec, fspec, U[k], E[k])
             phi = sim[off:off + nf]
             regressor_fill(sim, ispec, fspec, phi)
@@ -217,21 +232,34 @@ def _sensitivity_jacobian_kernel(params, xnorm, ynorm, lo, hi, ispec, fspec, U, 
             normaliser_apply(xnorm, phi)
             f = _map_gradient(params, phi, dfdphi, dfdq)
             y = (f - ynorm[2]) / ynorm[1]
+            g_yex = dfdphi[j_yex] * xnorm[1 + j_yex] * clip[j_yex] if use_yex else 0.0
             for c in range(P):
-                g = dfdq[c]
+                g = dfdq[c] + g_yex * s_yex[c]
                 for i in range(ry):
                     jp = n_u + i
                     g += dfdphi[jp] * xnorm[1 + jp] * clip[jp] * S[i, c]
                 snew[c] = g / ynorm[1]
-            for i in range(ry - 1, 0, -1):
+            for i in range(ly - 1, 0, -1):
                 for c in range(P):
                     S[i, c] = S[i - 1, c]
             for c in range(P):
-                if ry > 0:
-                    S[0, c] = snew[c]
+                S[0, c] = snew[c]
                 J[row, c] = snew[c]
             row += 1
+            ext = sim[off_ext:off_ext + 10]
+            was_started = ext[0]
+            cand_at = ext[4]
+            n_conf = ext[8]
             regressor_push_output(sim, ispec, fspec, y)
+            if use_yex and sim[0] >= e:
+                # the detector was fed the output of lag e - 1: follow what it copied
+                if ext[8] != n_conf:
+                    s_yex[:] = s_cand
+                if was_started == 0.0:
+                    s_yex[:] = S[e - 1]
+                    s_cand[:] = S[e - 1]
+                elif ext[4] != cand_at:
+                    s_cand[:] = S[e - 1]
             if horizon > 0:
                 regressor_push(true_state, ispec, fspec, U[k], Y[k], E[k])
 
@@ -435,7 +463,7 @@ class _Problem:
         self.hi = np.zeros(0) if hi is None else np.ascontiguousarray(hi, dtype=np.float64)
         self.scratch = np.empty(self.U.size)
         self.n_theta = int(refinable_indices(model).size)
-        self.analytic = isinstance(model.estimator_, (ARX, SugenoEstimator)) and not model.spec.use_y_ext
+        self.analytic = isinstance(model.estimator_, (ARX, SugenoEstimator))
 
     def residuals(self, flat: np.ndarray, horizon: int) -> np.ndarray:
         res = np.empty(self.n_res)
@@ -444,7 +472,7 @@ class _Problem:
         return res
 
     def sensitivity_jacobian(self, flat, horizon):
-        """d res / d theta by forward sensitivities (ARX or Sugeno map without y_ex)."""
+        """d res / d theta by forward sensitivities (ARX or Sugeno map)."""
         J = np.zeros((self.n_res, self.n_theta))
         _sensitivity_jacobian_kernel(flat, self.xn, self.yn, self.lo, self.hi, self.ispec, self.fspec, self.U,
                                      self.Y, self.E, self.starts, self.first, horizon, J)
@@ -566,7 +594,7 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
         (:func:`regressor_box`), e.g. to refine a :class:`DomainClampedNarx`.
     jacobian : {"auto", "sensitivity", "fd"}
         ``"sensitivity"``: exact derivatives by forward sensitivities in one
-        compiled pass (ARX and Sugeno maps without the y_ex feature);
+        compiled pass (ARX and Sugeno maps);
         ``"fd"``: forward differences, one simulation per parameter (any map);
         ``"auto"``: sensitivities where they apply, else differences.
 
@@ -592,8 +620,8 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
     require_choice("jacobian", jacobian, ("auto", "sensitivity", "fd"))
     prob = _Problem(model, u, y, exog, lo, hi)
     if jacobian == "sensitivity" and not prob.analytic:
-        raise PiezoValueError("jacobian: 'sensitivity' needs an ARX or Sugeno map without the y_ex feature, got "
-                              f"a {type(model.estimator_).__name__} map (use_y_ext={model.spec.use_y_ext})")
+        raise PiezoValueError("jacobian: 'sensitivity' needs an ARX or Sugeno map, got "
+                              f"a {type(model.estimator_).__name__} map")
     use_sens = prob.analytic and jacobian != "fd"
     idx = refinable_indices(model)
     flat = prob.params0.copy()
