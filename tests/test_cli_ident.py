@@ -92,3 +92,20 @@ def test_identify_fuzzy_with_automatic_cutoff(files, capsys):
     code, out, err = _run(capsys, "identify", "--data", str(files / "rec.csv"), "--time-column", "time", "--input",
                           "volts", "--output", "disp", "--model", "fuzzy", "--rcond", "tiny")
     assert code == 2 and "--rcond" in err
+
+
+def test_identify_refine_lowers_the_free_run_error_on_held_out_data(files, capsys):
+    base = ["identify", "--data", str(files / "rec.csv"), "--time-column", "time", "--input", "volts", "--output",
+            "disp", "--model", "arx", "--input-lags", "0", "--output-lags", "1"]
+
+    def free_rmse(out):
+        line = [x for x in out.splitlines() if "free_run" in x][0]
+        return float(line.split("RMSE")[1].split()[0])
+    code, plain, err = _run(capsys, *base)
+    assert code == 0, err
+    code, refined, err = _run(capsys, *base, "--refine")
+    assert code == 0, err
+    assert "refined for free run" in refined
+    # a first-order ARX cannot fit the second-order system one step ahead; refining it for the free run
+    # lowers the held-out free-run error
+    assert free_rmse(refined) < free_rmse(plain)

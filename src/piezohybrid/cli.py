@@ -178,7 +178,7 @@ def cmd_identify(args) -> int:
     opts = IdentifyOptions(model=args.model, input_lags=args.input_lags, output_lags=args.output_lags,
                            delay=args.delay, extrema=args.extrema, threshold=args.threshold, holdout=args.holdout,
                            radius=args.radius, accept=args.accept, reject=args.reject, epochs=args.epochs,
-                           hidden=args.hidden, seed=args.seed, rcond=_rcond_arg(args.rcond))
+                           hidden=args.hidden, seed=args.seed, rcond=_rcond_arg(args.rcond), refine=args.refine)
     model, met = identify_trace(tr[args.input], tr[args.output], tr.dt, opts)
     model.training_.update({"input_name": args.input, "output_name": args.output,
                             "input_unit": tr.unit(args.input), "output_unit": tr.unit(args.output),
@@ -186,6 +186,10 @@ def cmd_identify(args) -> int:
     unit = tr.unit(args.output) or "output units"
     cut = model.training_.get("rcond")
     cut_text = f", consequent cutoff {cut:g}" if cut is not None else ""
+    ref = model.training_.get("refined")
+    if ref is not None:
+        cut_text += (f", refined for free run: training RMSE {ref['free_run_rmse_before']:.4g} -> "
+                     f"{ref['free_run_rmse_after']:.4g}")
     print(f"{args.model} NARX fitted on {args.data} ({tr.n_samples} samples at dt = {tr.dt:g} s{cut_text}); "
           f"held-out last {args.holdout:.0%}:")
     for mode in ("one_step", "free_run"):
@@ -293,6 +297,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--seed", type=int, default=0)
     i.add_argument("--rcond", help="fuzzy/anfis consequent cutoff: a relative singular value in (0, 1), or 'auto' "
                    "(chosen by free-run cross-validation on the fit data); default plain least squares")
+    i.add_argument("--refine", action="store_true",
+                   help="refine the fitted map for its free-run error on the fit data (output error)")
     i.add_argument("--out", help="model file base path (writes .json and .npz)")
     i.set_defaults(func=cmd_identify)
     pd = sub.add_parser("predict", help="run a saved model on a trace")

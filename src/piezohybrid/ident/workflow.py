@@ -17,6 +17,7 @@ from .narx import NarxModel, SugenoEstimator
 from .regressors import NarxSpec
 from .selection import choose_rcond, split_record
 from .semilinear import SemiLinearANN
+from .stability import refine_output_error
 from .sugeno import check_rcond
 from .validation import validate
 
@@ -44,6 +45,7 @@ class IdentifyOptions:
     hidden: int = 7
     seed: int = 0
     rcond: float | str | None = None  # consequent cutoff of the fuzzy models: None, a number in (0, 1), or "auto"
+    refine: bool = False  # output-error refinement of the fitted map on the fit data (stability.refine_output_error)
 
     def validate(self) -> None:
         require_choice("model", self.model, MODELS)
@@ -55,6 +57,8 @@ class IdentifyOptions:
         require_positive("radius", self.radius)
         require_int("epochs", self.epochs, minimum=0)
         require_int("hidden", self.hidden, minimum=1)
+        if not isinstance(self.refine, bool):
+            raise PiezoValueError(f"refine: expected True or False, got {self.refine!r}")
         if self.rcond is not None:
             if self.model not in ("anfis", "fuzzy"):
                 raise PiezoValueError(f"rcond: applies to the anfis and fuzzy models, got model {self.model!r}")
@@ -79,6 +83,10 @@ def make_estimator(opts: IdentifyOptions, rcond: float | None = None):
 
 def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOptions) -> tuple[NarxModel, dict]:
     """Fit on the first (1 - holdout) of the record, validate on the rest.
+
+    With ``opts.refine`` the one-step fit is then refined for its free-run error
+    on the fit part (:func:`~piezohybrid.ident.stability.refine_output_error`); the
+    held-out metrics show whether that carries over.
 
     Returns the fitted model and ``{"one_step": {...}, "free_run": {...}}``
     metrics on the held-out part [output units].
@@ -106,6 +114,12 @@ def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOption
                                   f"got {n_fit}")
         rcond, _ = choose_rcond(spec, us, ys, dt, radius=opts.radius, accept=opts.accept, reject=opts.reject)
     model = NarxModel(spec, make_estimator(opts, rcond), dt=dt).fit(u[:n_fit], y[:n_fit])
+    if opts.refine:
+        res = refine_output_error(model, u[:n_fit], y[:n_fit])
+        model = res.model
+        model.training_["refined"] = {"free_run_rmse_before": res.free_run_rmse_before,
+                                      "free_run_rmse_after": res.free_run_rmse_after,
+                                      "horizons": [h for h in res.horizons], "n_iter": list(res.n_iter)}
     model.training_["rcond"] = rcond
     metrics = validate(model, u[n_fit:], y[n_fit:])
     return model, metrics
