@@ -194,12 +194,18 @@ def _fd_and_sensitivity(model, us, ys, horizon, box=None):
     return Jf, Js
 
 
-@pytest.mark.parametrize("kind", ["arx", "sugeno"])
+def _estimator(kind):
+    from piezohybrid.ident.semilinear import SemiLinearANN
+    return {"arx": ARX(), "sugeno": SugenoEstimator(radii=0.6),
+            "semilinear": SemiLinearANN(n_sigmoid=3, n_linear=1, max_epochs=20, seed=0)}[kind]
+
+
+@pytest.mark.parametrize("kind", ["arx", "sugeno", "semilinear"])
 @pytest.mark.parametrize("horizon", [0, 7])
 def test_sensitivity_jacobian_equals_finite_differences(kind, horizon):
     us, ys = _hyst_data()
     spec = NarxSpec(input_lags=1, output_lags=2, delay=1, use_u_ext=True, extremum_threshold=0.05)
-    est = ARX() if kind == "arx" else SugenoEstimator(radii=0.6)
+    est = _estimator(kind)
     m = NarxModel(spec, est).fit(us, ys)
     Jf, Js = _fd_and_sensitivity(m, us, ys, horizon)
     assert Js.shape == Jf.shape and np.abs(Js).max() > 0
@@ -244,13 +250,13 @@ def _triangle_data(n=480):
     return [o[0] for o in out], [o[1] for o in out]
 
 
-@pytest.mark.parametrize("kind", ["arx", "sugeno"])
+@pytest.mark.parametrize("kind", ["arx", "sugeno", "semilinear"])
 @pytest.mark.parametrize("horizon", [0, 9])
 def test_sensitivity_jacobian_through_the_output_extremum(kind, horizon):
     """y_ex copies a past predicted output: its sensitivity is carried with it (eq 17 models)."""
     us, ys = _triangle_data()
     spec = NarxSpec(input_lags=1, output_lags=1, delay=1, use_u_ext=True, use_y_ext=True, extremum_threshold=0.05)
-    est = ARX() if kind == "arx" else SugenoEstimator(radii=0.6)
+    est = _estimator(kind)
     m = NarxModel(spec, est).fit(us, ys)
     Jf, Js = _fd_and_sensitivity(m, us, ys, horizon)
     np.testing.assert_allclose(Js, Jf, rtol=1e-5, atol=1e-7 * np.abs(Jf).max())
@@ -259,15 +265,20 @@ def test_sensitivity_jacobian_through_the_output_extremum(kind, horizon):
     assert np.ptp(X[:, -1]) > 0
 
 
-def test_sensitivity_jacobian_refuses_maps_it_does_not_cover():
-    from piezohybrid.ident.semilinear import SemiLinearANN
+def test_refinable_ann_parameters_are_the_network_weights_after_the_scalings():
     us, ys = _hyst_data()
     spec = NarxSpec(input_lags=1, output_lags=1, delay=1)
-    m = NarxModel(spec, SemiLinearANN(n_sigmoid=2, n_linear=1, max_epochs=3, seed=0)).fit(us, ys)
-    with pytest.raises(PiezoValueError, match="jacobian"):
-        refine_output_error(m, us, ys, horizons=(None,), jacobian="sensitivity")
+    m = NarxModel(spec, _estimator("semilinear")).fit(us, ys)
+    n = spec.n_features
+    idx = refinable_indices(m)
+    assert idx[0] == 6 + 2 * n and idx[-1] == m.estimator_.to_flat().size - 1  # [wl, bl, wn, bn, r, s, b]
+
+
+def test_jacobian_choice_is_checked():
+    us, ys = _hyst_data()
+    m = NarxModel(NarxSpec(input_lags=1, output_lags=1, delay=1), ARX()).fit(us, ys)
     with pytest.raises(PiezoValueError, match="jacobian"):
         refine_output_error(m, us, ys, horizons=(None,), jacobian="exact")
-    # "auto" falls back to differences for the ANN and still runs
-    res = refine_output_error(m, us, ys, horizons=(None,), max_iter=2)
-    assert np.isfinite(res.free_run_rmse_after)
+    a = refine_output_error(m, us, ys, horizons=(None,), max_iter=3, jacobian="fd")
+    b = refine_output_error(m, us, ys, horizons=(None,), max_iter=3)
+    assert np.isfinite(a.free_run_rmse_after) and np.isfinite(b.free_run_rmse_after)

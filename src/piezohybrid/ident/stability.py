@@ -31,7 +31,7 @@ This module provides, for any :class:`~piezohybrid.ident.narx.NarxModel`:
   every h samples, h = 5, 20, ... then free run), so a one-step fit whose
   free run diverges is a valid starting point (multiple shooting).
   The Jacobian comes from forward sensitivities carried along the
-  prediction in one compiled pass (ARX and Sugeno maps), or by
+  prediction in one compiled pass (every map kind), or by
   forward differences, one compiled simulation per parameter (parallel over
   parameters), for the other maps.
 
@@ -104,6 +104,68 @@ def _fd_jacobian_kernel(params, idx, steps, r0, xnorm, ynorm, lo, hi, ispec, fsp
 
 
 @njit(cache=True, inline="always")
+def _semilinear_gradient(params, phi, dfdphi, dfdq):
+    """Value, d f / d phi and d f / d theta of the semi-linear ANN (ch6 eq 23), theta = its network weights.
+
+    With x_i = g_i (phi_i - m_i) - 1, linear neurons z_j = bl_j + wl_j . x and
+    sigmoid neurons t_j = tanh(bn_j + wn_j . x), the output is
+    y0 + y1 (b + sum_j r_j z_j + sum_j s_j t_j + 1); theta in the flat order
+    [wl, bl, wn, bn, r, s, b] (``SemiLinearANN.to_flat()``).
+    """
+    n = int(params[1])
+    nl = int(params[2])
+    ns = int(params[3])
+    xm = 4
+    xg = 4 + n
+    yo = 4 + 2 * n
+    wl = yo + 2
+    bl = wl + nl * n
+    wn = bl + nl
+    bn = wn + ns * n
+    r = bn + ns
+    s = r + nl
+    b = s + ns
+    y1 = params[yo + 1]
+    # theta offsets (relative to wl)
+    q_bl = nl * n
+    q_wn = q_bl + nl
+    q_bn = q_wn + ns * n
+    q_r = q_bn + ns
+    q_s = q_r + nl
+    q_b = q_s + ns
+    for i in range(n):
+        dfdphi[i] = 0.0
+    acc = params[b]
+    for j in range(nl):
+        z = params[bl + j]
+        for i in range(n):
+            z += params[wl + j * n + i] * (params[xg + i] * (phi[i] - params[xm + i]) - 1.0)
+        acc += params[r + j] * z
+        rj = params[r + j]
+        for i in range(n):
+            xi = params[xg + i] * (phi[i] - params[xm + i]) - 1.0
+            dfdq[j * n + i] = y1 * rj * xi
+            dfdphi[i] += y1 * rj * params[wl + j * n + i] * params[xg + i]
+        dfdq[q_bl + j] = y1 * rj
+        dfdq[q_r + j] = y1 * z
+    for j in range(ns):
+        z = params[bn + j]
+        for i in range(n):
+            z += params[wn + j * n + i] * (params[xg + i] * (phi[i] - params[xm + i]) - 1.0)
+        t = math.tanh(z)
+        acc += params[s + j] * t
+        dz = y1 * params[s + j] * (1.0 - t * t)
+        for i in range(n):
+            xi = params[xg + i] * (phi[i] - params[xm + i]) - 1.0
+            dfdq[q_wn + j * n + i] = dz * xi
+            dfdphi[i] += dz * params[wn + j * n + i] * params[xg + i]
+        dfdq[q_bn + j] = dz
+        dfdq[q_s + j] = y1 * t
+    dfdq[q_b] = y1
+    return params[yo] + y1 * (acc + 1.0)
+
+
+@njit(cache=True, inline="always")
 def _map_gradient(params, phi, dfdphi, dfdq):
     """Value f(phi) of an ARX or Sugeno map, d f / d phi into ``dfdphi`` and d f / d theta into ``dfdq``.
 
@@ -115,6 +177,8 @@ def _map_gradient(params, phi, dfdphi, dfdq):
     and d f / d q_rj = wb_r phi_j (wb_r for the constant).
     """
     nf = phi.shape[0]
+    if params[0] == 2.0:
+        return _semilinear_gradient(params, phi, dfdphi, dfdq)
     if params[0] == 1.0:  # ARX: f = c + w . phi
         acc = params[2]
         dfdq[0] = 1.0
@@ -169,7 +233,7 @@ def _map_gradient(params, phi, dfdphi, dfdq):
 
 @njit(cache=True)
 def _sensitivity_jacobian_kernel(params, xnorm, ynorm, lo, hi, ispec, fspec, U, Y, E, starts, first, horizon, J):
-    """d res / d theta of :func:`_residuals_kernel` by forward sensitivities, one pass (ARX or Sugeno map).
+    """d res / d theta of :func:`_residuals_kernel` by forward sensitivities, one pass (ARX, Sugeno or ANN map).
 
     Along the prediction the sensitivity of every fed-back output is carried:
     d y^(k) / d theta = (d f / d theta + sum_i d f / d phi_i * scale_i * S_i) / a,
@@ -463,7 +527,7 @@ class _Problem:
         self.hi = np.zeros(0) if hi is None else np.ascontiguousarray(hi, dtype=np.float64)
         self.scratch = np.empty(self.U.size)
         self.n_theta = int(refinable_indices(model).size)
-        self.analytic = isinstance(model.estimator_, (ARX, SugenoEstimator))
+        self.analytic = isinstance(model.estimator_, (ARX, SugenoEstimator, SemiLinearANN))
 
     def residuals(self, flat: np.ndarray, horizon: int) -> np.ndarray:
         res = np.empty(self.n_res)
@@ -472,7 +536,7 @@ class _Problem:
         return res
 
     def sensitivity_jacobian(self, flat, horizon):
-        """d res / d theta by forward sensitivities (ARX or Sugeno map)."""
+        """d res / d theta by forward sensitivities (ARX, Sugeno or semi-linear ANN map)."""
         J = np.zeros((self.n_res, self.n_theta))
         _sensitivity_jacobian_kernel(flat, self.xn, self.yn, self.lo, self.hi, self.ispec, self.fspec, self.U,
                                      self.Y, self.E, self.starts, self.first, horizon, J)
@@ -594,7 +658,7 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
         (:func:`regressor_box`), e.g. to refine a :class:`DomainClampedNarx`.
     jacobian : {"auto", "sensitivity", "fd"}
         ``"sensitivity"``: exact derivatives by forward sensitivities in one
-        compiled pass (ARX and Sugeno maps);
+        compiled pass (every map kind);
         ``"fd"``: forward differences, one simulation per parameter (any map);
         ``"auto"``: sensitivities where they apply, else differences.
 
@@ -620,7 +684,7 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
     require_choice("jacobian", jacobian, ("auto", "sensitivity", "fd"))
     prob = _Problem(model, u, y, exog, lo, hi)
     if jacobian == "sensitivity" and not prob.analytic:
-        raise PiezoValueError("jacobian: 'sensitivity' needs an ARX or Sugeno map, got "
+        raise PiezoValueError("jacobian: 'sensitivity' needs an ARX, Sugeno or semi-linear ANN map, got "
                               f"a {type(model.estimator_).__name__} map")
     use_sens = prob.analytic and jacobian != "fd"
     idx = refinable_indices(model)
