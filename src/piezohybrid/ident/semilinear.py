@@ -252,6 +252,25 @@ def semilinear_jacobian(theta: np.ndarray, Xn: np.ndarray, n_linear: int, n_sigm
     return J
 
 
+@njit(cache=True, inline="always")
+def semilinear_offsets(params_flat):
+    """Sizes and offsets of the flat layout: (n, nl, ns, xm, xg, yo, wl, bl, wn, bn, r, s, b)."""
+    n = int(params_flat[1])
+    nl = int(params_flat[2])
+    ns = int(params_flat[3])
+    xm = 4
+    xg = 4 + n
+    yo = 4 + 2 * n
+    wl = yo + 2
+    bl = wl + nl * n
+    wn = bl + nl
+    bn = wn + ns * n
+    r = bn + ns
+    s = r + nl
+    b = s + ns
+    return n, nl, ns, xm, xg, yo, wl, bl, wn, bn, r, s, b
+
+
 @njit(cache=True)
 def semilinear_eval(params_flat, phi):
     """One network output for one raw regressor row (normalisation included).
@@ -268,19 +287,7 @@ def semilinear_eval(params_flat, phi):
     float
         Output [unit of y]. No validation, no allocation (hot-loop kernel).
     """
-    n = int(params_flat[1])
-    nl = int(params_flat[2])
-    ns = int(params_flat[3])
-    xm = 4
-    xg = 4 + n
-    yo = 4 + 2 * n
-    wl = yo + 2
-    bl = wl + nl * n
-    wn = bl + nl
-    bn = wn + ns * n
-    r = bn + ns
-    s = r + nl
-    b = s + ns
+    n, nl, ns, xm, xg, yo, wl, bl, wn, bn, r, s, b = semilinear_offsets(params_flat)
     acc = params_flat[b]
     for j in range(nl):
         z = params_flat[bl + j]

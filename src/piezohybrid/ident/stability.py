@@ -55,7 +55,7 @@ from piezohybrid.ident.lm import levenberg_marquardt
 from piezohybrid.ident.narx import NarxModel, SugenoEstimator, narx_run_box, narx_step_box
 from piezohybrid.ident.regressors import (build_regressors, normaliser_apply, regressor_fill, regressor_push,
                                          regressor_push_input, regressor_push_output, stack_exog)
-from piezohybrid.ident.semilinear import SemiLinearANN
+from piezohybrid.ident.semilinear import SemiLinearANN, semilinear_offsets
 from piezohybrid.ident.sugeno import SugenoFIS
 
 __all__ = [
@@ -112,19 +112,7 @@ def _semilinear_gradient(params, phi, dfdphi, dfdq):
     y0 + y1 (b + sum_j r_j z_j + sum_j s_j t_j + 1); theta in the flat order
     [wl, bl, wn, bn, r, s, b] (``SemiLinearANN.to_flat()``).
     """
-    n = int(params[1])
-    nl = int(params[2])
-    ns = int(params[3])
-    xm = 4
-    xg = 4 + n
-    yo = 4 + 2 * n
-    wl = yo + 2
-    bl = wl + nl * n
-    wn = bl + nl
-    bn = wn + ns * n
-    r = bn + ns
-    s = r + nl
-    b = s + ns
+    n, nl, ns, xm, xg, yo, wl, bl, wn, bn, r, s, b = semilinear_offsets(params)
     y1 = params[yo + 1]
     # theta offsets (relative to wl)
     q_bl = nl * n
