@@ -56,7 +56,7 @@ from piezohybrid.ident.narx import NarxModel, SugenoEstimator, narx_run_box, nar
 from piezohybrid.ident.regressors import (build_regressors, normaliser_apply, regressor_fill, regressor_push,
                                          regressor_push_input, regressor_push_output, stack_exog)
 from piezohybrid.ident.semilinear import SemiLinearANN, semilinear_offsets
-from piezohybrid.ident.sugeno import SugenoFIS
+from piezohybrid.ident.sugeno import SugenoFIS, sugeno_offsets
 
 __all__ = [
     "arx_poles",
@@ -176,16 +176,13 @@ def _map_gradient(params, phi, dfdphi, dfdq):
             dfdphi[j] = w
             dfdq[1 + j] = phi[j]
         return acc
-    n = int(params[1])
-    nr = int(params[2])
-    oc = 3
-    os_ = 3 + nr * n
-    oq = 3 + 2 * nr * n
+    fis = params[1:]  # the FIS layout behind the kind code
+    n, nr, oc, os_, oq = sugeno_offsets(fis)
     zmax = -np.inf
     for r in range(nr):
         z = 0.0
         for j in range(n):
-            t = (phi[j] - params[oc + r * n + j]) / params[os_ + r * n + j]
+            t = (phi[j] - fis[oc + r * n + j]) / fis[os_ + r * n + j]
             z -= 0.5 * t * t
         dfdq[r * (n + 1)] = z  # scratch: the log firing strength
         if z > zmax:
@@ -198,9 +195,9 @@ def _map_gradient(params, phi, dfdphi, dfdq):
     fbar = 0.0
     for r in range(nr):
         wb = dfdq[r * (n + 1)] / tot
-        fr = params[oq + r * (n + 1) + n]
+        fr = fis[oq + r * (n + 1) + n]
         for j in range(n):
-            fr += params[oq + r * (n + 1) + j] * phi[j]
+            fr += fis[oq + r * (n + 1) + j] * phi[j]
         fbar += wb * fr
         dfdq[r * (n + 1)] = wb
         dfdq[r * (n + 1) + n] = fr  # scratch: the rule output
@@ -210,9 +207,9 @@ def _map_gradient(params, phi, dfdphi, dfdq):
         wb = dfdq[r * (n + 1)]
         fr = dfdq[r * (n + 1) + n]
         for j in range(n):
-            sg = params[os_ + r * n + j]
-            a = -(phi[j] - params[oc + r * n + j]) / (sg * sg)
-            dfdphi[j] += wb * (params[oq + r * (n + 1) + j] + a * (fr - fbar))
+            sg = fis[os_ + r * n + j]
+            a = -(phi[j] - fis[oc + r * n + j]) / (sg * sg)
+            dfdphi[j] += wb * (fis[oq + r * (n + 1) + j] + a * (fr - fbar))
         for j in range(n):
             dfdq[r * (n + 1) + j] = wb * phi[j]
         dfdq[r * (n + 1) + n] = wb

@@ -27,8 +27,9 @@ with n inputs and R rules::
 
 The NARX wrapper :class:`SugenoNarx` composes a regressor
 (:mod:`piezohybrid.ident.regressors`), input and output normalisers and the
-FIS; :func:`sugeno_narx_step` runs it one sample at a time (engine loops) and
-:func:`sugeno_narx_run` over whole signals in one-step, n-step or free-run mode.
+FIS; :func:`sugeno_narx_step` runs it one sample at a time (engine loops); whole
+signals (one-step, n-step or free run) go through the shared NARX prediction loop
+``narx.narx_run`` with the FIS as a Sugeno-kind map.
 """
 from __future__ import annotations
 
@@ -59,7 +60,6 @@ __all__ = [
     "sugeno_from_subclust",
     "sugeno_eval",
     "sugeno_narx_step",
-    "sugeno_narx_run",
     "normalised_weights",
     "consequent_design",
 ]
@@ -70,6 +70,14 @@ _SCHEMA = 1
 # ---------------------------------------------------------------------------
 # Kernels
 # ---------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def sugeno_offsets(params):
+    """Sizes and offsets of the flat FIS layout: (n, R, centres, sigmas, consequents)."""
+    n = int(params[0])
+    nr = int(params[1])
+    return n, nr, 2, 2 + nr * n, 2 + 2 * nr * n
+
+
 @njit(cache=True)
 def sugeno_eval(params, phi):
     """Output of the FIS with flat ``params`` at the input vector ``phi`` (ch4.2 eq 9).
@@ -86,11 +94,7 @@ def sugeno_eval(params, phi):
     float
         sum_r w_r f_r / sum_r w_r [model output units]. No allocation.
     """
-    n = int(params[0])
-    nr = int(params[1])
-    oc = 2
-    os_ = 2 + nr * n
-    oq = 2 + 2 * nr * n
+    n, nr, oc, os_, oq = sugeno_offsets(params)
     zmax = -np.inf
     tot = 0.0
     num = 0.0
@@ -537,29 +541,6 @@ def sugeno_narx_step(fis, xnorm, ynorm, state, ispec, fspec, u_k, exog_k):
     return y
 
 
-@njit(cache=True)
-def sugeno_narx_run(fis, xnorm, ynorm, ispec, fspec, u, y, exog, first, horizon, out):
-    """Predict a whole signal: free run (horizon 0), one-step (1) or n-step (n).
-
-    The first ``first`` samples are initial conditions (``out`` copies ``y``
-    there). With horizon h > 0 the simulated state is reset to the measured
-    history at samples first, first + h, ...; so h = 1 is one-step
-    prediction. ``y`` is only read at k < first when horizon is 0.
-    """
-    n = u.shape[0]
-    true_state = np.zeros(ispec[14])
-    for k in range(first):
-        regressor_push(true_state, ispec, fspec, u[k], y[k], exog[k])
-        out[k] = y[k]
-    sim = true_state.copy()
-    for k in range(first, n):
-        if horizon > 0 and (k - first) % horizon == 0:
-            sim[:] = true_state
-        out[k] = sugeno_narx_step(fis, xnorm, ynorm, sim, ispec, fspec, u[k], exog[k])
-        if horizon > 0:
-            regressor_push(true_state, ispec, fspec, u[k], y[k], exog[k])
-
-
 class SugenoNarx:
     """A NARX model whose function is a first-order Sugeno FIS.
 
@@ -655,7 +636,8 @@ class SugenoNarx:
         ex = stack_exog(self.spec, exog, u.size)
         out = np.empty(u.size)
         fis, xn, yn, ispec, fspec = self.kernel_args()
-        sugeno_narx_run(fis, xn, yn, ispec, fspec, u, y, ex, first, horizon, out)
+        from piezohybrid.ident.narx import SUGENO_KIND, narx_run  # narx imports this module
+        narx_run(np.concatenate(([SUGENO_KIND], fis)), xn, yn, ispec, fspec, u, y, ex, first, horizon, out)
         return out
 
     def init_state(self, u_hist, y_hist, exog_hist: Mapping | None = None) -> np.ndarray:
