@@ -1,12 +1,19 @@
 """Speed of the compiled loop against its peers, measured side by side in one run.
 
 - compiled: the full stack twin under the DCA at 40 kHz (every mechanism on), the
-  kernel alone and ``simulate`` end to end;
+  kernel alone and ``simulate`` end to end, and beside them the hand-written loop of
+  ``bench_loop`` (the same arithmetic for this one rig, equal to the engine bit for
+  bit): the speed a hand-written numba loop of this model reaches on this machine;
 - plain Python: the same step functions with numba switched off
   (``NUMBA_DISABLE_JIT=1`` in a child process), a short run;
 - python-control: ``control.input_output_response`` of a discrete-time
-  ``NonlinearIOSystem`` whose update function runs one sample of the same loop
-  (the compiled kernel, so the peer pays only python-control's own per-step cost);
+  ``NonlinearIOSystem`` whose update function runs one sample of the same loop.
+  The peer, as a python-control user has it, runs the loop's step functions as
+  plain Python inside python-control (``NUMBA_DISABLE_JIT=1`` in a child
+  process); the target is judged on it. The same system with the compiled step
+  inside is reported beside it (``python_control_overhead_us_per_step``): what
+  python-control's own machinery costs per step, a bound no update function can
+  beat;
 - batch: 256 parameter sets in one call (``simulate_batch``) against single
   ``simulate`` calls, per member-step: a plant sweep (256 sensing resistors, every
   member compiles its own plant) with both batch kernels on all cores and on one,
@@ -57,29 +64,50 @@ def _stack_case(duration: float):
 
 
 def bench_compiled(duration: float) -> dict[str, float]:
-    """Kernel-only and end-to-end time per step of the full stack twin under the DCA [s]."""
+    """Kernel-only and end-to-end time per step of the full stack twin under the DCA [s].
+
+    The engine's kernel and the hand-written loop of ``bench_loop`` (the same arithmetic,
+    specialised to this rig) run in turns, three times each, and the best of each is kept.
+    """
+    from .bench_loop import stack_dca_loop, supported
     from .engine.runner import run_compiled, simulate
     from .plant import electronics as el
+    from .plant.kernels import slip_offsets
     twin, drive, ref, ts = _stack_case(duration)
     simulate(twin, drive, ref[:100], reference_kind="displacement")  # compile or load the cache
     cp = twin.compile(ts, drive.plant_config())
+    if not supported(cp, drive):
+        raise RuntimeError("bench: the hand-written loop no longer covers the bench's stack twin")
     native = drive.reference_from_displacement(twin, ref)
     rec = np.zeros((ref.size, el.N_REC_BASE + 1), order="F")
-    best = np.inf
-    for _ in range(3):
+    rec_hand = np.zeros((ref.size, el.N_REC_BASE + 1))
+    hfk = slip_offsets(cp.hk, cp.hf)
+    best = hand = np.inf
+    for rep in range(4):  # the first round compiles or loads the hand-written loop
         st = cp.init_state()
         dp = drive.params(twin, ts)
         t0 = time.perf_counter()
         run_compiled(cp, st, native, drive.code, drive.init_state(dp), dp, 0, rec, np.zeros(el.N_EV, np.int64),
                      np.zeros(el.N_EV), np.zeros(el.N_EV))  # records every signal, as simulate does
         best = min(best, time.perf_counter() - t0)
+        st = cp.init_state()
+        t0 = time.perf_counter()
+        stack_dca_loop(native, drive.init_state(dp), dp, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.eidx, cp.hk, cp.hf, hfk,
+                       st["hs"], np.zeros_like(st["hs"]), cp.hmax, cp.htheta, cp.shr, cp.shw, st["shs"], cp.shfrac,
+                       cp.elec, cp.phis, cp.gams, st["xs"], st["z"], st["u"], 0, rec_hand,
+                       np.zeros(el.N_EV, np.int64), np.zeros(cp.PhiT.shape[0]), np.zeros(cp.CrT.shape[1]),
+                       np.zeros(4, dtype=np.uint64), np.zeros(2))
+        if rep > 0:
+            hand = min(hand, time.perf_counter() - t0)
+    if not np.array_equal(rec, rec_hand):
+        raise RuntimeError("bench: the hand-written loop and the engine disagree")
     e2e = np.inf
     for _ in range(2):  # the first run also pays the operating system for fresh result memory
         t0 = time.perf_counter()
         simulate(twin, drive, ref, reference_kind="displacement", compiled=cp)
         e2e = min(e2e, time.perf_counter() - t0)
     return {"kernel_s_per_step": best / ref.size, "simulate_s_per_step": e2e / ref.size,
-            "simulated_s": ref.size * ts}
+            "handwritten_s_per_step": hand / ref.size, "simulated_s": ref.size * ts}
 
 
 def bench_python(steps: int) -> float:
@@ -91,41 +119,73 @@ def bench_python(steps: int) -> float:
     return r["seconds"] / r["steps"]
 
 
-def bench_control(steps: int) -> float:
-    """Seconds per step of python-control's input_output_response on the same loop."""
+def control_system(steps: int):
+    """The stack twin under the DCA as a python-control discrete-time ``NonlinearIOSystem``.
+
+    Returns ``(system, t, reference, x0)``: the system, its time vector [s], the DCA's
+    charge reference [C] of the bench's 10 Hz sine and the initial state vector. The
+    state vector is the loop's state (z, u, sliders, plays, sensor, drive state) flattened;
+    its first entry is the first network state. The update function runs one sample of ``closed_loop``: compiled code in this
+    process, plain Python in a process started with ``NUMBA_DISABLE_JIT=1`` (see
+    :func:`bench_control_python`). Its constant arguments and scratch arrays are
+    built once, so a step costs python-control's machinery, the copy of the state
+    between python-control's flat vector and the loop's arrays, and one sample of the loop.
+    Noise is off (a one-sample call would reseed the generator every step).
+    """
     import control
-    from .engine.runner import run_compiled
+    from .engine.loop import closed_loop, work_size
     from .plant import electronics as el
+    from .plant.kernels import slip_offsets
     twin, drive, ref, ts = _stack_case(steps * 2.5e-5)
     cp = twin.compile(ts, drive.plant_config())
     st = cp.init_state()
     dp = drive.params(twin, ts)
     ds = drive.init_state(dp)
-    parts = [st["z"], st["u"], st["hs"].ravel(), st["shs"].ravel(), st["xs"], ds]
+    parts = [st["z"], st["u"], st["hs"], st["shs"], st["xs"], ds]
     sizes = np.cumsum([0] + [p.size for p in parts])
-    rec = np.zeros((1, el.N_REC_BASE + 1))
+    rec = np.zeros((1, el.N_REC_BASE + 1), order="F")
     ev = (np.zeros(el.N_EV, np.int64), np.zeros(el.N_EV), np.zeros(el.N_EV))
-
-    def unpack(x):
-        return [x[sizes[i]:sizes[i + 1]].reshape(parts[i].shape).copy() for i in range(len(parts))]
+    work = np.zeros(work_size(cp.PhiT.shape[0], cp.eidx.shape[0], cp.CrT.shape[1]))
+    hfk, hs_next = slip_offsets(cp.hk, cp.hf), np.zeros_like(st["hs"])
+    rng_s, rng_c, rec_src = np.zeros(4, dtype=np.uint64), np.zeros(2), np.arange(rec.shape[1], dtype=np.int64)
+    sample = np.zeros(1)
 
     def updfcn(t, x, u, params):
-        z, uu, hs, shs, xs, dstate = unpack(np.asarray(x, dtype=float))
-        state = {"z": z, "u": uu, "hs": hs.reshape(st["hs"].shape), "shs": shs.reshape(st["shs"].shape), "xs": xs}
-        run_compiled(cp, state, np.array([float(u[0])]), drive.code, dstate, dp, -1, rec, *ev)
-        return np.concatenate([state["z"], state["u"], state["hs"].ravel(), state["shs"].ravel(), state["xs"], dstate])
+        x = np.asarray(x, dtype=float)
+        for i, arr in enumerate(parts):
+            arr.reshape(-1)[:] = x[sizes[i]:sizes[i + 1]]
+        sample[0] = float(u[0])
+        closed_loop(sample, drive.code, ds, dp, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.CiT, cp.DiT, cp.eidx, cp.signs,
+                    cp.hk, cp.hf, hfk, st["hs"], hs_next, cp.hmax, cp.htheta, cp.shr, cp.shw, st["shs"], cp.shfrac,
+                    cp.isens, cp.elec, cp.phis, cp.gams, st["xs"], st["z"], st["u"], -1, rec, *ev, work, rng_s, rng_c,
+                    rec_src)
+        return np.concatenate([arr.reshape(-1) for arr in parts])
 
     def outfcn(t, x, u, params):
         return x[:1]
 
     sys_ = control.NonlinearIOSystem(updfcn, outfcn, inputs=1, outputs=1, states=int(sizes[-1]), dt=ts)
     native = drive.reference_from_displacement(twin, ref)
-    x0 = np.concatenate([p.ravel() for p in parts])
-    t = np.arange(native.size) * ts
+    x0 = np.concatenate([p.reshape(-1) for p in parts])
+    return sys_, np.arange(native.size) * ts, native, x0
+
+
+def bench_control(steps: int) -> float:
+    """Seconds per step of python-control's input_output_response on the loop of :func:`control_system`."""
+    import control
+    sys_, t, native, x0 = control_system(steps)
     control.input_output_response(sys_, t[:10], native[:10], x0)
     t0 = time.perf_counter()
     control.input_output_response(sys_, t, native, x0)
     return (time.perf_counter() - t0) / native.size
+
+
+def bench_control_python(steps: int) -> float:
+    """Seconds per step of python-control running the loop's plain-Python step functions (child process)."""
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    code = f"import json; from piezohybrid.bench import bench_control; print(json.dumps(bench_control({int(steps)})))"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    return float(json.loads(out.stdout.strip().splitlines()[-1]))
 
 
 def _best(fn, repeats: int = 3) -> float:
@@ -205,15 +265,25 @@ def run_bench(quick: bool = False) -> dict:
     """All measurements, their ratios, and whether each target is met."""
     comp = bench_compiled(1.0 if quick else 10.0)
     py = bench_python(500 if quick else 2000)
-    ctl = bench_control(200 if quick else 1000)
+    ctl = bench_control_python(100 if quick else 500)
+    ctl_overhead = bench_control(200 if quick else 1000)
     batch = bench_batch(64 if quick else 256, 400 if quick else 2000)
     cold = bench_cold_start()
     k = comp["kernel_s_per_step"]
-    res = {"compiled_kernel_ns_per_step": k * 1e9, "compiled_simulate_ns_per_step": comp["simulate_s_per_step"] * 1e9,
+    e2e_step = comp["simulate_s_per_step"]
+    # the ratios compare like with like: plain Python and python-control are timed end to end
+    # (simulate, input_output_response), so they are set against the compiled simulate end to end
+    res = {"compiled_kernel_ns_per_step": k * 1e9, "compiled_simulate_ns_per_step": e2e_step * 1e9,
            "plain_python_us_per_step": py * 1e6, "python_control_us_per_step": ctl * 1e6,
-           "compiled_vs_python": py / k, "compiled_vs_control_per_step": ctl / k,
+           "python_control_overhead_us_per_step": ctl_overhead * 1e6,
+           "compiled_vs_python": py / e2e_step, "compiled_vs_control_per_step": ctl / e2e_step,
+           "compiled_kernel_vs_python": py / k, "compiled_kernel_vs_control_per_step": ctl / k,
+           "compiled_vs_control_overhead_per_step": ctl_overhead / e2e_step,
            "real_time_factor": 2.5e-5 / comp["simulate_s_per_step"],
            "real_time_factor_kernel": 2.5e-5 / k,
+           "handwritten_loop_ns_per_step": comp["handwritten_s_per_step"] * 1e9,
+           "real_time_factor_handwritten_loop": 2.5e-5 / comp["handwritten_s_per_step"],
+           "engine_kernel_vs_handwritten_loop": k / comp["handwritten_s_per_step"],
            **{f"{key.replace('_s_per_member_step', '')}_ns_per_member_step": v * 1e9 for key, v in batch.items()},
            "cold_start_s": cold}
     e2e = {k: v for k, v in batch.items() if k.startswith("batch_") and "sweep" not in k and "_sim_" not in k}

@@ -245,6 +245,8 @@ def lane_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, hk,
             avg[e, j] = 0.0
             lim[e, j] = elec[EL_IPEAK, j]
             hslope[e, j] = 0.0
+    row = 0  # the row of rec written next, and the samples until then
+    rec_due = 0
     for n in range(n_samples):
         t = n * ts
         _outputs_lanes(CrT, DrT, z, u, w, Y, ny)
@@ -371,8 +373,7 @@ def lane_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, hk,
             v_amp = w[_V_AMP, j]
             if v_amp > near_hi or v_amp < near_lo:
                 _event(ev_count, ev_first, ev_extreme, EV_NEAR_RAIL, j, t, v_amp)
-        if n % rec_stride == 0:
-            row = n // rec_stride
+        if rec_due == 0:
             for j in range(LANES):
                 i_now = w[_I_NOW, j]
                 recv[REC_REF, j] = ref[n, j]
@@ -394,6 +395,9 @@ def lane_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, hk,
                 src = rec_src[k]
                 for j in range(LANES):
                     rec[row, k, j] = recv[src, j]
+            row += 1
+            rec_due = rec_stride
+        rec_due -= 1
         # the sensor's second-order low-pass (kernels.sensor_step, member-innermost)
         for j in range(LANES):
             x_true = y[y_x, j]

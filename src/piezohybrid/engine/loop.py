@@ -137,11 +137,17 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
         avg[e] = 0.0
         lim[e] = elec[EL_IPEAK]
         hslope[e] = 0.0
+    # the row of rec written next, and the samples until then (an integer division per sample costs more)
+    row = 0
+    rec_due = 0
+    iq_se = eidx[se, EI_Q]
+    iv_se = eidx[se, EI_VSRC_STATE]
+    icmd_se = eidx[se, EI_UCMD]
     for n in range(n_samples):
         t = n * ts
         outputs(CrT, DrT, z, u, y)
         i_now = y[se]
-        q_core_now = z[eidx[se, EI_Q]]
+        q_core_now = z[iq_se]
         v_amp = 0.0
         vs_now = _adc(i_now * rt, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c)
         disp = xs[0]
@@ -207,10 +213,10 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
                 # the amplifier output applied over the first sub-step (after any current limiting)
                 if current_mode:
                     v_amp = y[y_vpz] + signs[se] * dout[2]
-                elif eidx[se, EI_VSRC_STATE] >= 0:
-                    v_amp = z[eidx[se, EI_VSRC_STATE]]
+                elif iv_se >= 0:
+                    v_amp = z[iv_se]
                 else:
-                    v_amp = gain * u[eidx[se, EI_UCMD]]
+                    v_amp = gain * u[icmd_se]
             plant_commit(eidx, hs, hs_next, z, znew)
             for e in range(E):
                 iv = eidx[e, EI_VSRC_STATE]
@@ -226,8 +232,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
         if v_amp > near_hi or v_amp < near_lo:
             _event(ev_count, ev_first, ev_extreme, EV_NEAR_RAIL, t, v_amp)
         # record the state at t_n and the command held over [t_n, t_n+1)
-        if n % rec_stride == 0:
-            row = n // rec_stride
+        if rec_due == 0:
             recv[REC_REF] = ref[n]
             recv[REC_DAC] = dac
             recv[REC_VAMP] = v_amp
@@ -245,4 +250,7 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
                 recv[N_REC_BASE + j] = y[y_x + j]
             for k in range(rec_src.shape[0]):
                 rec[row, k] = recv[rec_src[k]]
+            row += 1
+            rec_due = rec_stride
+        rec_due -= 1
         sensor_step(phis, gams, xs, y[y_x])
