@@ -37,6 +37,9 @@ import time
 
 import numpy as np
 
+#: Rounds in which the compiled loop, plain Python and python-control are timed in turns.
+ROUNDS = 3
+
 TARGETS = {"compiled_vs_python": 150.0, "compiled_vs_control_per_step": 500.0, "real_time_factor": 500.0,
            "batch_vs_single_per_member_step": 3.0, "cold_start_s": 2.0}
 
@@ -263,10 +266,16 @@ def bench_cold_start() -> float:
 
 def run_bench(quick: bool = False) -> dict:
     """All measurements, their ratios, and whether each target is met."""
+    # the machine may be shared and its speed drifts over seconds: the compiled loop and its
+    # peers are measured in turns, three rounds, and each keeps its best
     comp = bench_compiled(1.0 if quick else 10.0)
-    py = bench_python(500 if quick else 2000)
-    ctl = bench_control_python(100 if quick else 500)
-    ctl_overhead = bench_control(200 if quick else 1000)
+    py = ctl = ctl_overhead = np.inf
+    for _ in range(ROUNDS):
+        again = bench_compiled(0.25 if quick else 1.0)
+        comp = {k: min(v, again[k]) if k != "simulated_s" else v for k, v in comp.items()}
+        py = min(py, bench_python(500 if quick else 2000))
+        ctl = min(ctl, bench_control_python(100 if quick else 500))
+        ctl_overhead = min(ctl_overhead, bench_control(200 if quick else 1000))
     batch = bench_batch(64 if quick else 256, 400 if quick else 2000)
     cold = bench_cold_start()
     k = comp["kernel_s_per_step"]

@@ -5,6 +5,7 @@ the published values with the stated tolerances. A calibration change that moves
 the twin out of a band fails here.
 """
 import json
+import math
 
 import pytest
 
@@ -163,12 +164,29 @@ def test_hybrid_velocity_reports_table_1_and_never_loses_at_its_best_n(results):
         assert min(hyb) >= 0.8 * m[f"onestep_mae_um_f{f}"]
 
 
-@pytest.mark.xfail(strict=True, reason="known miss: the twin's fuzzy model has a free-run MAE within 5-15 % of its "
-                   "one-step MAE on these triangles, so there is little accumulated error for the method to remove "
-                   "(the rig's model had 0.46-1.6 um); see the experiment's notes")
+@pytest.mark.xfail(strict=True, reason="known miss: the twin's cross-validated fuzzy model has a free-run MAE within "
+                   "5-15 % of its one-step MAE on these triangles, so there is little accumulated error for the "
+                   "method to remove (the rig's model had 0.46-1.6 um); the cutoff sweep in params.cutoff_sweep "
+                   "shows the cut rising with the accumulated error; see the experiment's notes")
 def test_hybrid_velocity_cuts_the_mae_by_a_fifth_at_every_frequency(results):
     m = results("ch4-hybrid-velocity").metrics
     assert all(m[f"improvement_pct_f{f}"] >= 20.0 for f in (15, 20, 50, 75))
+
+
+def test_hybrid_cuts_more_where_the_model_accumulates_more_error(results):
+    """The method's mechanism: it removes accumulated error, so across the cutoff sweep the cut
+    rises with the accumulated share of the free-run error (rank correlation over every point)."""
+    from scipy.stats import spearmanr
+    sweep = results("ch4-hybrid-velocity").params["cutoff_sweep"]
+    share, cut = [], []
+    for per_f in sweep.values():
+        for row in per_f.values():
+            if row["improvement_pct"] is not None and math.isfinite(row["mae_um_fuzzy"]):
+                share.append(1.0 - row["onestep_mae_um"] / row["mae_um_fuzzy"])
+                cut.append(row["improvement_pct"])
+    assert len(share) >= 12
+    rho = spearmanr(share, cut).statistic
+    assert rho > 0.5, rho
 
 
 def test_error_grows_with_the_horizon_from_one_step_to_free_run(results):

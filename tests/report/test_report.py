@@ -210,6 +210,21 @@ def test_hybrid_figure_one_panel_per_frequency_with_both_sources():
     np.testing.assert_allclose(hyb.get_ydata(), [0.85] * 7)
 
 
+def test_hybrid_sweep_figure_places_each_point_at_its_share_and_cut():
+    sweep = {"0.001": {"15": {"mae_um_fuzzy": 0.2, "onestep_mae_um": 0.15, "improvement_pct": 20.0},
+                       "75": {"mae_um_fuzzy": float("inf"), "onestep_mae_um": 0.3, "improvement_pct": None}},
+             "0.1": {"15": {"mae_um_fuzzy": 0.4, "onestep_mae_um": 0.1, "improvement_pct": 60.0},
+                     "75": {"mae_um_fuzzy": 0.5, "onestep_mae_um": 0.5, "improvement_pct": -5.0}}}
+    fig = F.hybrid_sweep_figure(sweep, {15: 27.0, 75: 47.0})
+    (ax,) = fig.get_axes()
+    pts = sorted((float(ln.get_xdata()[0]), float(ln.get_ydata()[0])) for ln in ax.get_lines()
+                 if len(ln.get_xdata()) == 1)
+    # share = 1 - one-step / free run; the diverged 75 Hz point at cutoff 0.001 is left out
+    np.testing.assert_allclose(pts, [(0.0, -5.0), (0.25, 20.0), (0.75, 60.0)])
+    cuts = sorted(float(ln.get_ydata()[0]) for ln in ax.get_lines() if ln.get_linestyle() == ":")
+    assert cuts == [27.0, 47.0]
+
+
 def test_horizon_figure_log_axes_and_diverged_points_left_out():
     h = [1, 10, 100, 1000]
     fig = F.horizon_figure(h, {"a": [0.01, 0.05, 0.2, 0.3], "b": [0.02, float("inf"), float("nan"), 1.0]}, "t")

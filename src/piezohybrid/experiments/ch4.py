@@ -215,14 +215,33 @@ def _mae(p: np.ndarray, y: np.ndarray, first: int) -> float:
 HYBRID_REALISATIONS = 5
 
 
-def _hybrid_realisation(seed: int, epochs: int) -> dict:
+#: Cutoffs of the diagnostic sweep (the search grid without plain least squares, which diverges here).
+SWEEP_RCONDS = tuple(rc for rc in RCOND_GRID if rc is not None)
+
+
+def _hybrid_maes(model, tests: dict, gain: float, first: int) -> dict:
+    """Per frequency [Hz]: MAE [um] of ``model`` alone, of the hybrid for each N of ``HYBRID_N``, one-step."""
+    out = {}
+    for f, rec in tests.items():
+        alone = _mae(model.predict(rec.u, rec.y, steps_ahead=None), rec.y, first)
+        hyb = [_mae(HybridVelocity(model, n, gain, rec.dt).predict(rec.u, rec.vs, rec.y), rec.y, first)
+               for n in HYBRID_N]
+        one = _mae(model.predict(rec.u, rec.y, steps_ahead=1), rec.y, first)
+        out[f] = (alone, hyb, one)
+    return out
+
+
+def _hybrid_realisation(seed: int, epochs: int, sweep: bool = False) -> dict:
     """One realisation: fit eq 26 on the three ch4.3 training triangles, run every test triangle.
 
     Returns the fitted model's summary and, per frequency [Hz], the MAE [um] of the
     model alone, of the hybrid for each N of ``HYBRID_N`` and of one-step prediction.
+    With ``sweep``, the same for a model fitted at every cutoff of ``SWEEP_RCONDS``
+    (key ``"sweep"``, by cutoff printed with ``:g``).
     """
     # ch4.3 section 4: the model is fitted to +/-20 V triangles at 1, 10 and 100 Hz, 2 s each
     train = training_records(seed=seed)[:3]
+    tests = {f: triangle_record(float(f), seed=seed + 200 + f) for f in HYBRID_TABLE}
     spec = eq26_spec()
     acc, rej = HYBRID_RATIOS
     rc, scores = choose_rcond(spec, train, acc, rej)
@@ -231,22 +250,33 @@ def _hybrid_realisation(seed: int, epochs: int) -> dict:
     gain = float(np.mean([fit_velocity_gain(r.vs, r.y, r.dt) for r in train]))
     first = max(spec.first_index, max(HYBRID_N))
     out = {"rules": int(model.estimator_.model_.n_rules), "rcond": rc, "rcond_cv_rmse_um": scores,
-           "velocity_gain_um_per_v_s": gain, "first_sample": first, "mae": {}}
-    for f in HYBRID_TABLE:
-        rec = triangle_record(float(f), seed=seed + 200 + f)
-        alone = _mae(model.predict(rec.u, rec.y, steps_ahead=None), rec.y, first)
-        hyb = [_mae(HybridVelocity(model, n, gain, rec.dt).predict(rec.u, rec.vs, rec.y), rec.y, first)
-               for n in HYBRID_N]
-        one = _mae(model.predict(rec.u, rec.y, steps_ahead=1), rec.y, first)
-        out["mae"][f] = (alone, hyb, one)
+           "velocity_gain_um_per_v_s": gain, "first_sample": first, "mae": _hybrid_maes(model, tests, gain, first)}
+    if sweep:
+        out["sweep"] = {f"{c:g}": (out["mae"] if c == rc else
+                                   _hybrid_maes(_fit_fuzzy(spec, train, c, acc, rej, epochs=epochs), tests, gain,
+                                                first))
+                        for c in SWEEP_RCONDS}
     return out
+
+
+def _sweep_table(sweep: dict) -> dict:
+    """The sweep per cutoff and frequency: MAE alone, best hybrid, best N, one-step [um], cut [%]."""
+    table = {}
+    for tag, maes in sweep.items():
+        table[tag] = {}
+        for f, (alone, hyb, one) in maes.items():
+            k = int(np.argmin(hyb))
+            table[tag][str(f)] = {"mae_um_fuzzy": alone, "mae_um_best_hybrid": hyb[k], "best_n": HYBRID_N[k],
+                                  "onestep_mae_um": one,
+                                  "improvement_pct": 100.0 * (1.0 - hyb[k] / alone) if math.isfinite(alone) else None}
+    return table
 
 
 @experiment("ch4-hybrid-velocity", "The hybrid velocity method against the fuzzy model alone (ch4.3 Table 1)")
 def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
     n_real = 1 if quick else HYBRID_REALISATIONS
     epochs = 5 if quick else ANFIS_EPOCHS
-    runs = [_hybrid_realisation(seed + 1000 * i, epochs) for i in range(n_real)]
+    runs = [_hybrid_realisation(seed + 1000 * i, epochs, sweep=(i == 0)) for i in range(n_real)]
     metrics, published = {}, {}
     cuts = {}
     for f, pub in HYBRID_TABLE.items():
@@ -283,18 +313,26 @@ def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "sum of V_s(k-N+1..k-1) (eq 21).",
              "onestep_mae_um_* is the model's one-step MAE: a hybrid with exact increments cannot do much "
              "better than it, so where the free run is not worse than one-step prediction the method has "
-             "nothing to remove."]
+             "nothing to remove.",
+             "params.cutoff_sweep (first realisation) refits the model at every cutoff of "
+             f"{list(SWEEP_RCONDS)} and repeats the table for each: the less regularised models carry more "
+             "accumulated error (mae_um_fuzzy above onestep_mae_um), and there the method cuts more; the figure "
+             "cut_vs_accumulated_error plots the cut against the accumulated share of the error "
+             "(1 - one-step MAE / free-run MAE)."]
     if quick:
         notes.append("quick mode: one realisation, 5 ANFIS epochs.")
     params = {"realisations": n_real, "rules": [r["rules"] for r in runs], "rcond": [r["rcond"] for r in runs],
               "velocity_gain_um_per_v_s": [r["velocity_gain_um_per_v_s"] for r in runs], "first_sample": first,
-              "improvement_pct_per_realisation": {str(f): c for f, c in cuts.items()}}
+              "improvement_pct_per_realisation": {str(f): c for f, c in cuts.items()},
+              "cutoff_sweep": _sweep_table(runs[0]["sweep"])}
 
     def figures():
-        from ..report.figures import hybrid_figure
+        from ..report.figures import hybrid_figure, hybrid_sweep_figure
+        published_cuts = {f: published[f"improvement_pct_f{f}"] for f in HYBRID_TABLE}
         twin = {f: (metrics[f"mae_um_fuzzy_f{f}"], [metrics[f"mae_um_n{n}_f{f}"] for n in HYBRID_N])
                 for f in HYBRID_TABLE}
         pub = {f: (v[0], list(v[1:])) for f, v in HYBRID_TABLE.items()}
-        return {"mae_vs_n": hybrid_figure(HYBRID_N, twin, pub)}
+        return {"mae_vs_n": hybrid_figure(HYBRID_N, twin, pub),
+                "cut_vs_accumulated_error": hybrid_sweep_figure(params["cutoff_sweep"], published_cuts)}
     return ExperimentResult("ch4-hybrid-velocity", "Hybrid velocity method (ch4.3 Table 1)", metrics, published,
                             notes, params, figures)

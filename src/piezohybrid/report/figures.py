@@ -136,6 +136,41 @@ def hybrid_figure(ns, twin: dict, published: dict) -> Figure:
     return fig
 
 
+def hybrid_sweep_figure(sweep: dict, published_cuts: dict) -> Figure:
+    """The hybrid's cut [%] against the accumulated share of the model's error, one marker per cutoff.
+
+    ``sweep[cutoff][f]`` holds ``mae_um_fuzzy``, ``onestep_mae_um`` and ``improvement_pct``
+    (see ``experiments.ch4``); the share is 1 - one-step MAE / free-run MAE. ``published_cuts[f]``
+    [%] are drawn as horizontal lines, one colour per frequency. Non-finite points are left out.
+    """
+    fig, (ax,) = _fig(width=6.0)
+    freqs = sorted({f for per_f in sweep.values() for f in per_f}, key=float)
+    markers = "osD^vP*X"
+    colours = {}
+    for f in freqs:
+        line, = ax.plot([], [], "-", label=f"{f} Hz")
+        colours[f] = line.get_color()
+        cut = published_cuts.get(int(f), published_cuts.get(f))
+        if cut is not None:
+            ax.axhline(cut, color=colours[f], ls=":", lw=1)
+    for m, (tag, per_f) in zip(markers, sweep.items()):
+        for f in freqs:
+            row = per_f.get(f)
+            if row is None or row["improvement_pct"] is None:
+                continue
+            alone, one = row["mae_um_fuzzy"], row["onestep_mae_um"]
+            if not (np.isfinite(alone) and np.isfinite(one) and alone > 0):
+                continue
+            ax.plot(1.0 - one / alone, row["improvement_pct"], m, color=colours[f], ms=6)
+        ax.plot([], [], m, color="0.4", label=f"rcond {tag}")
+    ax.set_xlabel("accumulated share of the free-run error, 1 - one-step MAE / free-run MAE")
+    ax.set_ylabel("MAE cut at the best N [%]")
+    ax.set_title("Hybrid velocity: cut against accumulated error (dotted: thesis cuts)", fontsize=9)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return fig
+
+
 def horizon_figure(horizons, curves: dict, title: str, unit: str = "um") -> Figure:
     """Prediction error against horizon (the error-accumulation picture): ``curves[label] = errors``.
 
