@@ -24,7 +24,8 @@ from .plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_ADC
                                 EL_RT, EL_SEN_NOISE, EL_SEN_RES, EL_TS, EV_ADC_CLIP, EV_AMP_INPUT,
                                 EV_CURRENT_PEAK, EV_DAC_CLIP, EV_NEAR_RAIL, EV_RAIL, N_REC_BASE)
 from .plant.hysteresis import pi_step
-from .plant.kernels import EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, TINY, _solve_hysteresis, quantize
+from .plant.kernels import (EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, TINY, _solve_hysteresis, outputs,
+                            quantize)
 from .plant.rng import rng_normal, rng_seed
 
 
@@ -55,7 +56,6 @@ def stack_dca_loop(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs,
         rng_seed(rng_s, rng_c, seed)
     nz = z.shape[0]
     nu = u.shape[0]
-    ny = y.shape[0]
     iq = eidx[0, EI_Q]
     icmd = eidx[0, EI_UCMD]
     ivh = eidx[0, EI_UVH]
@@ -86,13 +86,7 @@ def stack_dca_loop(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs,
     slope = 0.0
     for n in range(ref.shape[0]):
         # measure: the outputs at t_n, the sensing voltage through the ADC, the displacement sensor
-        for r in range(ny):
-            acc = 0.0
-            for c in range(nz):
-                acc += CrT[c, r] * z[c]
-            for c in range(nu):
-                acc += DrT[c, r] * u[c]
-            y[r] = acc
+        outputs(CrT, DrT, z, u, y)
         i_now = y[0]
         q_core = z[iq]
         vs = i_now * rt * adc_gain + adc_off
@@ -127,13 +121,7 @@ def stack_dca_loop(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs,
         if nsh > 0:
             q0 = z[iq]
             u[ih2] = shfrac[0] * (pi_step(q0, shr[0, :nsh], shw[0, :nsh], shs[0, :nsh]) - q0)
-        for r in range(nz):
-            acc = 0.0
-            for c in range(nz):
-                acc += PhiT[c, r] * z[c]
-            for c in range(nu):
-                acc += GamT[c, r] * u[c]
-            znew[r] = acc
+        outputs(PhiT, GamT, z, u, znew)  # Phi z + Gamma u, the same dense product
         q, vh, slope = _solve_hysteresis(znew[iq] + (1.0 - th) * g * vh0, th * g, hk[0, :nh], hf[0, :nh],
                                          hfk[0, :nh], hs[0, :nh], hs_next[0, :nh], hmax[0], z[iq], vh0, slope)
         vmean = (1.0 - th) * vh0 + th * vh
