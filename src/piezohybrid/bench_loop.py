@@ -14,14 +14,13 @@ It records the same signals as the engine (``REC_*`` columns, then the
 displacement) and counts the same clamps (a step over the current limit is counted, not re-solved as the
 engine does: the bench's run never reaches the limit); it is not a public drive.
 """
-import numpy as np
 from numba import njit
 
 from .drive.dca import P_GAIN, P_K, P_OFFSET, P_RT, P_TS, S_Q
 from .plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_ADC_NOISE, EL_ADC_OFFSET,
                                 EL_ADC_RANGE, EL_AMP_NOISE, EL_AVG_ALPHA, EL_DAC_LSB, EL_DAC_RANGE, EL_GAIN,
                                 EL_IAVG, EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL, EL_RAIL_HI, EL_RAIL_LO,
-                                EL_RT, EL_SEN_NOISE, EL_SEN_RES, EL_TS, EV_ADC_CLIP, EV_AMP_INPUT,
+                                EL_RT, EL_SEN_NOISE, EL_SEN_RES, EV_ADC_CLIP, EV_AMP_INPUT,
                                 EV_CURRENT_PEAK, EV_DAC_CLIP, EV_NEAR_RAIL, EV_RAIL, N_REC_BASE)
 from .plant.hysteresis import pi_step
 from .plant.kernels import (EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, TINY, _solve_hysteresis, outputs,
@@ -63,7 +62,6 @@ def stack_dca_loop(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs,
     iv = eidx[0, EI_VSRC_STATE]
     nh = hk.shape[1]
     nsh = shr.shape[1] if shfrac[0] > 0.0 else 0
-    ts = elec[EL_TS]
     rt = elec[EL_RT]
     adc_gain, adc_off, adc_noise = elec[EL_ADC_GAIN], elec[EL_ADC_OFFSET], elec[EL_ADC_NOISE] if noisy else 0.0
     adc_r, adc_lsb, adc_nom = elec[EL_ADC_RANGE], elec[EL_ADC_LSB], elec[EL_ADC_GAIN_NOM]
