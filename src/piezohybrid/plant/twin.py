@@ -20,6 +20,7 @@ to compare with the closed forms that model the piezo as a capacitor.
 from __future__ import annotations
 
 import copy
+import functools
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -404,13 +405,24 @@ class Twin:
         sen = self.preset.values["sensor"]
         if not self.mechanisms["sensor_dynamics"]:
             return np.array([0.0, 0.0, 0.0, 0.0]), np.array([1.0, 0.0])
-        w = 2 * np.pi * sen["bandwidth"]
-        zeta = np.sqrt(0.5)
-        # states: the output y and its rate divided by w (keeps the matrix well scaled)
-        A = w * np.array([[0.0, 1.0], [-1.0, -2 * zeta]])
-        B = np.array([[0.0], [w]])
-        Phi, Gam = discretize_zoh(A, B, ts)
-        return Phi.ravel().copy(), Gam.ravel().copy()
+        phis, gams = _sensor_zoh(float(sen["bandwidth"]), float(ts))
+        return np.array(phis), np.array(gams)
+
+
+@functools.lru_cache(maxsize=64)
+def _sensor_zoh(bandwidth: float, ts: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Exact ZOH of the sensor's second-order Butterworth low-pass at ``bandwidth`` [Hz], period ``ts`` [s].
+
+    Returns Phi (2x2, row-major) and Gamma (2) as tuples; cached, for every member of a
+    parameter sweep shares its sensor.
+    """
+    w = 2 * np.pi * bandwidth
+    zeta = np.sqrt(0.5)
+    # states: the output y and its rate divided by w (keeps the matrix well scaled)
+    A = w * np.array([[0.0, 1.0], [-1.0, -2 * zeta]])
+    B = np.array([[0.0], [w]])
+    Phi, Gam = discretize_zoh(A, B, ts)
+    return tuple(Phi.ravel().tolist()), tuple(Gam.ravel().tolist())
 
 
 def hysteresis_theta(g: float, elastance: float, damping: float = 0.05) -> float:
