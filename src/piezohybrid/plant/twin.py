@@ -235,6 +235,8 @@ class Twin:
         lo, hi = 0.0, c_core * v
         for _ in range(200):
             q = 0.5 * (lo + hi)
+            if q <= lo or q >= hi:  # lo and hi are adjacent floats: further halving changes nothing
+                break
             if q - c_core * (v - np.clip(k * q, -f, f).sum()) > 0:
                 hi = q
             else:
