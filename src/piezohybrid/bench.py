@@ -50,7 +50,7 @@ import piezohybrid as ph
 from piezohybrid.engine.runner import simulate
 n = int(sys.argv[1])
 tw = ph.Twin("nec-ae0505d44h40")
-ref = 1e-5 * (1 + np.sin(2 * np.pi * 10.0 * np.arange(n) * tw.sample_time)) / 2
+ref = 1e-5 * (1 - np.cos(2 * np.pi * 10.0 * np.arange(n) * tw.sample_time)) / 2
 t = time.perf_counter()
 simulate(tw, ph.drive.DCA(offset=0.0), ref, reference_kind="displacement")
 print(json.dumps({"seconds": time.perf_counter() - t, "steps": n}))
@@ -62,7 +62,9 @@ def _stack_case(duration: float):
     twin = ph.Twin("nec-ae0505d44h40")
     ts = twin.sample_time
     n = int(round(duration / ts))
-    ref = 1e-5 * (1 + np.sin(2 * np.pi * 10.0 * np.arange(n) * ts)) / 2
+    # a 10 Hz raised cosine from rest, 0-10 um: starting at mid-stroke would be a 5 um step, which drives
+    # the sensing voltage past the ADC range (an adc_clip event) and leaves the DCA's estimate off
+    ref = 1e-5 * (1 - np.cos(2 * np.pi * 10.0 * np.arange(n) * ts)) / 2
     return twin, ph.drive.DCA(offset=0.0), ref, ts
 
 
@@ -216,7 +218,7 @@ def bench_batch(members: int, steps: int) -> dict[str, float]:
     from .engine.runner import run_compiled
     from .plant import electronics as el
     twin, drive, _, ts = _stack_case(steps * 2.5e-5)
-    ref = 1e-5 * (1 + np.sin(2 * np.pi * 10.0 * np.arange(steps) * ts)) / 2
+    ref = 1e-5 * (1 - np.cos(2 * np.pi * 10.0 * np.arange(steps) * ts)) / 2
     pairs = [(twin.with_overrides({"sensing.sensing_resistor": 45.0 + 20.0 * i / members}), drive)
              for i in range(members)]
     for kernel in ("lanes", "members"):
