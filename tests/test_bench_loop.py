@@ -3,10 +3,9 @@ import numpy as np
 import pytest
 
 import piezohybrid as ph
-from piezohybrid.bench_loop import stack_dca_loop, supported
+from piezohybrid.bench_loop import run_stack_dca, supported
 from piezohybrid.engine.runner import run_compiled
 from piezohybrid.plant import electronics as el
-from piezohybrid.plant.kernels import slip_offsets
 
 STACK = "nec-ae0505d44h40"
 
@@ -26,12 +25,7 @@ def _both(twin, drive, ref_m, seed):
     st_h = cp.init_state()
     rec_h = np.zeros((n, el.N_REC_BASE + 1))
     ev_h = np.zeros(el.N_EV, np.int64)
-    ds_h = drive.init_state(dp)
-    stack_dca_loop(native, ds_h, dp, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.eidx, cp.hk, cp.hf,
-                   slip_offsets(cp.hk, cp.hf), st_h["hs"], np.zeros_like(st_h["hs"]), cp.hmax, cp.htheta, cp.shr,
-                   cp.shw, st_h["shs"], cp.shfrac, cp.elec, cp.phis, cp.gams, st_h["xs"], st_h["z"], st_h["u"], seed,
-                   rec_h, ev_h, np.zeros(cp.PhiT.shape[0]), np.zeros(cp.CrT.shape[1]), np.zeros(4, np.uint64),
-                   np.zeros(2))
+    run_stack_dca(cp, st_h, native, drive.init_state(dp), dp, seed, rec_h, ev_h)
     return rec_e, rec_h, ev_e, ev_h, st_e, st_h
 
 

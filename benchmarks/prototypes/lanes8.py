@@ -25,9 +25,8 @@ from piezohybrid.plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_
                                            EL_GAIN, EL_IAVG, EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL, EL_RAIL_HI,
                                            EL_RAIL_LO, EL_RT, EL_SEN_NOISE, EL_SEN_RES, EV_ADC_CLIP, EV_AMP_INPUT,
                                            EV_CURRENT_PEAK, EV_DAC_CLIP, EV_NEAR_RAIL, EV_RAIL, N_EV, N_REC_BASE)
-from piezohybrid.plant.hysteresis import maxwell_slip_trial_next
-from piezohybrid.plant.kernels import EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, TINY
-from piezohybrid.plant.rng import _ZX, _normal_slow, _rotl, rng_seed
+from piezohybrid.plant.kernels import EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, TINY, newton_finish
+from piezohybrid.plant.rng import _ZX, _normal_slow, _rotl, rng_seed, zig_layer
 
 W = 8
 NZ_MAX = 8
@@ -147,9 +146,7 @@ def _normal_lanes(rs, ur, nx, P, krow, nrm, d, rng_s):
         rs[2, j] = _sel(on, s2, o2)
         rs[3, j] = _sel(on, s3, o3)
         ur[0, j] = res
-        i = np.int64(res & uint64(0xFF))
-        neg = (res & uint64(0x100)) != uint64(0)
-        x = (res >> uint64(11)) * (1.0 / 9007199254740992.0) * _ZX[i]
+        i, neg, x = zig_layer(res)
         ok = x < _ZX[i + 1]
         old = nrm[d, j]
         nx[0, j] = _sel(on, _sel(neg, -x, x), old)
@@ -157,9 +154,7 @@ def _normal_lanes(rs, ur, nx, P, krow, nrm, d, rng_s):
     if nbad > 0:
         for j in range(W):
             res = ur[0, j]
-            i = np.int64(res & uint64(0xFF))
-            neg = (res & uint64(0x100)) != uint64(0)
-            x = (res >> uint64(11)) * (1.0 / 9007199254740992.0) * _ZX[i]
+            i, neg, x = zig_layer(res)
             if P[krow, j] > 0.0 and not x < _ZX[i + 1]:
                 sl = rng_s[j]
                 for m in range(4):
@@ -170,33 +165,6 @@ def _normal_lanes(rs, ur, nx, P, krow, nrm, d, rng_s):
     for j in range(W):
         nrm[d, j] = nx[0, j]
     return nbad
-
-
-@njit(inline="always", **OPTS)
-def _finish_solve(q, q_free, g, lo, hi, r, v, dv, k, f, fk, s, s_next):
-    """Iterations 0 (its second half) to 59 of ``_solve_hysteresis`` for one lane, as the scalar code."""
-    if r > 0.0:
-        hi = q
-    else:
-        lo = q
-    qn = q - r / (1.0 - g * dv)
-    if qn <= lo or qn >= hi:
-        qn = 0.5 * (lo + hi)
-    q = qn
-    for _ in range(59):
-        v, dv = maxwell_slip_trial_next(q, k, f, fk, s, s_next)
-        r = q - q_free - g * v
-        if abs(r) <= 1e-13 * (abs(q) + abs(q_free) + 1e-18):
-            break
-        if r > 0.0:
-            hi = q
-        else:
-            lo = q
-        qn = q - r / (1.0 - g * dv)
-        if qn <= lo or qn >= hi:
-            qn = 0.5 * (lo + hi)
-        q = qn
-    return q, v, dv
 
 
 # rows of the per-lane parameter block
@@ -222,7 +190,6 @@ def _kernel(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, 
     """
     nz = z.shape[0]
     nu = u.shape[0]
-    ny = CrT.shape[1]
     nh = hk.shape[0]
     nsh = shr.shape[0]
     iq = eidx[0, EI_Q]
@@ -467,7 +434,7 @@ def _kernel(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, 
                 q_free = fx[3, j]
                 rres = q - q_free - fx[4, j] * fx[1, j]
                 if not abs(rres) <= 1e-13 * (abs(q) + abs(q_free) + 1e-18):
-                    q, v, dv = _finish_solve(q, q_free, fx[4, j], fx[5, j], fx[6, j], rres, fx[1, j],
+                    q, v, dv = newton_finish(q, q_free, fx[4, j], fx[5, j], fx[6, j], rres, fx[1, j],
                                              fx[2, j], hkl[:nh, j], hfl[:nh, j], hfkl[:nh, j], hsb[co:co + nh, j],
                                              hsb[no:no + nh, j])
                     fx[0, j] = q

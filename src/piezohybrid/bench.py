@@ -74,10 +74,9 @@ def bench_compiled(duration: float) -> dict[str, float]:
     The engine's kernel and the hand-written loop of ``bench_loop`` (the same arithmetic,
     specialised to this rig) run in turns, three times each, and the best of each is kept.
     """
-    from .bench_loop import stack_dca_loop, supported
+    from .bench_loop import run_stack_dca, supported
     from .engine.runner import run_compiled, simulate
     from .plant import electronics as el
-    from .plant.kernels import slip_offsets
     twin, drive, ref, ts = _stack_case(duration)
     simulate(twin, drive, ref[:100], reference_kind="displacement")  # compile or load the cache
     cp = twin.compile(ts, drive.plant_config())
@@ -86,7 +85,6 @@ def bench_compiled(duration: float) -> dict[str, float]:
     native = drive.reference_from_displacement(twin, ref)
     rec = np.zeros((ref.size, el.N_REC_BASE + 1), order="F")
     rec_hand = np.zeros((ref.size, el.N_REC_BASE + 1))
-    hfk = slip_offsets(cp.hk, cp.hf)
     best = hand = np.inf
     for rep in range(4):  # the first round compiles or loads the hand-written loop
         st = cp.init_state()
@@ -97,11 +95,7 @@ def bench_compiled(duration: float) -> dict[str, float]:
         best = min(best, time.perf_counter() - t0)
         st = cp.init_state()
         t0 = time.perf_counter()
-        stack_dca_loop(native, drive.init_state(dp), dp, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.eidx, cp.hk, cp.hf, hfk,
-                       st["hs"], np.zeros_like(st["hs"]), cp.hmax, cp.htheta, cp.shr, cp.shw, st["shs"], cp.shfrac,
-                       cp.elec, cp.phis, cp.gams, st["xs"], st["z"], st["u"], 0, rec_hand,
-                       np.zeros(el.N_EV, np.int64), np.zeros(cp.PhiT.shape[0]), np.zeros(cp.CrT.shape[1]),
-                       np.zeros(4, dtype=np.uint64), np.zeros(2))
+        run_stack_dca(cp, st, native, drive.init_state(dp), dp, 0, rec_hand, np.zeros(el.N_EV, np.int64))
         if rep > 0:
             hand = min(hand, time.perf_counter() - t0)
     if not np.array_equal(rec, rec_hand):
@@ -138,9 +132,9 @@ def control_system(steps: int):
     Noise is off (a one-sample call would reseed the generator every step).
     """
     import control
-    from .engine.loop import closed_loop, work_size
+    from .engine.loop import closed_loop
+    from .engine.runner import loop_arguments
     from .plant import electronics as el
-    from .plant.kernels import slip_offsets
     twin, drive, ref, ts = _stack_case(steps * 2.5e-5)
     cp = twin.compile(ts, drive.plant_config())
     st = cp.init_state()
@@ -148,22 +142,16 @@ def control_system(steps: int):
     ds = drive.init_state(dp)
     parts = [st["z"], st["u"], st["hs"], st["shs"], st["xs"], ds]
     sizes = np.cumsum([0] + [p.size for p in parts])
-    rec = np.zeros((1, el.N_REC_BASE + 1), order="F")
-    ev = (np.zeros(el.N_EV, np.int64), np.zeros(el.N_EV), np.zeros(el.N_EV))
-    work = np.zeros(work_size(cp.PhiT.shape[0], cp.eidx.shape[0], cp.CrT.shape[1]))
-    hfk, hs_next = slip_offsets(cp.hk, cp.hf), np.zeros_like(st["hs"])
-    rng_s, rng_c, rec_src = np.zeros(4, dtype=np.uint64), np.zeros(2), np.arange(rec.shape[1], dtype=np.int64)
     sample = np.zeros(1)
+    args = loop_arguments(cp, st, sample, drive.code, ds, dp, -1, np.zeros((1, el.N_REC_BASE + 1), order="F"),
+                          np.zeros(el.N_EV, np.int64), np.zeros(el.N_EV), np.zeros(el.N_EV))
 
     def updfcn(t, x, u, params):
         x = np.asarray(x, dtype=float)
         for i, arr in enumerate(parts):
             arr.reshape(-1)[:] = x[sizes[i]:sizes[i + 1]]
         sample[0] = float(u[0])
-        closed_loop(sample, drive.code, ds, dp, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.CiT, cp.DiT, cp.eidx, cp.signs,
-                    cp.hk, cp.hf, hfk, st["hs"], hs_next, cp.hmax, cp.htheta, cp.shr, cp.shw, st["shs"], cp.shfrac,
-                    cp.isens, cp.elec, cp.phis, cp.gams, st["xs"], st["z"], st["u"], -1, rec, *ev, work, rng_s, rng_c,
-                    rec_src)
+        closed_loop(*args)  # one sample, on the arrays in parts
         return np.concatenate([arr.reshape(-1) for arr in parts])
 
     def outfcn(t, x, u, params):

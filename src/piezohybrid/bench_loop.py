@@ -14,32 +14,41 @@ It records the same signals as the engine (``REC_*`` columns, then the
 displacement) and counts the same clamps (a step over the current limit is counted, not re-solved as the
 engine does: the bench's run never reaches the limit); it is not a public drive.
 """
+import numpy as np
 from numba import njit
 
+from .drive.base import DCA
 from .drive.dca import P_GAIN, P_K, P_OFFSET, P_RT, P_TS, S_Q
 from .plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_ADC_NOISE, EL_ADC_OFFSET,
                                 EL_ADC_RANGE, EL_AMP_NOISE, EL_AVG_ALPHA, EL_DAC_LSB, EL_DAC_RANGE, EL_GAIN,
-                                EL_IAVG, EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL, EL_RAIL_HI, EL_RAIL_LO,
+                                EL_CURRENT_MODE, EL_IAVG, EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL, EL_NSUB,
+                                EL_RAIL_HI, EL_RAIL_LO,
                                 EL_RT, EL_SEN_NOISE, EL_SEN_RES, EV_ADC_CLIP, EV_AMP_INPUT,
                                 EV_CURRENT_PEAK, EV_DAC_CLIP, EV_NEAR_RAIL, EV_RAIL, N_REC_BASE)
 from .plant.hysteresis import pi_step
 from .plant.kernels import (EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, TINY, _solve_hysteresis, outputs,
-                            quantize)
+                            quantize, slip_offsets)
 from .plant.rng import rng_normal, rng_seed
 
 
 def supported(cp, drive) -> bool:
     """Whether :func:`stack_dca_loop` covers this compiled plant and drive (the bench's case)."""
-    from .drive.base import DCA
     e = cp.eidx
     return (isinstance(drive, DCA) and drive.adc_timing == "before_update" and e.shape[0] == 1
-            and int(cp.elec[_el("EL_NSUB")]) == 1 and e[0, EI_VSRC_STATE] >= 0
-            and cp.elec[_el("EL_CURRENT_MODE")] == 0.0)
+            and int(cp.elec[EL_NSUB]) == 1 and e[0, EI_VSRC_STATE] >= 0 and cp.elec[EL_CURRENT_MODE] == 0.0)
 
 
-def _el(name: str) -> int:
-    from .plant import electronics
-    return getattr(electronics, name)
+def run_stack_dca(cp, st: dict, native: np.ndarray, dstate: np.ndarray, dparams: np.ndarray, seed: int,
+                  rec: np.ndarray, ev_count: np.ndarray) -> None:
+    """:func:`stack_dca_loop` on a compiled plant and its state, as ``runner.run_compiled`` calls the engine.
+
+    ``native`` is the DCA's charge reference [C]; ``st`` (``cp.init_state()``), ``dstate``, ``rec``
+    (n, N_REC_BASE + 1) and ``ev_count`` (N_EV, int64) are updated in place.
+    """
+    stack_dca_loop(native, dstate, dparams, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.eidx, cp.hk, cp.hf,
+                   slip_offsets(cp.hk, cp.hf), st["hs"], np.zeros_like(st["hs"]), cp.hmax, cp.htheta, cp.shr, cp.shw,
+                   st["shs"], cp.shfrac, cp.elec, cp.phis, cp.gams, st["xs"], st["z"], st["u"], seed, rec, ev_count,
+                   np.zeros(cp.PhiT.shape[0]), np.zeros(cp.CrT.shape[1]), np.zeros(4, dtype=np.uint64), np.zeros(2))
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")

@@ -159,19 +159,9 @@ def _slip_lane(GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, z, u, znew, h
 def _substep_lanes(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u, znew,
                    hslope, vh_prev):
     """``plant_substep`` for every lane: the network product runs member-innermost."""
-    nz = z.shape[0]
-    nu = u.shape[0]
     for j in range(LANES):
         _pre_lane(eidx, shr, shw, shs, shfrac, z, u, vh_prev, j)
-    for r in range(nz):
-        for j in range(LANES):
-            znew[r, j] = 0.0
-        for c in range(nz):
-            for j in range(LANES):
-                znew[r, j] += PhiT[c, r, j] * z[c, j]
-        for c in range(nu):
-            for j in range(LANES):
-                znew[r, j] += GamT[c, r, j] * u[c, j]
+    _outputs_lanes(PhiT, GamT, z, u, znew, 0, z.shape[0])  # Phi z + Gamma u, the same product
     for j in range(LANES):
         _slip_lane(GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, z, u, znew, hslope, vh_prev, j)
 
@@ -180,16 +170,8 @@ def _substep_lanes(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr
 def _substep_lane(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u, znew,
                   hslope, vh_prev, j):
     """``plant_substep`` for lane ``j`` only (the re-solve of a current-limited step)."""
-    nz = z.shape[0]
-    nu = u.shape[0]
     _pre_lane(eidx, shr, shw, shs, shfrac, z, u, vh_prev, j)
-    for r in range(nz):
-        acc = 0.0
-        for c in range(nz):
-            acc += PhiT[c, r, j] * z[c, j]
-        for c in range(nu):
-            acc += GamT[c, r, j] * u[c, j]
-        znew[r, j] = acc
+    _outputs_lane(PhiT, GamT, z, u, znew, 0, z.shape[0], j)  # Phi z + Gamma u for lane j
     _slip_lane(GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, z, u, znew, hslope, vh_prev, j)
 
 

@@ -45,17 +45,29 @@ def _events(ev_count, ev_first, ev_extreme, cp: CompiledPlant) -> list[Event]:
     return out
 
 
+def loop_arguments(cp: CompiledPlant, st: dict, native: np.ndarray, code: int, dstate: np.ndarray,
+                   dparams: np.ndarray, seed: int, rec: np.ndarray, evc: np.ndarray, evf: np.ndarray,
+                   eve: np.ndarray) -> tuple:
+    """The arguments of ``closed_loop`` for a compiled plant and its state, scratch arrays included.
+
+    The state arrays are passed, not copied, so a call with these arguments updates ``st``,
+    ``dstate``, ``rec`` and the event arrays in place; the tuple can be reused for further calls.
+    """
+    nz = cp.PhiT.shape[0]
+    E = cp.eidx.shape[0]
+    work = np.zeros(work_size(nz, E, cp.CrT.shape[1]))
+    return (native, code, dstate, dparams, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.CiT, cp.DiT, cp.eidx,
+            cp.signs, cp.hk, cp.hf, slip_offsets(cp.hk, cp.hf), st["hs"], np.zeros_like(st["hs"]), cp.hmax,
+            cp.htheta, cp.shr, cp.shw, st["shs"], cp.shfrac, cp.isens, cp.elec, cp.phis, cp.gams, st["xs"],
+            st["z"], st["u"], seed, rec, evc, evf, eve, work, np.zeros(4, dtype=np.uint64), np.zeros(2),
+            np.arange(rec.shape[1], dtype=np.int64))
+
+
 def run_compiled(cp: CompiledPlant, st: dict, native: np.ndarray, code: int, dstate: np.ndarray,
                  dparams: np.ndarray, seed: int, rec: np.ndarray, evc: np.ndarray, evf: np.ndarray,
                  eve: np.ndarray) -> None:
     """Call the compiled loop with a compiled plant and its state (arrays updated in place)."""
-    nz = cp.PhiT.shape[0]
-    E = cp.eidx.shape[0]
-    work = np.zeros(work_size(nz, E, cp.CrT.shape[1]))
-    closed_loop(native, code, dstate, dparams, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.CiT, cp.DiT, cp.eidx,
-                cp.signs, cp.hk, cp.hf, slip_offsets(cp.hk, cp.hf), st["hs"], np.zeros_like(st["hs"]), cp.hmax, cp.htheta, cp.shr, cp.shw, st["shs"], cp.shfrac, cp.isens,
-                cp.elec, cp.phis, cp.gams, st["xs"], st["z"], st["u"], seed, rec, evc, evf, eve, work,
-                np.zeros(4, dtype=np.uint64), np.zeros(2), np.arange(rec.shape[1], dtype=np.int64))
+    closed_loop(*loop_arguments(cp, st, native, code, dstate, dparams, seed, rec, evc, evf, eve))
 
 
 def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "native", ts: float | None = None,

@@ -69,24 +69,48 @@ def _solve_hysteresis(q_free, g, k, f, fk, s, s_next, hmax, q_prev, v_prev, slop
         v, dv = maxwell_slip_trial_next(q_free, k, f, fk, s, s_next)
         return q_free, v, dv
     q = (q_free + g * (v_prev - slope_prev * q_prev)) / (1.0 - g * slope_prev)
-    lo = q_free + g * hmax
-    hi = q_free - g * hmax
-    v = 0.0
-    dv = 0.0
-    for _ in range(60):
+    v, dv = maxwell_slip_trial_next(q, k, f, fk, s, s_next)
+    r = q - q_free - g * v
+    if _converged(r, q, q_free):
+        return q, v, dv
+    return newton_finish(q, q_free, g, q_free + g * hmax, q_free - g * hmax, r, v, dv, k, f, fk, s, s_next)
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def _converged(r, q, q_free):
+    """The residual test of the slip solve: |r| within 1e-13 of the charges' scale."""
+    return abs(r) <= 1e-13 * (abs(q) + abs(q_free) + 1e-18)
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def newton_finish(q, q_free, g, lo, hi, r, v, dv, k, f, fk, s, s_next):
+    """The bracketed Newton iterations of :func:`_solve_hysteresis` after a first trial that failed.
+
+    ``q`` is the trial charge [C], ``r`` its residual [C], ``v, dv`` the slip voltage [V] and slope
+    [V/C] there, ``[lo, hi]`` the bracket [C]. At most 59 more trials (60 with the first); if none
+    converges, the last Newton step is returned with the last trial's ``v, dv``.
+    """
+    for _ in range(59):
+        q, lo, hi = _newton_step(q, r, g, dv, lo, hi)
         v, dv = maxwell_slip_trial_next(q, k, f, fk, s, s_next)
         r = q - q_free - g * v
-        if abs(r) <= 1e-13 * (abs(q) + abs(q_free) + 1e-18):
-            break
-        if r > 0.0:
-            hi = q
-        else:
-            lo = q
-        qn = q - r / (1.0 - g * dv)
-        if qn <= lo or qn >= hi:
-            qn = 0.5 * (lo + hi)
-        q = qn
+        if _converged(r, q, q_free):
+            return q, v, dv
+    q, lo, hi = _newton_step(q, r, g, dv, lo, hi)
     return q, v, dv
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def _newton_step(q, r, g, dv, lo, hi):
+    """Shrink the bracket by the failed trial at ``q`` and take the Newton step, bisecting if it leaves it."""
+    if r > 0.0:
+        hi = q
+    else:
+        lo = q
+    qn = q - r / (1.0 - g * dv)
+    if qn <= lo or qn >= hi:
+        qn = 0.5 * (lo + hi)
+    return qn, lo, hi
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")

@@ -96,6 +96,23 @@ def rng_uniform(s):
     return (rng_next(s) >> uint64(11)) * (1.0 / 9007199254740992.0)
 
 
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def zig_layer(u):
+    """One 64-bit draw ``u`` split for the ziggurat: (layer i, sign, candidate x = U * x_i).
+
+    The low 8 bits pick the layer, bit 8 the sign, the top 53 bits the uniform.
+    """
+    i = np.int64(u & uint64(0xFF))
+    neg = (u & uint64(0x100)) != uint64(0)
+    return i, neg, (u >> uint64(11)) * (1.0 / 9007199254740992.0) * _ZX[i]
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def _zig_draw(s):
+    """The next draw of state ``s`` split by :func:`zig_layer` (keeps the 64-bit draw inside compiled code)."""
+    return zig_layer(rng_next(s))
+
+
 @njit(cache=True, _nrt=False, error_model="numpy")
 def _normal_slow(s, i, x, neg):
     """The rare ziggurat cases: tail (layer 0) or wedge test, then redraw until accepted."""
@@ -113,10 +130,7 @@ def _normal_slow(s, i, x, neg):
         if y < math.exp(-0.5 * x * x):
             return -x if neg else x
         # rejected: a fresh draw
-        u = rng_next(s)
-        i = np.int64(u & uint64(0xFF))
-        neg = (u & uint64(0x100)) != uint64(0)
-        x = (u >> uint64(11)) * (1.0 / 9007199254740992.0) * _ZX[i]
+        i, neg, x = _zig_draw(s)
         if x < _ZX[i + 1]:
             return -x if neg else x
 
@@ -124,10 +138,7 @@ def _normal_slow(s, i, x, neg):
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def rng_normal(s, c):
     """Standard normal deviate (256-layer ziggurat; ``c`` is unused, see the module docstring)."""
-    u = rng_next(s)
-    i = np.int64(u & uint64(0xFF))
-    neg = (u & uint64(0x100)) != uint64(0)
-    x = (u >> uint64(11)) * (1.0 / 9007199254740992.0) * _ZX[i]
+    i, neg, x = _zig_draw(s)
     if x < _ZX[i + 1]:
         return -x if neg else x
     return _normal_slow(s, i, x, neg)
