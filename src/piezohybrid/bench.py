@@ -15,14 +15,16 @@
   python-control's own machinery costs per step, a bound no update function can
   beat;
 - batch: 256 parameter sets in one call (``simulate_batch``) against single
-  ``simulate`` calls, per member-step: a plant sweep (256 sensing resistors, every
-  member compiles its own plant) with both batch kernels on all cores and on one,
-  end to end and for the simulation alone (``run_prepared`` on a prepared batch
-  against ``run_compiled`` on plants compiled beforehand, one recorded signal each:
-  the per-member set-up, mostly the plant's discretisation in ``Twin.compile``,
-  left out), and a controller sweep
-  (256 DCA gains on one twin, one compiled plant). The target
-  ``batch_vs_single_per_member_step`` is the end-to-end ratio;
+  ``simulate`` calls, per member-step, over 0.2 s (8000 samples: two periods of
+  the 10 Hz reference): a plant sweep (256 sensing resistors, every member
+  compiles its own plant) with each batch kernel ("stack8", the default for this
+  rig, "lanes", "members") on one core and on all, end to end and for the
+  simulation alone (``run_prepared`` on a prepared batch against ``run_compiled``
+  on plants compiled beforehand, one recorded signal each: the per-member set-up,
+  mostly ``Twin.compile``, left out; it is reported as ``batch_setup_ms_per_member``),
+  and a controller sweep (256 DCA gains on one twin, one compiled plant). The
+  targets: at least 3x on one core, end to end and for the simulation alone, and
+  faster still on all cores (end to end);
 - cold start: a fresh process that imports the package and runs a short simulation
   with the kernels already cached.
 Timings are never asserted in tests; the targets are reported as met or missed.
@@ -41,7 +43,9 @@ import numpy as np
 ROUNDS = 3
 
 TARGETS = {"compiled_vs_python": 150.0, "compiled_vs_control_per_step": 500.0, "real_time_factor": 500.0,
-           "batch_vs_single_per_member_step": 3.0, "cold_start_s": 2.0}
+           "batch_vs_single_per_member_step": 3.0, "batch_all_cores_vs_one_core": 1.0, "cold_start_s": 2.0}
+#: Batch kernels the bench times (``engine.batch``); "auto" takes the first that covers the batch.
+BATCH_KERNELS = ("stack8", "lanes", "members")
 
 _CHILD = r"""
 import json, sys, time
@@ -194,10 +198,10 @@ def _best(fn, repeats: int = 3) -> float:
 def bench_batch(members: int, steps: int) -> dict[str, float]:
     """Per member-step cost of one batch call against single simulate calls [s].
 
-    End to end (plant compile per member included) for both batch kernels
-    ("lanes", the default, and "members") on one thread and on all, and the
-    single runs; then the simulation alone (a prepared batch against single
-    runs on plants compiled beforehand, each recording one signal).
+    End to end (plant compile per member included) for each batch kernel on one
+    thread and on all, and the single runs; then the simulation alone (a prepared
+    batch against single runs on plants compiled beforehand, each recording one
+    signal), and the batch's set-up (``prepare_batch``) per member [s].
     """
     import numba
 
@@ -209,14 +213,16 @@ def bench_batch(members: int, steps: int) -> dict[str, float]:
     ref = 1e-5 * (1 - np.cos(2 * np.pi * 10.0 * np.arange(steps) * ts)) / 2
     pairs = [(twin.with_overrides({"sensing.sensing_resistor": 45.0 + 20.0 * i / members}), drive)
              for i in range(members)]
-    for kernel in ("lanes", "members"):
+    for kernel in BATCH_KERNELS:
         simulate_batch(pairs[:2], ref[:50], reference_kind="displacement", kernel=kernel)
     out = {}
     n_threads = numba.get_num_threads()
     prep = prepare_batch(pairs, ref, reference_kind="displacement")
+    out["batch_setup_s_per_member"] = _best(lambda: prepare_batch(pairs, ref, reference_kind="displacement"),
+                                            2) / members
     for threads in sorted({1, n_threads}):
         numba.set_num_threads(threads)
-        for kernel in ("lanes", "members"):
+        for kernel in BATCH_KERNELS:
             full = _best(lambda k=kernel: simulate_batch(pairs, ref, reference_kind="displacement", kernel=k), 2)
             sim = _best(lambda k=kernel: run_prepared(prep, k), 3)
             out[f"batch_{kernel}_{threads}_threads_s_per_member_step"] = full / (members * steps)
@@ -266,7 +272,7 @@ def run_bench(quick: bool = False) -> dict:
         py = min(py, bench_python(500 if quick else 2000))
         ctl = min(ctl, bench_control_python(100 if quick else 500))
         ctl_overhead = min(ctl_overhead, bench_control(200 if quick else 1000))
-    batch = bench_batch(64 if quick else 256, 400 if quick else 2000)
+    batch = bench_batch(64 if quick else 256, 400 if quick else 8000)
     cold = bench_cold_start()
     k = comp["kernel_s_per_step"]
     e2e_step = comp["simulate_s_per_step"]
@@ -283,18 +289,24 @@ def run_bench(quick: bool = False) -> dict:
            "handwritten_loop_ns_per_step": comp["handwritten_s_per_step"] * 1e9,
            "real_time_factor_handwritten_loop": 2.5e-5 / comp["handwritten_s_per_step"],
            "engine_kernel_vs_handwritten_loop": k / comp["handwritten_s_per_step"],
-           **{f"{key.replace('_s_per_member_step', '')}_ns_per_member_step": v * 1e9 for key, v in batch.items()},
+           **{f"{key.replace('_s_per_member_step', '')}_ns_per_member_step": v * 1e9 for key, v in batch.items()
+              if key.endswith("_s_per_member_step")},
+           "batch_setup_ms_per_member": batch["batch_setup_s_per_member"] * 1e3,
            "cold_start_s": cold}
-    e2e = {k: v for k, v in batch.items() if k.startswith("batch_") and "sweep" not in k and "_sim_" not in k}
-    sim = {k: v for k, v in batch.items() if k.startswith("batch_") and "_sim_" in k}
-    res["batch_vs_single_per_member_step"] = batch["single_s_per_member_step"] / min(e2e.values())
-    res["batch_vs_single_simulation_only_per_member_step"] = batch["single_sim_s_per_member_step"] / min(sim.values())
-    res["batch_lanes_vs_single_simulation_only_1_thread"] = (batch["single_sim_s_per_member_step"]
-                                                             / batch["batch_lanes_1_threads_sim_s_per_member_step"])
+    n_all = max(int(k.split("_threads")[0].rsplit("_", 1)[1]) for k in batch if "_threads_" in k)
+
+    def best_kernel(threads: int, sim: bool) -> float:
+        tag = "_sim_s_per_member_step" if sim else "_s_per_member_step"
+        return min(batch[f"batch_{kern}_{threads}_threads{tag}"] for kern in BATCH_KERNELS)
+    # the issue's targets are on one core; all cores (2 here) must be faster still
+    res["batch_vs_single_per_member_step"] = batch["single_s_per_member_step"] / best_kernel(1, False)
+    res["batch_vs_single_simulation_only_per_member_step"] = batch["single_sim_s_per_member_step"] / best_kernel(1, True)
+    res["batch_vs_single_all_cores_per_member_step"] = batch["single_s_per_member_step"] / best_kernel(n_all, False)
+    res["batch_vs_single_simulation_only_all_cores"] = batch["single_sim_s_per_member_step"] / best_kernel(n_all, True)
+    res["batch_all_cores_vs_one_core"] = best_kernel(1, False) / best_kernel(n_all, False)
     res["batch_vs_single_gain_sweep"] = (batch["single_gain_sweep_s_per_member_step"]
                                          / batch["batch_gain_sweep_s_per_member_step"])
-    # the target counts as met only if the simulation alone also is 3x cheaper: the end-to-end ratio of a
-    # plant sweep is dominated by Twin.compile (1.6-4.4 s for 256 members on a shared machine, run to run)
+    # the 3x target counts as met only if both the end-to-end and the simulation-only ratio on one core reach it
     res["batch_vs_single_target_ratio"] = min(res["batch_vs_single_per_member_step"],
                                               res["batch_vs_single_simulation_only_per_member_step"])
     checked = {"batch_vs_single_per_member_step": "batch_vs_single_target_ratio"}
@@ -302,4 +314,5 @@ def run_bench(quick: bool = False) -> dict:
                for name, goal in TARGETS.items()}
     return {"results": res, "targets": targets, "goals": TARGETS,
             "setup": {"model": "nec-ae0505d44h40, every mechanism on, DCA, 40 kHz", "quick": quick,
-                      "cpu_count": os.cpu_count()}}
+                      "cpu_count": os.cpu_count(), "batch_members": 64 if quick else 256,
+                      "batch_steps": 400 if quick else 8000}}

@@ -4,8 +4,13 @@ All members must share the structure of the first (same preset kind, the same
 mechanisms, hysteresis element counts and drive kind); their parameter values
 may differ. Each member has its own noise stream (seed + member index).
 
-Two kernels give the same result, member by member and bit for bit:
+Three kernels give the same result, member by member and bit for bit:
 
+- ``"stack8"`` (``engine.stack8``): the stack under the DCA (one electrode, a
+  dynamic amplifier, one plant step per sample, V_s before the DAC update), 8
+  members per block vectorised across members, blocks in parallel. Members whose
+  current reaches the amplifier's limit are re-run with ``closed_loop`` (the
+  kernel counts such steps but does not re-solve them);
 - ``"lanes"`` (``engine.lanes``): blocks of ``LANES`` members advance together,
   stage by stage, so the core overlaps the members' serial chains and the
   network products vectorise across members; blocks run in parallel
@@ -13,7 +18,10 @@ Two kernels give the same result, member by member and bit for bit:
   table, sub-steps, ADC timing and source mode);
 - ``"members"``: ``loop.closed_loop`` once per member, members in parallel.
 
-``kernel="auto"`` takes the lanes kernel whenever the batch allows it.
+``kernel="auto"`` takes the first of stack8, lanes, members that the batch allows;
+``BatchResult.kernel`` says which ran and ``BatchResult.kernel_note`` why a faster
+one did not (stack8 is compiled on first use; if numba cannot build it, auto falls
+back and says so).
 """
 from __future__ import annotations
 
@@ -27,11 +35,12 @@ from ..drive.base import Drive
 from ..errors import PiezoValueError, require_choice, require_int, require_signal
 from ..plant import electronics as el
 from ..plant.twin import Twin
-from ..plant.kernels import slip_offsets
+from ..plant.kernels import EI_UVH, slip_offsets
+from . import stack8
 from .lanes import LANES, from_lanes, lane_work_rows, lanes_batch, to_lanes
 from .loop import closed_loop, work_size
 
-_KERNELS = ("auto", "lanes", "members")
+_KERNELS = ("auto", "stack8", "lanes", "members")
 # arrays whose member axis goes innermost in the lanes kernel (the others stay member-major)
 _LANE_INNER = ("PhiT", "GamT", "CrT", "DrT", "signs", "hmax", "htheta", "shfrac", "isens", "elec", "phis", "gams",
                "xs", "z", "u", "native")
@@ -46,6 +55,9 @@ class BatchResult:
     signals: dict[str, np.ndarray]
     event_counts: np.ndarray  # (members, n_event_kinds)
     event_kinds: tuple
+    kernel: str = "members"  # the kernel that ran: "stack8", "lanes" or "members"
+    kernel_note: str = ""  # why auto did not take a faster kernel ("" if it took the fastest)
+    rerun: tuple = ()  # members the stack8 kernel handed to closed_loop (current limit reached)
 
     def events(self, member: int) -> dict[str, int]:
         """Event counts of one member by kind (kinds with no event left out)."""
@@ -77,8 +89,9 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
     require_choice("kernel", kernel, _KERNELS)
     prep = prepare_batch(members, reference, reference_kind=reference_kind, ts=ts, seed=seed, record=record,
                          stride=stride)
-    rec, evc = run_prepared(prep, kernel)
-    return BatchResult(prep.time, {k: rec[:, :, c].copy() for c, k in enumerate(prep.record)}, evc, el.EVENT_KINDS)
+    rec, evc, info = run_prepared(prep, kernel, with_info=True)
+    return BatchResult(prep.time, {k: rec[:, :, c].copy() for c, k in enumerate(prep.record)}, evc, el.EVENT_KINDS,
+                       **info)
 
 
 @dataclass
@@ -141,14 +154,89 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
                          tuple(record))
 
 
-def run_prepared(prep: PreparedBatch, kernel: str = "auto") -> tuple[np.ndarray, np.ndarray]:
-    """Run a prepared batch: (record (members, rows, signals), event counts (members, kinds))."""
+def run_prepared(prep: PreparedBatch, kernel: str = "auto", with_info: bool = False):
+    """Run a prepared batch: (record (members, rows, signals), event counts (members, kinds)).
+
+    With ``with_info`` a third item: {"kernel": the kernel that ran, "kernel_note": why auto did not
+    take a faster one, "rerun": members stack8 handed to closed_loop}.
+    """
     require_choice("kernel", kernel, _KERNELS)
-    uniform = _uniform_structure(prep.arrays)
+    st = prep.arrays
+    uniform = _uniform_structure(st)
+    why8 = uniform if uniform is not None else stack8_unsupported(st, prep.code, prep.cols)
+    if kernel == "stack8" and why8 is not None:
+        raise PiezoValueError(f"kernel: 'stack8' does not cover this batch: {why8}")
     if kernel == "lanes" and uniform is not None:
         raise PiezoValueError(f"kernel: 'lanes' needs one structure in the whole batch; {uniform}")
-    run = _run_lanes if (kernel == "lanes" or (kernel == "auto" and uniform is None)) else _run_members
-    return run(prep.arrays, prep.code, prep.seeds, prep.cols, prep.rows, prep.stride)
+    note = ""
+    if kernel in ("auto", "stack8") and why8 is None:
+        blocks, err = _stack8_build()
+        if blocks is not None:
+            rec, evc, rerun = _run_stack8(blocks, st, prep.code, prep.seeds, prep.cols, prep.rows, prep.stride)
+            info = {"kernel": "stack8", "kernel_note": "", "rerun": rerun}
+            return (rec, evc, info) if with_info else (rec, evc)
+        if kernel == "stack8":
+            raise PiezoValueError(f"kernel: 'stack8' could not be built on this numba ({err})")
+        note = f"stack8 could not be built ({err})"
+    elif kernel == "auto":
+        note = f"stack8: {why8}"
+    use_lanes = kernel == "lanes" or (kernel == "auto" and uniform is None)
+    if kernel == "auto" and not use_lanes:
+        note += f"; lanes: {uniform}"
+    run = _run_lanes if use_lanes else _run_members
+    rec, evc = run(st, prep.code, prep.seeds, prep.cols, prep.rows, prep.stride)
+    info = {"kernel": "lanes" if use_lanes else "members", "kernel_note": note if kernel == "auto" else "",
+            "rerun": ()}
+    return (rec, evc, info) if with_info else (rec, evc)
+
+
+def stack8_unsupported(st: dict[str, np.ndarray], code: int, cols: np.ndarray) -> str | None:
+    """None if the stacked batch ``st`` (one structure) fits the stack8 kernel, else what keeps it out."""
+    return stack8.unsupported(st["eidx"][0], st["elec"], st["signs"], code, st["PhiT"].shape[1],
+                              st["GamT"].shape[1], cols)
+
+
+def _stack8_build():
+    """(the compiled stack8 block kernel, None), or (None, the error) if numba cannot build it."""
+    try:
+        return stack8.build(), None
+    except Exception as exc:  # noqa: BLE001 - any failure of numba's internals falls back to the general kernels
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+def _run_stack8(blocks, st, code, seeds, cols, rows, stride):
+    """The stack8 kernel on members padded to whole blocks of 8; members that reached the current limit
+    are re-run with ``closed_loop`` (``_run_members``). Returns (rec, evc, the re-run member indices)."""
+    W = stack8.W
+    B = seeds.shape[0]
+    Bp = -(-B // W) * W
+    pick = np.minimum(np.arange(Bp), B - 1)
+
+    def inner(a):  # (B, ...) -> blocks (nb, ..., W), member innermost
+        return to_lanes(np.ascontiguousarray(a[pick]), True)
+
+    PhiT, GamT, CrT, DrT = (inner(st[k]) for k in ("PhiT", "GamT", "CrT", "DrT"))
+    ivh = int(st["eidx"][0, 0, EI_UVH])
+    terms = stack8.term_lists(PhiT, GamT, CrT, DrT, ivh)
+    nb = Bp // W
+    rec = np.zeros((nb, rows, cols.size, W))
+    evc = np.zeros((nb, el.N_EV, W), dtype=np.int64)
+    hfk = slip_offsets(st["hk"], st["hf"])
+    blocks(inner(st["native"]), inner(st["dstate"]), inner(st["dparams"]), PhiT, GamT, CrT, DrT,
+           np.ascontiguousarray(st["eidx"][0]), inner(st["hk"][:, 0]), inner(st["hf"][:, 0]), inner(hfk[:, 0]),
+           inner(st["hs"][:, 0]), inner(st["hmax"][:, 0]), inner(st["htheta"][:, 0]), inner(st["shr"][:, 0]),
+           inner(st["shw"][:, 0]), inner(st["shs"][:, 0]), inner(st["shfrac"][:, 0]), inner(st["elec"]),
+           inner(st["phis"]), inner(st["gams"]), inner(st["xs"]), inner(st["z"]), inner(st["u"]), inner(seeds), rec,
+           evc, np.zeros((nb, W, 4), dtype=np.uint64), np.zeros((nb, W, 2)), *terms, cols, int(stride))
+    rec = from_lanes(rec)[:B]
+    evc = from_lanes(evc)[:B]
+    over = np.flatnonzero(evc[:, el.EV_CURRENT_PEAK] > 0)
+    if over.size:
+        sub = {k: v[over] for k, v in st.items()}
+        rec_o, evc_o = _run_members(sub, code, seeds[over], cols, rows, stride)
+        rec[over] = rec_o
+        evc[over] = evc_o
+    return rec, evc, tuple(int(b) for b in over)
 
 
 def _uniform_structure(st: dict[str, np.ndarray]) -> str | None:

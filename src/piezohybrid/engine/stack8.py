@@ -1,32 +1,65 @@
-"""Prototype: the stack twin under the DCA for 8 members at once, member index innermost.
+"""The stack under the DCA for 8 batch members at once, vectorised across members.
 
-Every per-sample stage of ``piezohybrid.bench_loop.stack_dca_loop`` is written as a
-``for j in range(W)`` loop over the 8 members with no branch inside (conditional
-expressions and min/max become selects), on stack-allocated work arrays (an
-intrinsic ``_local``: an alloca that LLVM knows aliases no argument, so the j loops
-vectorise without run-time alias checks). Per lane, the floating-point operations are
-those of the scalar loop, in the same order, so each member's run is bit-identical.
+A batch of one stack rig under the digital charge amplifier (a sensing-resistor,
+gain or noise sweep) is the commonest sweep, and its members' per-sample chains
+are independent: here every stage of a sample is a ``for j in range(W)`` loop over
+8 members with no branch inside (conditional expressions and min/max become
+selects), on stack-allocated work arrays, so LLVM's SLP vectoriser packs each
+stage into vector instructions. Per member, the floating-point operations are those
+of ``loop.closed_loop``, in the same order, so each member's record and event counts
+equal its single run bit for bit (``tests/test_batch_stack8.py`` checks it).
 
-Not vectorised: the normal deviates (ziggurat, drawn per lane in a scalar loop at the
-start of each sample, in the scalar loop's order) and the rare continuation of the
-bracketed Newton slip solve for lanes whose first trial fails (scalar, per lane).
+What it covers (:func:`unsupported` says why a batch is refused): the DCA
+(``layout.DCA``), one electrode with a dynamic voltage amplifier (its state in the
+network), one plant step per sample, V_s sampled before the DAC update, voltage
+source mode, at least one Maxwell-slip element, amplifier sign +1, at most
+``NZ_MAX`` states, ``NU_MAX`` inputs, ``NH_MAX`` slip elements and ``NSH_MAX``
+strain plays, recorded signals among ``electronics.REC_NAMES``.
+
+A step whose current exceeds the amplifier's limit is counted here, not re-solved
+as ``closed_loop`` does; ``engine.batch`` re-runs every member with such a count
+through ``closed_loop``, so results stay exact.
+
+Not vectorised: the rare lanes whose ziggurat draw falls outside the fast layer,
+and the rare continuation of the bracketed Newton slip solve for lanes whose first
+trial fails (both scalar, per lane).
+
+The kernel relies on two numba details, guarded by :func:`build` (a failure makes
+``engine.batch`` fall back to its general kernels and say so): an ``alloca``
+intrinsic for the work arrays (LLVM then knows they alias no argument), and
+``numba.config.SLP_VECTORIZE``, off by default, switched on for this kernel's
+compilation only (the 8-trip member loops are unrolled before the loop vectoriser
+runs, so only the SLP vectoriser packs them).
+
+Layouts (one block of ``W`` members, member index last): ref (n, W); dstate
+(N_STATE, W); dp (N_PARAMS, W); PhiT (nz, nz, W); GamT (nu, nz, W); CrT (nz, ny, W);
+DrT (nu, ny, W); hk, hf, hfk, hs (nh, W); hmax, htheta, shfrac (W,); shr, shw, shs
+(nsh, W); elec (N_EL, W); phis (4, W); gams (2, W); xs (3, W); z (nz, W); u (nu, W);
+rec (rows, ncols, W); ev_count (N_EV, W); member-major: rng_s (W, 4), rng_c (W, 2).
 """
+from __future__ import annotations
+
+import functools
+
 import numba
 import numpy as np
 from llvmlite import ir
-from numba import njit, types, uint64
+from numba import njit, prange, types, uint64
 from numba.core import cgutils
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
-from piezohybrid.drive.dca import P_GAIN, P_K, P_OFFSET, P_RT, P_TS, S_Q
-from piezohybrid.plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_ADC_NOISE, EL_ADC_OFFSET,
-                                           EL_ADC_RANGE, EL_AMP_NOISE, EL_AVG_ALPHA, EL_DAC_LSB, EL_DAC_RANGE,
-                                           EL_GAIN, EL_IAVG, EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL, EL_RAIL_HI,
-                                           EL_RAIL_LO, EL_RT, EL_SEN_NOISE, EL_SEN_RES, EV_ADC_CLIP, EV_AMP_INPUT,
-                                           EV_CURRENT_PEAK, EV_DAC_CLIP, EV_NEAR_RAIL, EV_RAIL, N_EV, N_REC_BASE)
-from piezohybrid.plant.kernels import EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, TINY, newton_finish
-from piezohybrid.plant.rng import _ZX, _normal_slow, _rotl, rng_seed, zig_layer
+from ..drive.dca import P_GAIN, P_K, P_OFFSET, P_RT, P_TS, S_Q
+from ..drive.layout import DCA
+from ..plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_ADC_NOISE, EL_ADC_OFFSET,
+                                 EL_ADC_RANGE, EL_AMP_NOISE, EL_AVG_ALPHA, EL_CURRENT_MODE, EL_DAC_LSB,
+                                 EL_DAC_RANGE, EL_GAIN, EL_IAVG, EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL,
+                                 EL_NSUB, EL_RAIL_HI, EL_RAIL_LO, EL_RT, EL_SEN_NOISE, EL_SEN_RES, EL_TIMING,
+                                 EV_ADC_CLIP, EV_AMP_INPUT, EV_CURRENT_PEAK, EV_DAC_CLIP, EV_NEAR_RAIL, EV_RAIL,
+                                 N_EV, N_REC_BASE)
+from ..plant.kernels import (EI_NHYST, EI_NSH, EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, TINY,
+                             newton_finish)
+from ..plant.rng import _ZX, _normal_slow, _rotl, rng_seed, zig_layer
 
 W = 8
 NZ_MAX = 8
@@ -176,22 +209,20 @@ N_K = 36
 
 def _kernel(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, shs, shfrac,
             elec, phis, gams, xs, z, u, seeds, rec, ev_count, rng_s, rng_c, net_ptr, net_ix, net_cf,
-            net_rows, out_ptr, out_ix, out_cf, out_rows, vh_ix, vh_cf, i0_ix, i0_cf):
-    """8 members of the stack under the DCA for ``ref.shape[0]`` samples (member index last everywhere).
+            net_rows, out_ptr, out_ix, out_cf, out_rows, vh_ix, vh_cf, i0_ix, i0_cf, rec_src, stride):
+    """8 members of the stack under the DCA for ``ref.shape[0]`` samples (layouts: module docstring).
 
-    ref (n, 8); dstate (N_STATE, 8); dp (N_PARAMS, 8); PhiT (nz, nz, 8); GamT (nu, nz, 8); CrT (nz, ny, 8);
-    DrT (nu, ny, 8); eidx (1, N_EI) shared; hk, hf, hfk, hs (nh, 8); hmax, htheta, shfrac (8,);
-    shr, shw, shs (nsh, 8); elec (N_EL, 8); phis (4, 8); gams (2, 8); xs (3, 8); z (nz, 8); u (nu, 8);
-    seeds int64 (8,) (< 0: noise off for that lane); rec (n, N_REC_BASE + 1, 8); ev_count int64 (N_EV, 8);
-    rng_s uint64 (8, 4); rng_c (8, 2). State arrays are updated in place.
-    The network products run over row blocks (see :func:`term_lists`): ``net_*`` for Phi z + Gamma u
-    with x = [z; u], ``out_*`` for the used rows of C z + D u; ``vh_*`` is the Gamma[:, v_h] column and
-    ``i0_*`` the current row of [C D] (applied to the new state); PhiT... are read for Gamma[q, v_h] only.
+    ``eidx`` (1, N_EI) is shared; ``seeds`` int64 (W,) (< 0: noise off for that member); ``rec`` row k
+    holds sample k * ``stride``, column c signal ``rec_src[c]`` (a ``REC_*`` index); ``ev_count`` is
+    incremented. State arrays are updated in place. The network products run over row blocks (see
+    :func:`term_lists`): ``net_*`` for Phi z + Gamma u with x = [z; u], ``out_*`` for the used rows of
+    C z + D u; ``vh_*`` is the Gamma[:, v_h] column and ``i0_*`` the current row of [C D] (applied to
+    the new state); ``GamT`` is read for Gamma[q, v_h] only.
     """
     nz = z.shape[0]
     nu = u.shape[0]
-    nh = hk.shape[0]
-    nsh = shr.shape[0]
+    nh = eidx[0, EI_NHYST]
+    nsh = eidx[0, EI_NSH]
     iq = eidx[0, EI_Q]
     icmd = eidx[0, EI_UCMD]
     ivh = eidx[0, EI_UVH]
@@ -223,6 +254,9 @@ def _kernel(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, 
     ur = _local(1, np.uint64)
     nx = _local(1, np.float64)  # exchange with the scalar ziggurat fallback
     cnt = _local(N_EV, np.int64)
+    sig = _local(N_REC_BASE, np.float64)  # this sample's signals, REC_* rows
+    row = 0  # the rec row written next, and the samples until then
+    rec_due = 0
     # rows of st
     S_QEST, S_AVG, S_LIM, S_SLOPE, S_XS0, S_XS1, S_VH0, S_Q0, S_QF, S_GG, S_LO, S_HI = range(12)
     for j in range(W):
@@ -341,20 +375,19 @@ def _kernel(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, 
             st[S_VH0, j] = ul[ivh, j]
             ul[ivh, j] = 0.0
             st[S_Q0, j] = zl[iq, j]
-            rec[n, 0, j] = ref[n, j]
-            rec[n, 1, j] = dac
-            rec[n, 2, j] = zl[iv, j]
-            rec[n, 3, j] = yl[1, j]
-            rec[n, 4, j] = i_now
-            rec[n, 5, j] = i_now * P[K_RT, j]
-            rec[n, 6, j] = vs
-            rec[n, 7, j] = zl[iq, j]
-            rec[n, 8, j] = yl[3, j]
-            rec[n, 9, j] = yl[4, j]
-            rec[n, 10, j] = disp
-            rec[n, 11, j] = q_est
-            rec[n, 12, j] = vs
-            rec[n, N_REC_BASE, j] = yl[4, j]
+            sig[0, j] = ref[n, j]
+            sig[1, j] = dac
+            sig[2, j] = zl[iv, j]
+            sig[3, j] = yl[1, j]
+            sig[4, j] = i_now
+            sig[5, j] = i_now * P[K_RT, j]
+            sig[6, j] = vs
+            sig[7, j] = zl[iq, j]
+            sig[8, j] = yl[3, j]
+            sig[9, j] = yl[4, j]
+            sig[10, j] = disp
+            sig[11, j] = q_est
+            sig[12, j] = vs
         # strain-hysteresis plays (pi_step), element outside, lane inside
         if nsh > 0:
             for j in range(W):
@@ -364,15 +397,11 @@ def _kernel(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, 
                     q0 = st[S_Q0, j]
                     rr = srl[i, j]
                     zz = min(max(ssl[i, j], q0 - rr), q0 + rr)
-                    on = P[K_SHF, j] > 0.0
-                    old = ssl[i, j]
-                    ssl[i, j] = _sel(on, zz, old)
+                    ssl[i, j] = zz
                     nrm[0, j] += swl[i, j] * zz
             for j in range(W):
                 sf = P[K_SHF, j]
-                h2 = sf * (nrm[0, j] - st[S_Q0, j])
-                old = ul[ih2, j]
-                ul[ih2, j] = _sel(sf > 0.0, h2, old)
+                ul[ih2, j] = sf * (nrm[0, j] - st[S_Q0, j])
         # the exact network: znew = Phi z + Gamma u
         _block_products(net_ptr, net_ix, net_cf, net_rows, xl, zn, acc)
         # implicit slip solve: first guess and first trial in vector form
@@ -494,6 +523,14 @@ def _kernel(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, 
             a1 = P[K_PH2, j] * x0 + P[K_PH3, j] * x1 + P[K_GS1, j] * y4
             st[S_XS0, j] = _sel(abs(a0) > TINY, a0, 0.0)
             st[S_XS1, j] = _sel(abs(a1) > TINY, a1, 0.0)
+        if rec_due == 0:
+            for c in range(rec_src.shape[0]):
+                s = rec_src[c]
+                for j in range(W):
+                    rec[row, c, j] = sig[s, j]
+            row += 1
+            rec_due = stride
+        rec_due -= 1
     for j in range(W):
         dstate[S_Q, j] = st[S_QEST, j]
         xs[0, j] = st[S_XS0, j]
@@ -513,77 +550,123 @@ def _kernel(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, 
             rng_s[j, m] = rs[m, j]
 
 
-_f8_1, _f8_2, _f8_3 = types.float64[::1], types.float64[:, ::1], types.float64[:, :, ::1]
-_i8_1, _i8_2 = types.int64[::1], types.int64[:, ::1]
-SIG = types.void(_f8_2, _f8_2, _f8_2, _f8_3, _f8_3, _f8_3, _f8_3, _i8_2, _f8_2, _f8_2, _f8_2, _f8_2, _f8_1, _f8_1,
-                 _f8_2, _f8_2, _f8_2, _f8_1, _f8_2, _f8_2, _f8_2, _f8_2, _f8_2, _f8_2, _i8_1, _f8_3, _i8_2,
-                 types.uint64[:, ::1], _f8_2, _i8_1, _i8_1, _f8_3, _i8_2, _i8_1, _i8_1, _f8_3, _i8_2, _i8_1, _f8_2,
-                 _i8_1, _f8_2)
+stack8_kernel = njit(cache=True, **OPTS)(_kernel)
 
 
-def _compile(cache, slp=True):
-    """Compile the kernel eagerly for SIG, with LLVM's SLP vectoriser on (numba's default is off).
+@njit(cache=True, parallel=True)
+def stack8_blocks(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, shs, shfrac,
+                  elec, phis, gams, xs, z, u, seeds, rec, ev_count, rng_s, rng_c, net_ptr, net_ix, net_cf, net_rows,
+                  out_ptr, out_ix, out_cf, out_rows, vh_ix, vh_cf, i0_ix, i0_cf, rec_src, stride):
+    """:func:`stack8_kernel` over every block of ``W`` members (the leading axis), blocks across threads.
 
-    The j loops (trip count 8) are fully unrolled before the loop vectoriser runs, so only the SLP
-    vectoriser packs them; numba reads ``config.SLP_VECTORIZE`` when it builds the pass pipeline, so it
-    is switched on for this compilation only.
+    Arguments as the kernel's with one more leading axis (the block), except the shared ``eidx``,
+    the term lists' ``*_ptr``, ``*_ix``, ``*_rows`` (one sparsity pattern for the batch), ``rec_src``
+    and ``stride``.
+    """
+    for b in prange(ref.shape[0]):
+        stack8_kernel(ref[b], dstate[b], dp[b], PhiT[b], GamT[b], CrT[b], DrT[b], eidx, hk[b], hf[b], hfk[b], hs[b],
+                      hmax[b], htheta[b], shr[b], shw[b], shs[b], shfrac[b], elec[b], phis[b], gams[b], xs[b], z[b],
+                      u[b], seeds[b], rec[b], ev_count[b], rng_s[b], rng_c[b], net_ptr, net_ix, net_cf[b], net_rows,
+                      out_ptr, out_ix, out_cf[b], out_rows, vh_ix, vh_cf[b], i0_ix, i0_cf[b], rec_src, stride)
+
+
+def _sig_blocks():
+    """The one signature :func:`stack8_blocks` is compiled for (C-contiguous arrays, block axis first)."""
+    f = [None] + [types.Array(types.float64, d, "C") for d in (1, 2, 3, 4, 5)]
+    i = [None] + [types.Array(types.int64, d, "C") for d in (1, 2, 3)]
+    u8 = types.Array(types.uint64, 3, "C")
+    return types.void(f[3], f[3], f[3], f[4], f[4], f[4], f[4], i[2], f[3], f[3], f[3], f[3], f[2], f[2], f[3], f[3],
+                      f[3], f[2], f[3], f[3], f[3], f[3], f[3], f[3], i[2], f[4], i[3], u8, f[3],
+                      i[1], i[1], f[4], i[2], i[1], i[1], f[4], i[2], i[1], f[3], i[1], f[3], i[1], types.int64)
+
+
+@functools.lru_cache(maxsize=None)
+def build():
+    """Compile (or load from the cache) :func:`stack8_blocks` with LLVM's SLP vectoriser on; returns it.
+
+    Raises whatever numba raises if the kernel cannot be built (``engine.batch`` then falls back to
+    its general kernels and reports why). Compiled for one signature only: a call with other array
+    types is a TypeError, never a silent recompilation without vectorisation.
     """
     old = numba.config.SLP_VECTORIZE
-    numba.config.SLP_VECTORIZE = 1 if slp else 0
+    numba.config.SLP_VECTORIZE = 1
     try:
-        return njit(SIG, cache=cache, **OPTS)(_kernel)
+        stack8_blocks.compile(_sig_blocks())
     finally:
         numba.config.SLP_VECTORIZE = old
+    stack8_blocks.disable_compile()
+    return stack8_blocks
 
 
-stack_dca_lanes8 = _compile(True)
+def _row_blocks(M: np.ndarray, rowlist) -> tuple:
+    """Row-block term lists of ``out[r] = sum_c M[:, c, r, :] x[c]`` for the rows ``rowlist``.
 
-
-def term_lists(PhiT, GamT, CrT, DrT, ivh, sparse=True, y_rows=(0, 1, 3, 4)):
-    """Row-block term lists of the lane-stacked network products for :func:`stack_dca_lanes8`.
-
-    The rows are grouped in blocks of RB; block b lists the columns c of x = [z; u] (z first, then u at
-    nz + c: the scalar loop's order) with the RB coefficients per lane (``cf`` (K, RB, W); padding rows
-    have zeros and row index -1). With ``sparse`` a column whose coefficients are exactly zero in every
-    row of the block and every lane is left out; a zero coefficient inside a kept column adds a +-0
-    product. Both leave every sum bit-identical: the accumulator starts at +0.0 and is never -0.0, so
-    adding a +-0 product never changes it (finite states). ``y_rows``: the rows of C z + D u the loop
-    uses (row 2, the source voltage, is never read).
+    ``M`` (nb, ncol, nrow, W) holds the coefficients of every block and member. The rows are grouped
+    in blocks of RB; each lists the columns c whose coefficients are nonzero somewhere in its rows, in
+    any block or member, in ascending order, with the RB coefficients per member (``cf``
+    (nb, K, RB, W); padding rows have zeros and row index -1).
     """
-    nz, nu = PhiT.shape[0], GamT.shape[0]
-
-    def keep(v):
-        return not sparse or np.any(v != 0.0)
-
-    def build(A, B, rowlist):
-        blocks = [list(rowlist[i:i + RB]) for i in range(0, len(rowlist), RB)]
-        ptr, ix, cf, rows = [0], [], [], []
-        for blk in blocks:
-            rows.append(blk + [-1] * (RB - len(blk)))
-            for base, M in ((0, A), (nz, B)):
-                for c in range(M.shape[0]):
-                    co = np.zeros((RB, W))
-                    for q, r in enumerate(blk):
-                        co[q] = M[c, r]
-                    if keep(co):
-                        ix.append(base + c)
-                        cf.append(co)
-            ptr.append(len(ix))
-        return (np.array(ptr, np.int64), np.array(ix, np.int64), np.ascontiguousarray(np.array(cf)),
-                np.array(rows, np.int64).reshape(len(blocks), RB))
-
-    net = build(PhiT, GamT, list(range(nz)))
-    out = build(CrT, DrT, list(y_rows))
-    rows = [r for r in range(nz) if keep(GamT[ivh, r])]
-    vh_ix = np.array(rows, np.int64)
-    vh_cf = np.ascontiguousarray(np.array([GamT[ivh, r] for r in rows], dtype=float).reshape(len(rows), W))
-    i0 = [(c, CrT[c, 0]) for c in range(nz) if keep(CrT[c, 0])] + \
-         [(nz + c, DrT[c, 0]) for c in range(nu) if keep(DrT[c, 0])]
-    i0_ix = np.array([c for c, _ in i0], np.int64)
-    i0_cf = np.ascontiguousarray(np.array([v for _, v in i0], dtype=float).reshape(len(i0), W))
-    return net + out + (vh_ix, vh_cf, i0_ix, i0_cf)
+    nb = M.shape[0]
+    ptr, ix, cfs, rows = [0], [], [], []
+    for i in range(0, len(rowlist), RB):
+        blk = list(rowlist[i:i + RB])
+        sub = M[:, :, blk, :]
+        keep = np.flatnonzero(np.any(sub != 0.0, axis=(0, 2, 3)))
+        cf = np.zeros((nb, keep.size, RB, W))
+        cf[:, :, :len(blk), :] = sub[:, keep]
+        ix.extend(keep.tolist())
+        cfs.append(cf)
+        ptr.append(len(ix))
+        rows.append(blk + [-1] * (RB - len(blk)))
+    return (np.array(ptr, np.int64), np.array(ix, np.int64), np.ascontiguousarray(np.concatenate(cfs, axis=1)),
+            np.array(rows, np.int64))
 
 
-def make_uncached(slp=True):
-    """The same kernel compiled without the cache (for ``inspect_asm``)."""
-    return _compile(False, slp)
+def term_lists(PhiT, GamT, CrT, DrT, ivh: int, y_rows=(0, 1, 3, 4)) -> tuple:
+    """The kernel's term lists from the block-stacked network (PhiT (nb, nz, nz, W), ... DrT (nb, nu, ny, W)).
+
+    Leaving out a column whose coefficients are zero for every member, and adding the +-0 products of
+    zeros inside a kept column, leave every sum as ``closed_loop``'s dense product has it, bit for bit:
+    each sum starts at +0.0 and runs in ascending column order (z first, then u), and adding a +-0
+    product to a sum never changes it (finite states). ``y_rows``: the rows of C z + D u the kernel
+    reads (current, terminal voltage, delivered charge, displacement).
+    Returns (net_ptr, net_ix, net_cf, net_rows, out_ptr, out_ix, out_cf, out_rows, vh_ix, vh_cf, i0_ix, i0_cf).
+    """
+    nz = PhiT.shape[1]
+    net = _row_blocks(np.concatenate([PhiT, GamT], axis=1), list(range(nz)))
+    out = _row_blocks(np.concatenate([CrT, DrT], axis=1), list(y_rows))
+    gv = GamT[:, ivh, :, :]  # (nb, nz, W)
+    vh_ix = np.flatnonzero(np.any(gv != 0.0, axis=(0, 2)))
+    i0 = np.concatenate([CrT[:, :, 0, :], DrT[:, :, 0, :]], axis=1)  # (nb, nz + nu, W)
+    i0_ix = np.flatnonzero(np.any(i0 != 0.0, axis=(0, 2)))
+    return net + out + (vh_ix.astype(np.int64), np.ascontiguousarray(gv[:, vh_ix]), i0_ix.astype(np.int64),
+                        np.ascontiguousarray(i0[:, i0_ix]))
+
+
+def unsupported(eidx: np.ndarray, elec: np.ndarray, signs: np.ndarray, code: int, nz: int, nu: int,
+                rec_src: np.ndarray) -> str | None:
+    """None if a uniform batch (member 0's ``eidx`` (E, N_EI), every member's ``elec`` (B, N_EL) and
+    ``signs`` (B, E)) fits this kernel, else what keeps it out."""
+    if code != DCA:
+        return "the drive is not the DCA"
+    if eidx.shape[0] != 1:
+        return f"the plant has {eidx.shape[0]} electrodes (the kernel drives one)"
+    checks = ((elec[:, EL_NSUB] != 1.0, "more than one plant sub-step per sample"),
+              (elec[:, EL_TIMING] != 0.0, "V_s is sampled after the DAC update"),
+              (elec[:, EL_CURRENT_MODE] != 0.0, "the amplifier is a current source"),
+              (signs[:, 0] != 1.0, "the amplifier's sign is not +1"))
+    for bad, why in checks:
+        if np.any(bad):
+            return why
+    if eidx[0, EI_VSRC_STATE] < 0:
+        return "the amplifier is static (no amplifier state in the network)"
+    nh, nsh = int(eidx[0, EI_NHYST]), int(eidx[0, EI_NSH])
+    if not 1 <= nh <= NH_MAX:
+        return f"{nh} Maxwell-slip elements (the kernel takes 1 to {NH_MAX})"
+    if nsh > NSH_MAX:
+        return f"{nsh} strain plays (the kernel takes at most {NSH_MAX})"
+    if nz > NZ_MAX or nu > NU_MAX:
+        return f"{nz} states and {nu} inputs (the kernel takes at most {NZ_MAX} and {NU_MAX})"
+    if np.any(rec_src >= N_REC_BASE):
+        return "a recorded signal is a mechanical mode"
+    return None
