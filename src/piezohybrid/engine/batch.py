@@ -90,8 +90,9 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
     prep = prepare_batch(members, reference, reference_kind=reference_kind, ts=ts, seed=seed, record=record,
                          stride=stride)
     rec, evc, info = run_prepared(prep, kernel, with_info=True)
-    return BatchResult(prep.time, {k: rec[:, :, c].copy() for c, k in enumerate(prep.record)}, evc, el.EVENT_KINDS,
-                       **info)
+    # one recorded signal: rec[:, :, 0] is already contiguous and is kept without a copy
+    return BatchResult(prep.time, {k: np.ascontiguousarray(rec[:, :, c]) for c, k in enumerate(prep.record)}, evc,
+                       el.EVENT_KINDS, **info)
 
 
 @dataclass
@@ -121,11 +122,12 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
     ref = np.asarray(reference, dtype=float)
     B = len(members)
     if ref.ndim == 1:
-        ref = np.tile(require_signal("reference", ref, min_length=2), (B, 1))
+        ref = require_signal("reference", ref, min_length=2)  # one row for every member (not copied B times)
     elif ref.ndim != 2 or ref.shape[0] != B:
         raise PiezoValueError(f"reference: expected shape (n,) or ({B}, n), got {ref.shape}")
     compiled: dict = {}  # members that share a Twin and a plant configuration share one compiled plant
-    packs = [_pack(twin, drive, ref[b], reference_kind, ts, compiled) for b, (twin, drive) in enumerate(members)]
+    packs = [_pack(twin, drive, ref if ref.ndim == 1 else ref[b], reference_kind, ts, compiled)
+             for b, (twin, drive) in enumerate(members)]
     first = packs[0]
     for b, p in enumerate(packs[1:], start=1):
         if p["code"] != first["code"]:
@@ -138,7 +140,7 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
                 raise PiezoValueError(f"members[{b}]: structure differs from members[0] in {key!r} "
                                       f"({np.shape(arr)} vs {np.shape(first[key])}); a batch needs one structure")
     st = {k: np.ascontiguousarray(np.stack([p[k] for p in packs])) for k in first if k != "code"}
-    n = ref.shape[1]
+    n = ref.shape[-1]
     rows = (n + stride - 1) // stride
     cols = np.array([el.REC_NAMES.index(name) for name in record], dtype=np.int64)
     if seed is None:
@@ -212,14 +214,14 @@ def _run_stack8(blocks, st, code, seeds, cols, rows, stride):
     Bp = -(-B // W) * W
     pick = np.minimum(np.arange(Bp), B - 1)
 
-    def inner(a):  # (B, ...) -> blocks (nb, ..., W), member innermost
-        return to_lanes(np.ascontiguousarray(a[pick]), True)
+    def inner(a):  # (B, ...) -> blocks (nb, ..., W), member innermost (one copy when B fills whole blocks)
+        return to_lanes(a if Bp == B else a[pick], True)
 
     PhiT, GamT, CrT, DrT = (inner(st[k]) for k in ("PhiT", "GamT", "CrT", "DrT"))
     ivh = int(st["eidx"][0, 0, EI_UVH])
     terms = stack8.term_lists(PhiT, GamT, CrT, DrT, ivh)
     nb = Bp // W
-    rec = np.zeros((nb, rows, cols.size, W))
+    rec = np.empty((nb, rows, cols.size, W))  # the kernel writes every row
     evc = np.zeros((nb, el.N_EV, W), dtype=np.int64)
     hfk = slip_offsets(st["hk"], st["hf"])
     blocks(inner(st["native"]), inner(st["dstate"]), inner(st["dparams"]), PhiT, GamT, CrT, DrT,
