@@ -34,7 +34,7 @@ from numba import njit, prange
 from ..drive.base import Drive
 from ..errors import PiezoValueError, require_choice, require_int, require_signal
 from ..plant import electronics as el
-from ..plant.twin import Twin
+from ..plant.twin import Twin, compile_many
 from ..plant.kernels import EI_UVH, slip_offsets
 from . import stack8
 from .lanes import LANES, from_lanes, lane_work_rows, lanes_batch, to_lanes
@@ -125,7 +125,7 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
         ref = require_signal("reference", ref, min_length=2)  # one row for every member (not copied B times)
     elif ref.ndim != 2 or ref.shape[0] != B:
         raise PiezoValueError(f"reference: expected shape (n,) or ({B}, n), got {ref.shape}")
-    compiled: dict = {}  # members that share a Twin and a plant configuration share one compiled plant
+    compiled = _compile_members(members, ts)
     packs = [_pack(twin, drive, ref if ref.ndim == 1 else ref[b], reference_kind, ts, compiled)
              for b, (twin, drive) in enumerate(members)]
     first = packs[0]
@@ -290,12 +290,29 @@ def _run_lanes(st, code, seeds, cols, rows, stride):
     return from_lanes(rec)[:B], from_lanes(evc)[:B]
 
 
-def _pack(twin: Twin, drive: Drive, ref: np.ndarray, reference_kind: str, ts, compiled: dict) -> dict[str, Any]:
+def _plant_key(twin: Twin, drive: Drive, ts) -> tuple:
     cfg = drive.plant_config()
-    key = (id(twin), cfg.source, cfg.c_series, cfg.r_parallel, cfg.adc_timing, ts)
-    if key not in compiled:
-        compiled[key] = (twin, twin.compile(ts, cfg))  # the twin is kept so its id stays unique
-    cp = compiled[key][1]
+    return id(twin), cfg.source, cfg.c_series, cfg.r_parallel, cfg.adc_timing, ts
+
+
+def _compile_members(members: Sequence[tuple[Twin, Drive]], ts) -> dict:
+    """The members' compiled plants by ``_plant_key``: members that share a Twin and a plant configuration share
+    one plant, and the twins of one configuration are compiled together (``plant.twin.compile_many``)."""
+    by_cfg: dict = {}
+    for twin, drive in members:
+        key = _plant_key(twin, drive, ts)
+        cfg = drive.plant_config()
+        group = by_cfg.setdefault((cfg.source, cfg.c_series, cfg.r_parallel, cfg.adc_timing), (cfg, {}))
+        group[1].setdefault(key, twin)
+    compiled: dict = {}
+    for cfg, twins in by_cfg.values():
+        for key, cp in zip(twins, compile_many(list(twins.values()), ts, cfg)):
+            compiled[key] = (twins[key], cp)  # the twin is kept so its id stays unique
+    return compiled
+
+
+def _pack(twin: Twin, drive: Drive, ref: np.ndarray, reference_kind: str, ts, compiled: dict) -> dict[str, Any]:
+    cp = compiled[_plant_key(twin, drive, ts)][1]
     native = drive.reference_from_displacement(twin, ref, cp.ts) if reference_kind == "displacement" else ref
     dparams = drive.params(twin, cp.ts)
     st = cp.init_state()

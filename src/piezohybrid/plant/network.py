@@ -25,6 +25,7 @@ h2 (E) [C], i_inj (E) [A], F_ext (J) [N].
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -93,12 +94,19 @@ class Network:
 def build_network(electrodes: list[ElectrodeSpec], modes: list[ModeSpec], coupling: np.ndarray) -> Network:
     """Assemble A, B, C, D of the linear network (see module docstring).
 
-    ``coupling`` is the (n_modes, n_electrodes) matrix M.
+    ``coupling`` is the (n_modes, n_electrodes) matrix M. Every numeric field of
+    the specs may instead hold an array of shape (members,): the network of each
+    member of a parameter sweep, assembled at once. A, B, C, D then have a leading
+    member axis, and member b equals the network of the specs' values at b bit for
+    bit (the same elementwise operations in the same order). Which fields are
+    finite (leakage, series resistor and capacitor, amplifier bandwidth) and the
+    creep branch counts are structure and must agree across members.
     """
     E, J = len(electrodes), len(modes)
     M = np.asarray(coupling, dtype=float)
     if M.shape != (J, E):
         raise PiezoValueError(f"coupling: expected shape {(J, E)}, got {M.shape}")
+    nb = _members(electrodes, modes)
     names: list[str] = []
     sq, sqi, sk, sv = [], [], [], []
     for e, el in enumerate(electrodes):
@@ -108,7 +116,7 @@ def build_network(electrodes: list[ElectrodeSpec], modes: list[ModeSpec], coupli
         sk.append([]);
         for k in range(len(el.creep_c)):
             sk[e].append(len(names)); names.append(f"q_creep{k}[{e}]")
-        if np.isfinite(el.amp_bandwidth):
+        if _finite(f"electrode {e} amp_bandwidth", el.amp_bandwidth):
             sv.append(len(names)); names.append(f"v_src[{e}]")
         else:
             sv.append(-1)
@@ -121,79 +129,128 @@ def build_network(electrodes: list[ElectrodeSpec], modes: list[ModeSpec], coupli
     u_iinj = 3 * E + np.arange(E); u_fext = 4 * E + np.arange(J)
     nu = 4 * E + J
     n = nz + nu
+    eye = np.eye(n)
 
-    def unit(i):
-        v = np.zeros(n); v[i] = 1.0; return v
+    def unit(i):  # a (1, n) row: broadcasts against the (members, 1) parameters
+        return eye[i:i + 1]
 
-    A = np.zeros((nz, nz)); B = np.zeros((nz, nu))
+    lead = (nb,) if nb else (1,)
+    A = np.zeros(lead + (nz, nz)); B = np.zeros(lead + (nz, nu))
     rows: dict = {}
     out_forms: list[np.ndarray] = []
     vp_forms = []
     for e, el in enumerate(electrodes):
-        vp = unit(sq[e]).copy()
+        c_p, t_p = _col(el.c_p), _col(el.t_p)
+        vp = unit(sq[e])
         for k in sk[e]:
-            vp -= unit(k)
+            vp = vp - unit(k)
         for j in range(J):
-            vp -= el.t_p * M[j, e] * unit(sx[j])
-        vp /= el.c_p
+            vp = vp - t_p * M[j, e] * unit(sx[j])
+        vp = vp / c_p
         vp_forms.append(vp)
         vpz = vp + unit(nz + u_vh[e])
-        vsrc = unit(sv[e]) if sv[e] >= 0 else el.amp_gain * unit(nz + u_cmd[e])
-        g_ser = 0.0 if not np.isfinite(el.r_series) else 1.0 / el.r_series
-        vcser = unit(sqi[e]) / el.c_series if np.isfinite(el.c_series) else np.zeros(n)
+        vsrc = unit(sv[e]) if sv[e] >= 0 else _col(el.amp_gain) * unit(nz + u_cmd[e])
+        g_ser = 1.0 / _col(el.r_series) if _finite(f"electrode {e} r_series", el.r_series) else 0.0
+        vcser = (unit(sqi[e]) / _col(el.c_series) if _finite(f"electrode {e} c_series", el.c_series)
+                 else np.zeros((1, n)))
         i_form = g_ser * (vsrc - vpz - vcser) + unit(nz + u_iinj[e])
-        g_leak = 0.0 if not np.isfinite(el.r_leak) else 1.0 / el.r_leak
+        g_leak = 1.0 / _col(el.r_leak) if _finite(f"electrode {e} r_leak", el.r_leak) else 0.0
         _set(A, B, nz, sq[e], i_form - g_leak * vpz)
         _set(A, B, nz, sqi[e], i_form)
         for k, idx in enumerate(sk[e]):
-            ck = el.creep_c[k]; rk = el.creep_tau[k] / ck
+            ck = _col(el.creep_c[k]); rk = _col(el.creep_tau[k]) / ck
             _set(A, B, nz, idx, (vp - unit(idx) / ck) / rk)
         if sv[e] >= 0:
-            wa = 2 * np.pi * el.amp_bandwidth
-            _set(A, B, nz, sv[e], wa * (el.amp_gain * unit(nz + u_cmd[e]) - unit(sv[e])))
+            wa = 2 * np.pi * _col(el.amp_bandwidth)
+            _set(A, B, nz, sv[e], wa * (_col(el.amp_gain) * unit(nz + u_cmd[e]) - unit(sv[e])))
         for name, form in (("i", i_form), ("v_pz", vpz), ("v_p", vp), ("q", unit(sq[e])),
                            ("q_int", unit(sqi[e])), ("v_src", vsrc), ("v_cser", vcser)):
             rows[(name, e)] = len(out_forms); out_forms.append(form)
     for j, md in enumerate(modes):
-        require_positive(f"mode {j} mass", md.mass)
-        require_positive(f"mode {j} stiffness", md.stiffness)
+        _positive(f"mode {j} mass", md.mass)
+        _positive(f"mode {j} stiffness", md.stiffness)
         force = unit(nz + u_fext[j])
         for e, el in enumerate(electrodes):
             if M[j, e] == 0.0:
                 continue
-            f_e = vp_forms[e].copy() + unit(nz + u_h2[e]) / el.c_p
+            c_p = _col(el.c_p)
+            f_e = vp_forms[e] + unit(nz + u_h2[e]) / c_p
             for k, idx in enumerate(sk[e]):
-                f_e += el.creep_eta[k] * unit(idx) / el.c_p
-            force += M[j, e] * el.t_p * f_e
+                f_e = f_e + _col(el.creep_eta[k]) * unit(idx) / c_p
+            force = force + M[j, e] * _col(el.t_p) * f_e
         _set(A, B, nz, sx[j], unit(sxd[j]))
-        _set(A, B, nz, sxd[j], (force - md.stiffness * unit(sx[j]) - md.damping * unit(sxd[j])) / md.mass)
+        _set(A, B, nz, sxd[j], (force - _col(md.stiffness) * unit(sx[j]) - _col(md.damping) * unit(sxd[j]))
+             / _col(md.mass))
         rows[("x", j)] = len(out_forms); out_forms.append(unit(sx[j]))
-    F = np.array(out_forms)
-    return Network(A, B, F[:, :nz].copy(), F[:, nz:].copy(), E, J, np.array(sq), np.array(sv),
-                   u_cmd, u_vh, u_h2, u_iinj, u_fext, rows, names)
+    if nb:
+        F = np.stack([np.broadcast_to(f, lead + (n,)) for f in out_forms], axis=1)  # (members, outputs, n)
+    else:
+        A, B, F = A[0], B[0], np.concatenate(out_forms)
+    return Network(A, B, np.ascontiguousarray(F[..., :nz]), np.ascontiguousarray(F[..., nz:]), E, J, np.array(sq),
+                   np.array(sv), u_cmd, u_vh, u_h2, u_iinj, u_fext, rows, names)
+
+
+def _members(electrodes, modes) -> int:
+    """The member count of specs whose fields hold arrays (0 if every field is a number)."""
+    sizes = set()
+    for spec in list(electrodes) + list(modes):
+        for v in vars(spec).values():
+            for x in (v if isinstance(v, tuple) else (v,)):
+                if not isinstance(x, np.ndarray) or x.ndim == 0:
+                    continue
+                if x.ndim > 1:
+                    raise PiezoValueError(f"network specs: expected numbers or 1-D member arrays, got shape {x.shape}")
+                sizes.add(len(x))
+    if len(sizes) > 1:
+        raise PiezoValueError(f"network specs: member arrays of different lengths {sorted(sizes)}")
+    return sizes.pop() if sizes else 0
+
+
+def _col(v) -> np.ndarray | float:
+    """A spec value as a (members, 1) column (a number stays a number)."""
+    return v.astype(float).reshape(-1, 1) if isinstance(v, np.ndarray) and v.ndim else v
+
+
+def _finite(name: str, v) -> bool:
+    """Whether a structural value is finite; member arrays must agree (all finite or all inf)."""
+    if not isinstance(v, np.ndarray):
+        return math.isfinite(v)
+    f = np.isfinite(v)
+    if f.ndim and f.any() != f.all():
+        raise PiezoValueError(f"{name}: finite for some members and inf for others (a batch shares one structure)")
+    return bool(np.all(f))
+
+
+def _positive(name: str, v, allow_inf: bool = False) -> None:
+    """``require_positive`` for a number or for each member of an array (naming the first bad member)."""
+    if not isinstance(v, np.ndarray) or v.ndim == 0:
+        require_positive(name, v, allow_inf=allow_inf)
+        return
+    for b, x in enumerate(np.asarray(v, dtype=float)):
+        require_positive(f"{name} (member {b})", x, allow_inf=allow_inf)
 
 
 def _set(A, B, nz, row, form):
-    A[row, :] = form[:nz]
-    B[row, :] = form[nz:]
+    A[:, row, :] = form[:, :nz]
+    B[:, row, :] = form[:, nz:]
 
 
 def _check_electrode(e: int, el: ElectrodeSpec) -> None:
-    require_positive(f"electrode {e} c_p", el.c_p)
-    require_positive(f"electrode {e} r_leak", el.r_leak, allow_inf=True)
-    require_positive(f"electrode {e} r_series", el.r_series, allow_inf=True)
-    require_positive(f"electrode {e} c_series", el.c_series, allow_inf=True)
-    require_positive(f"electrode {e} amp_gain", el.amp_gain)
-    require_positive(f"electrode {e} amp_bandwidth", el.amp_bandwidth, allow_inf=True)
-    if el.t_p < 0:
+    _positive(f"electrode {e} c_p", el.c_p)
+    _positive(f"electrode {e} r_leak", el.r_leak, allow_inf=True)
+    _positive(f"electrode {e} r_series", el.r_series, allow_inf=True)
+    _positive(f"electrode {e} c_series", el.c_series, allow_inf=True)
+    _positive(f"electrode {e} amp_gain", el.amp_gain)
+    _positive(f"electrode {e} amp_bandwidth", el.amp_bandwidth, allow_inf=True)
+    if np.any(np.asarray(el.t_p) < 0):
         raise PiezoValueError(f"electrode {e} t_p: expected a value >= 0, got {el.t_p}")
     n = {len(el.creep_c), len(el.creep_tau), len(el.creep_eta)}
     if len(n) != 1:
         raise PiezoValueError(f"electrode {e} creep branches: expected equal lengths, got {n}")
     for k, (c, tau) in enumerate(zip(el.creep_c, el.creep_tau)):
-        require_positive(f"electrode {e} creep_c[{k}]", c)
-        require_positive(f"electrode {e} creep_tau[{k}]", tau)
-    if not np.isfinite(el.r_series) and np.isfinite(el.c_series):
+        _positive(f"electrode {e} creep_c[{k}]", c)
+        _positive(f"electrode {e} creep_tau[{k}]", tau)
+    if not _finite(f"electrode {e} r_series", el.r_series) and _finite(f"electrode {e} c_series", el.c_series):
         raise PiezoValueError(f"electrode {e} c_series: a series capacitor needs a voltage source (finite r_series)")
 
 
@@ -206,8 +263,15 @@ def discretize_zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, 
     not change the result, only the cost and accuracy of ``expm``. The balancing is
     LAPACK's dgebal (scaling only), called directly: ``scipy.linalg.matrix_balance``
     returns the same matrix and scale from it, with 13 us more of wrapping per call.
+    ``A`` (members, nz, nz) and ``B`` (members, nz, nu) give each member's pair, the
+    same as one call per member.
     """
     require_positive("h", h)
+    if A.ndim == 3:
+        pairs = [discretize_zoh(a, b, h) for a, b in zip(A, B)]
+        if len(pairs) == 1:
+            return pairs[0][0][None], pairs[0][1][None]
+        return np.stack([p for p, _ in pairs]), np.stack([g for _, g in pairs])
     nz, nu = B.shape
     aug = np.zeros((nz + nu, nz + nu))
     aug[:nz, :nz] = A * h

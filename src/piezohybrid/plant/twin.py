@@ -301,55 +301,8 @@ class Twin:
         return [copy.deepcopy(spec) for _ in range(4)], modes, M, ["x", "y", "z"]
 
     def compile(self, ts: float | None = None, config: PlantConfig | None = None) -> CompiledPlant:
-        """Discretise and pack the twin for the loop at controller period ``ts`` [s]."""
-        config = config or PlantConfig()
-        if config.source not in ("voltage", "current"):
-            raise PiezoValueError(f"config.source: expected 'voltage' or 'current', got {config.source!r}")
-        if config.adc_timing not in ("before_update", "after_update"):
-            raise PiezoValueError(
-                f"config.adc_timing: expected 'before_update' or 'after_update', got {config.adc_timing!r}")
-        ts = self.sample_time if ts is None else require_positive("ts", ts)
-        nsub = int(self.preset.values["controller"]["substeps"])
-        electrodes, modes, M, mode_names = self.electrode_specs(config)
-        net = build_network(electrodes, modes, M)
-        if self.kind == "tube" and not self.mechanisms["coupling"]:
-            _remove_back_coupling(net, electrodes, M)
-        h = ts / nsub
-        Phi, Gam = discretize_zoh(net.A, net.B, h)
-        E = len(electrodes)
-        hk, hf, hmax = self._hysteresis_arrays(E)
-        shr, shw, shfrac = self._strain_hysteresis_arrays(E)
-        eidx = np.zeros((E, N_EI), dtype=np.int64)
-        for e in range(E):
-            eidx[e, EI_Q] = net.state_q[e]
-            eidx[e, EI_UCMD] = net.input_cmd[e]
-            eidx[e, EI_UVH] = net.input_vh[e]
-            eidx[e, EI_UH2] = net.input_h2[e]
-            eidx[e, EI_UIINJ] = net.input_iinj[e]
-            eidx[e, EI_ROW_I] = net.output_row[("i", e)]
-            eidx[e, EI_ROW_VPZ] = net.output_row[("v_pz", e)]
-            eidx[e, EI_ROW_VSRC] = net.output_row[("v_src", e)]
-            eidx[e, EI_ROW_Q] = net.output_row[("q", e)]
-            eidx[e, EI_ROW_QINT] = net.output_row[("q_int", e)]
-            eidx[e, EI_ROW_VCSER] = net.output_row[("v_cser", e)]
-            eidx[e, EI_VSRC_STATE] = net.state_vsrc[e]
-            eidx[e, EI_NHYST] = hk.shape[1]
-            eidx[e, EI_NSH] = shr.shape[1] if shfrac[e] > 0 else 0
-        isens = np.array([net.C[eidx[e, EI_ROW_I]] @ Gam[:, eidx[e, EI_UCMD]] + net.D[eidx[e, EI_ROW_I], eidx[e, EI_UCMD]]
-                          for e in range(E)])
-        isens[isens == 0.0] = 1.0
-        signs = np.ones(E) if self.kind == "stack" else np.array([1.0, -1.0, 0.0, 0.0])
-        elec = self._electronics(ts, nsub, config, net)
-        phis, gams = self._sensor_arrays(ts)
-        rows = [net.output_row[("i", e)] for e in range(E)] + [net.output_row[(k, 0)] for k in ("v_pz", "v_src", "q_int")]
-        rows += [net.output_row[("x", j)] for j in range(len(mode_names))]
-        CrT = np.ascontiguousarray(net.C[rows].T)
-        DrT = np.ascontiguousarray(net.D[rows].T)
-        CiT = np.ascontiguousarray(CrT[:, :E])
-        DiT = np.ascontiguousarray(DrT[:, :E])
-        htheta = np.array([hysteresis_theta(Gam[eidx[e, EI_Q], eidx[e, EI_UVH]], hk[e].sum()) for e in range(E)])
-        return CompiledPlant(np.ascontiguousarray(Phi.T), np.ascontiguousarray(Gam.T), CrT, DrT, CiT, DiT, eidx, signs,
-                             hk, hf, hmax, htheta, shr, shw, shfrac, isens, elec, phis, gams, net, ts, tuple(mode_names))
+        """Discretise and pack the twin for the loop at controller period ``ts`` [s] (``compile_many`` of one)."""
+        return compile_many([self], ts, config)[0]
 
     def _hysteresis_arrays(self, E: int):
         a = self.preset.values["actuator"]
@@ -442,24 +395,136 @@ def hysteresis_theta(g: float, elastance: float, damping: float = 0.05) -> float
     return float(min(1.0, max(0.5, (x - damping) / (x * (1.0 + damping)))))
 
 
+def compile_many(twins, ts: float | None = None, config: PlantConfig | None = None) -> list[CompiledPlant]:
+    """Discretise and pack many twins at once (a parameter sweep); plant b equals ``twins[b].compile(ts, config)``.
+
+    Twins of one structure (kind, mechanisms, sub-steps, period, element and branch counts, which
+    resistors and capacitors are finite) share one network assembly with a member axis (see
+    ``network.build_network``), so a sweep pays the Python of the assembly once; each member's
+    numbers are those of its own compile, bit for bit. ``ts`` None: each twin's own sample time.
+    """
+    config = config or PlantConfig()
+    if config.source not in ("voltage", "current"):
+        raise PiezoValueError(f"config.source: expected 'voltage' or 'current', got {config.source!r}")
+    if config.adc_timing not in ("before_update", "after_update"):
+        raise PiezoValueError(
+            f"config.adc_timing: expected 'before_update' or 'after_update', got {config.adc_timing!r}")
+    ts_given = None if ts is None else require_positive("ts", ts)
+    groups: dict = {}
+    parts = []
+    for b, twin in enumerate(twins):
+        t = twin.sample_time if ts_given is None else ts_given
+        nsub = int(twin.preset.values["controller"]["substeps"])
+        electrodes, modes, M, mode_names = twin.electrode_specs(config)
+        parts.append((t, nsub, electrodes, modes, M, mode_names))
+        if len(twins) == 1:
+            groups[None] = [0]
+            break
+        key = (twin.kind, tuple(sorted(twin.mechanisms.items())), t, nsub, M.tobytes(), M.shape, tuple(mode_names),
+               tuple((len(x.creep_c),) + tuple(bool(np.isfinite(v)) for v in
+                                               (x.r_leak, x.r_series, x.c_series, x.amp_bandwidth))
+                     for x in electrodes), len(modes))
+        groups.setdefault(key, []).append(b)
+    plants: list = [None] * len(twins)
+    for members in groups.values():
+        for b, cp in zip(members, _compile_group([twins[b] for b in members], [parts[b] for b in members], config)):
+            plants[b] = cp
+    return plants
+
+
+def _stack_specs(specs: list) -> Any:
+    """One spec whose numeric fields hold (members,) arrays of the members' values (tuples field by field)."""
+    first = specs[0]
+    fields = {}
+    for name, v in vars(first).items():
+        if isinstance(v, tuple):
+            fields[name] = tuple(np.array([s.__dict__[name][k] for s in specs], dtype=float) for k in range(len(v)))
+        else:
+            fields[name] = np.array([s.__dict__[name] for s in specs], dtype=float)
+    return type(first)(**fields)
+
+
+def _compile_group(twins: list, parts: list, config: PlantConfig) -> list[CompiledPlant]:
+    """The plants of twins of one structure (``parts``: their (ts, nsub, electrodes, modes, M, mode_names))."""
+    ts, nsub, electrodes0, modes0, M, mode_names = parts[0]
+    E = len(electrodes0)
+    if len(twins) == 1:  # the specs' numbers as they are: the same arithmetic as member arrays, without the stacking
+        electrodes, modes = electrodes0, modes0
+    else:
+        electrodes = [_stack_specs([p[2][e] for p in parts]) for e in range(E)]
+        modes = [_stack_specs([p[3][j] for p in parts]) for j in range(len(modes0))]
+    net = build_network(electrodes, modes, M)
+    if net.A.ndim == 2:  # one twin: give the network the member axis
+        net.A, net.B, net.C, net.D = net.A[None], net.B[None], net.C[None], net.D[None]
+    if twins[0].kind == "tube" and not twins[0].mechanisms["coupling"]:
+        _remove_back_coupling(net, electrodes, M)
+    Phi, Gam = discretize_zoh(net.A, net.B, ts / nsub)
+    eidx = np.zeros((E, N_EI), dtype=np.int64)
+    for e in range(E):
+        eidx[e, EI_Q] = net.state_q[e]
+        eidx[e, EI_UCMD] = net.input_cmd[e]
+        eidx[e, EI_UVH] = net.input_vh[e]
+        eidx[e, EI_UH2] = net.input_h2[e]
+        eidx[e, EI_UIINJ] = net.input_iinj[e]
+        eidx[e, EI_ROW_I] = net.output_row[("i", e)]
+        eidx[e, EI_ROW_VPZ] = net.output_row[("v_pz", e)]
+        eidx[e, EI_ROW_VSRC] = net.output_row[("v_src", e)]
+        eidx[e, EI_ROW_Q] = net.output_row[("q", e)]
+        eidx[e, EI_ROW_QINT] = net.output_row[("q_int", e)]
+        eidx[e, EI_ROW_VCSER] = net.output_row[("v_cser", e)]
+        eidx[e, EI_VSRC_STATE] = net.state_vsrc[e]
+    rows = [net.output_row[("i", e)] for e in range(E)] + [net.output_row[(k, 0)] for k in ("v_pz", "v_src", "q_int")]
+    rows += [net.output_row[("x", j)] for j in range(len(mode_names))]
+    CrT_all = np.ascontiguousarray(np.swapaxes(net.C[:, rows], 1, 2))
+    DrT_all = np.ascontiguousarray(np.swapaxes(net.D[:, rows], 1, 2))
+    PhiT_all = np.ascontiguousarray(np.swapaxes(Phi, 1, 2))
+    GamT_all = np.ascontiguousarray(np.swapaxes(Gam, 1, 2))
+    out = []
+    for b, twin in enumerate(twins):
+        hk, hf, hmax = twin._hysteresis_arrays(E)
+        shr, shw, shfrac = twin._strain_hysteresis_arrays(E)
+        ei = eidx.copy()
+        ei[:, EI_NHYST] = hk.shape[1]
+        ei[:, EI_NSH] = [shr.shape[1] if shfrac[e] > 0 else 0 for e in range(E)]
+        net_b = Network(net.A[b], net.B[b], net.C[b], net.D[b], net.n_electrodes, net.n_modes, net.state_q,
+                        net.state_vsrc, net.input_cmd, net.input_vh, net.input_h2, net.input_iinj, net.input_fext,
+                        net.output_row, net.state_names)
+        isens = np.array([net_b.C[ei[e, EI_ROW_I]] @ Gam[b][:, ei[e, EI_UCMD]] + net_b.D[ei[e, EI_ROW_I], ei[e, EI_UCMD]]
+                          for e in range(E)])
+        isens[isens == 0.0] = 1.0
+        signs = np.ones(E) if twin.kind == "stack" else np.array([1.0, -1.0, 0.0, 0.0])
+        elec = twin._electronics(ts, nsub, config, net_b)
+        phis, gams = twin._sensor_arrays(ts)
+        CrT, DrT = CrT_all[b], DrT_all[b]
+        CiT = np.ascontiguousarray(CrT[:, :E])
+        DiT = np.ascontiguousarray(DrT[:, :E])
+        htheta = np.array([hysteresis_theta(Gam[b][ei[e, EI_Q], ei[e, EI_UVH]], hk[e].sum()) for e in range(E)])
+        out.append(CompiledPlant(PhiT_all[b], GamT_all[b], CrT, DrT, CiT, DiT, ei, signs, hk, hf, hmax, htheta, shr,
+                                 shw, shfrac, isens, elec, phis, gams, net_b, ts, tuple(mode_names)))
+    return out
+
+
 def _remove_back_coupling(net: Network, electrodes, M) -> None:
     """Tube without coupling: keep the force on the modes but drop the back-EMF terms.
 
-    The electrical rows are rebuilt with t_p = 0; the mechanical rows are kept.
+    The electrical rows are rebuilt with t_p = 0; the mechanical rows are kept
+    (``net``'s arrays have the leading member axis of ``compile_many``).
     """
     el0 = [copy.deepcopy(x) for x in electrodes]
     for x in el0:
-        x.t_p = 0.0
+        x.t_p = np.zeros_like(np.asarray(x.t_p, dtype=float))
     n0 = build_network(el0, [ModeSpec(1.0, 0.0, 1.0) for _ in range(M.shape[0])], M)
+    if n0.A.ndim == 2:  # specs of one twin: the member axis of net
+        n0.A, n0.B, n0.C, n0.D = n0.A[None], n0.B[None], n0.C[None], n0.D[None]
     mech_rows = set()
     for j in range(M.shape[0]):
-        xs = int(np.argmax(net.C[net.output_row[("x", j)]]))
+        xs = int(np.argmax(net.C[0, net.output_row[("x", j)]]))
         mech_rows.update({xs, xs + 1})
-    for row in range(net.A.shape[0]):
+    for row in range(net.A.shape[1]):
         if row not in mech_rows:
-            net.A[row] = n0.A[row]
-            net.B[row] = n0.B[row]
+            net.A[:, row] = n0.A[:, row]
+            net.B[:, row] = n0.B[:, row]
     for key, row in net.output_row.items():
         if key[0] != "x":
-            net.C[row] = n0.C[row]
-            net.D[row] = n0.D[row]
+            net.C[:, row] = n0.C[:, row]
+            net.D[:, row] = n0.D[:, row]
