@@ -185,3 +185,19 @@ def test_term_lists_reproduce_the_dense_products():
             assert i0 == pytest.approx(y[0], rel=1e-12, abs=1e-12)
     assert sorted(out_rows[out_rows >= 0].tolist()) == [0, 1, 3, 4]
     assert all(c < nz for c in i0_ix)  # D's current column is zero: only C's terms remain
+
+
+@pytest.mark.parametrize("kernel", ["stack8", "lanes", "members"])
+def test_a_prepared_batch_is_not_changed_by_running_it(stack, kernel):
+    # 8 members fill one block exactly: the block layout of the (members, 1) DCA state is then a view
+    from piezohybrid.engine.batch import prepare_batch, run_prepared
+    members = [(stack.with_overrides({"sensing.sensing_resistor": 40.0 + 5.0 * i}), DCA()) for i in range(8)]
+    ref = signals.sine(0.01, stack.sample_time, 40.0, 4e-6, offset=4e-6)
+    prep = prepare_batch(members, ref, reference_kind="displacement", seed=3)
+    before = {k: v.copy() for k, v in prep.arrays.items()}
+    rec1, ev1 = run_prepared(prep, kernel)
+    for k, v in before.items():
+        np.testing.assert_array_equal(prep.arrays[k], v, err_msg=k)
+    rec2, ev2 = run_prepared(prep, kernel)
+    np.testing.assert_array_equal(rec1, rec2)
+    np.testing.assert_array_equal(ev1, ev2)

@@ -214,8 +214,11 @@ def _run_stack8(blocks, st, code, seeds, cols, rows, stride):
     Bp = -(-B // W) * W
     pick = np.minimum(np.arange(Bp), B - 1)
 
-    def inner(a):  # (B, ...) -> blocks (nb, ..., W), member innermost (one copy when B fills whole blocks)
-        return to_lanes(a if Bp == B else a[pick], True)
+    def inner(a, read_only=False):  # (B, ...) -> blocks (nb, ..., W), member innermost, never a view of st
+        blocks = to_lanes(a if Bp == B else a[pick], True)
+        # to_lanes returns a view when the move is trivial (a member axis next to size-1 axes): the kernel
+        # updates its state arrays in place, and the prepared batch must not change
+        return blocks if read_only or not np.shares_memory(blocks, a) else blocks.copy()
 
     PhiT, GamT, CrT, DrT = (inner(st[k]) for k in ("PhiT", "GamT", "CrT", "DrT"))
     ivh = int(st["eidx"][0, 0, EI_UVH])
@@ -224,7 +227,7 @@ def _run_stack8(blocks, st, code, seeds, cols, rows, stride):
     rec = np.empty((nb, rows, cols.size, W))  # the kernel writes every row
     evc = np.zeros((nb, el.N_EV, W), dtype=np.int64)
     hfk = slip_offsets(st["hk"], st["hf"])
-    blocks(inner(st["native"]), inner(st["dstate"]), inner(st["dparams"]), PhiT, GamT, CrT, DrT,
+    blocks(inner(st["native"], read_only=True), inner(st["dstate"]), inner(st["dparams"]), PhiT, GamT, CrT, DrT,
            np.ascontiguousarray(st["eidx"][0]), inner(st["hk"][:, 0]), inner(st["hf"][:, 0]), inner(hfk[:, 0]),
            inner(st["hs"][:, 0]), inner(st["hmax"][:, 0]), inner(st["htheta"][:, 0]), inner(st["shr"][:, 0]),
            inner(st["shw"][:, 0]), inner(st["shs"][:, 0]), inner(st["shfrac"][:, 0]), inner(st["elec"]),
