@@ -215,7 +215,7 @@ def _run_stack8(blocks, st, code, seeds, cols, rows, stride):
     pick = np.minimum(np.arange(Bp), B - 1)
 
     def inner(a, read_only=False):  # (B, ...) -> blocks (nb, ..., W), member innermost, never a view of st
-        blocks = to_lanes(a if Bp == B else a[pick], True)
+        blocks = to_lanes(a if Bp == B else a[pick], True, W)
         # to_lanes returns a view when the move is trivial (a member axis next to size-1 axes): the kernel
         # updates its state arrays in place, and the prepared batch must not change
         return blocks if read_only or not np.shares_memory(blocks, a) else blocks.copy()

@@ -401,16 +401,17 @@ def lanes_batch(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, eidx, signs, h
                   w[b], dout[b], rng_s[b], rng_c[b], rec_src, rec_stride)
 
 
-def to_lanes(a: np.ndarray, member_axis_last: bool) -> np.ndarray:
-    """Stacked per-member array (B, ...) with B a multiple of LANES -> blocks (B/LANES, ..., LANES) or (B/LANES, LANES, ...)."""
+def to_lanes(a: np.ndarray, member_axis_last: bool, width: int = LANES) -> np.ndarray:
+    """Stacked per-member array (B, ...) with B a multiple of ``width`` -> blocks (B/width, ..., width) or
+    (B/width, width, ...)."""
     B = a.shape[0]
-    blocks = a.reshape((B // LANES, LANES) + a.shape[1:])
+    blocks = a.reshape((B // width, width) + a.shape[1:])
     if member_axis_last:
         blocks = np.moveaxis(blocks, 1, -1)
     return np.ascontiguousarray(blocks)
 
 
 def from_lanes(a: np.ndarray) -> np.ndarray:
-    """Blocks (nb, ..., LANES) -> per-member (nb * LANES, ...)."""
+    """Blocks (nb, ..., width) -> per-member (nb * width, ...)."""
     m = np.moveaxis(a, -1, 1)
-    return np.ascontiguousarray(m.reshape((m.shape[0] * LANES,) + m.shape[2:]))
+    return np.ascontiguousarray(m.reshape((m.shape[0] * m.shape[1],) + m.shape[2:]))
