@@ -751,3 +751,55 @@ def test_fit_bad_input():
         fit_prandtl_ishlinskii(u, u, thresholds=[])
     with pytest.raises(PiezoValueError, match="y"):
         fit_prandtl_ishlinskii(u, np.full(50, np.nan))
+
+
+# --------------------------------------------------------------------------- virgin curve of C in series with Maxwell slip
+
+def _virgin_bisection(v, c, k, f):
+    """Independent reference: bisection of q - c (v - sum clip(k q, -f, f)) = 0 to adjacent floats."""
+    lo, hi = min(0.0, c * v), max(0.0, c * v)
+    for _ in range(2000):
+        q = 0.5 * (lo + hi)
+        if q <= lo or q >= hi:
+            break
+        if q - c * (v - np.clip(k * q, -f, f).sum()) > 0:
+            hi = q
+        else:
+            lo = q
+    q = 0.5 * (lo + hi)
+    return q, float(np.clip(k * q, -f, f).sum())
+
+
+@pytest.mark.parametrize("v", [-150.0, -3.0, 0.0, 0.5, 7.0, 40.0, 120.0, 1e4])
+def test_virgin_series_solution_matches_bisection_and_the_slip_operator(v):
+    rng = np.random.default_rng(5)
+    n = 12
+    k = rng.uniform(1e4, 1e6, n)
+    f = rng.uniform(0.5, 6.0, n)
+    c = 3.6e-6
+    q, vh = h.maxwell_slip_virgin_series(v, c, k, f)
+    qb, vhb = _virgin_bisection(v, c, k, f)
+    assert q == pytest.approx(qb, rel=1e-12, abs=1e-30)
+    assert vh == pytest.approx(vhb, rel=1e-12, abs=1e-15)
+    assert q == pytest.approx(c * (v - vh), rel=1e-12, abs=1e-30)  # the series equation holds
+    # the operator itself, ramped from rest to q, ends at the same slip voltage
+    s = np.zeros(n)
+    out = np.zeros(200)
+    h.maxwell_slip_run(np.linspace(0.0, q, 200), k, f, s, out)
+    assert out[-1] == pytest.approx(vh, rel=1e-12, abs=1e-15)
+
+
+def test_virgin_series_limits_all_elastic_all_saturated_and_odd():
+    k = np.array([2e5, 5e5, 1e6])
+    f = np.array([1.0, 2.0, 3.0])
+    c = 1e-6
+    # small v: every element elastic, q = c v / (1 + c sum k)
+    v = 1e-3
+    q, vh = h.maxwell_slip_virgin_series(v, c, k, f)
+    assert q == pytest.approx(c * v / (1 + c * k.sum()), rel=1e-14)
+    # large v: every element saturated, H = sum f
+    q, vh = h.maxwell_slip_virgin_series(1e3, c, k, f)
+    assert vh == pytest.approx(f.sum(), rel=1e-14) and q == pytest.approx(c * (1e3 - f.sum()), rel=1e-14)
+    qn, vhn = h.maxwell_slip_virgin_series(-1e3, c, k, f)
+    assert (qn, vhn) == (-q, -vh)
+    assert h.maxwell_slip_virgin_series(5.0, c, np.zeros(0), np.zeros(0)) == (5.0 * c, 0.0)

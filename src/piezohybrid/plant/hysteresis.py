@@ -283,6 +283,37 @@ def maxwell_slip_run(q, k, f, s, out):
         out[j] = maxwell_slip_commit(q[j], k, f, s)
 
 
+def maxwell_slip_virgin_series(v: float, c: float, k: np.ndarray, f: np.ndarray) -> tuple[float, float]:
+    """Charge and slip voltage on the virgin curve of a capacitor in series with Maxwell-slip elements.
+
+    Solves ``q = c (v - H(q))`` with ``H(q) = sum_i clip(k_i q, -f_i, f_i)`` (sliders at rest, a
+    quasi-static ramp from 0 to ``v``), exactly: H is piecewise linear, the elements saturate in
+    the order of their thresholds f_i / k_i, and on the segment where the first m have saturated
+    q = c (v - F_m) / (1 + c K_m) (F_m: their breakaway voltages, K_m: the elastance of the rest).
+
+    v : terminal voltage [V]; c : series capacitance [F]; k : element elastances [V/C] (> 0);
+    f : breakaway voltages [V] (> 0). Returns (q [C], H(q) [V]).
+    """
+    k = np.asarray(k, dtype=float)
+    f = np.asarray(f, dtype=float)
+    if k.size == 0 or v == 0.0:
+        q = c * v
+        return q, 0.0
+    s = 1.0 if v > 0 else -1.0
+    va = abs(v)
+    order = np.argsort(f / k, kind="stable")
+    ks, fs = k[order], f[order]
+    thr = fs / ks
+    F = np.concatenate(([0.0], np.cumsum(fs)))             # saturated breakaway voltage, first m elements
+    K = ks.sum() - np.concatenate(([0.0], np.cumsum(ks)))  # elastance of the elastic rest
+    K[-1] = 0.0
+    # g(q) = q + c H(q) - c v rises with q; the solution's segment m is the count of thresholds with g <= 0
+    g_thr = thr + c * (F[:-1] + thr * K[:-1]) - c * va
+    m = int(np.searchsorted(g_thr, 0.0, side="right"))
+    q = c * (va - F[m]) / (1.0 + c * K[m])
+    return s * q, s * (F[m] + q * K[m])
+
+
 @njit(cache=True)
 def preisach_step(u, alpha, beta, weights, relay_state):
     """One step of the discrete Preisach model (ch2 eq 2.8 as a sum of relays, Fig 2.9).

@@ -32,6 +32,7 @@ from . import electronics as el
 from .kernels import (EI_NHYST, EI_NSH, EI_Q, EI_ROW_I, EI_ROW_Q, EI_ROW_QINT, EI_ROW_VCSER,
                       EI_ROW_VPZ, EI_ROW_VSRC, EI_UCMD, EI_UH2, EI_UIINJ, EI_UVH, EI_VSRC_STATE,
                       N_EI)
+from .hysteresis import maxwell_slip_virgin_series
 from .network import ElectrodeSpec, ModeSpec, Network, build_network, discretize_zoh
 
 MECHANISMS = ("hysteresis", "creep", "strain_hysteresis", "leakage", "coupling", "amplifier_dynamics",
@@ -222,7 +223,8 @@ class Twin:
     def _virgin_hysteresis_voltage(self, v: float, c_core: float, elastance: float) -> float:
         """Slip-element voltage v_h [V] on the virgin curve at terminal voltage ``v`` [V] (quasi-static).
 
-        Solves q = C_core (v - H(q)) with H(q) = sum_i clip(k_i q, -f_i, f_i) by bisection.
+        Solves q = C_core (v - H(q)) with H(q) = sum_i clip(k_i q, -f_i, f_i) in closed form
+        (``hysteresis.maxwell_slip_virgin_series``).
         """
         a = self.preset.values["actuator"]
         n = int(a["hysteresis_elements"])
@@ -232,17 +234,7 @@ class Twin:
         w = np.exp(-a["hysteresis_weight_decay"] * i)
         k = elastance * w / w.sum()
         f = a["hysteresis_max_breakaway"] * i / n
-        lo, hi = 0.0, c_core * v
-        for _ in range(200):
-            q = 0.5 * (lo + hi)
-            if q <= lo or q >= hi:  # lo and hi are adjacent floats: further halving changes nothing
-                break
-            if q - c_core * (v - np.clip(k * q, -f, f).sum()) > 0:
-                hi = q
-            else:
-                lo = q
-        q = 0.5 * (lo + hi)
-        return float(np.clip(k * q, -f, f).sum())
+        return float(maxwell_slip_virgin_series(v, c_core, k, f)[1])
 
     def charge_per_metre_from(self, d: Mapping[str, float]) -> float:
         """Static charge per metre of displacement at small signal [C/m] (core charge, elastic elements)."""
