@@ -215,22 +215,9 @@ def bench_batch(members: int, steps: int) -> dict[str, float]:
              for i in range(members)]
     for kernel in BATCH_KERNELS:
         simulate_batch(pairs[:2], ref[:50], reference_kind="displacement", kernel=kernel)
-    out = {}
     n_threads = numba.get_num_threads()
     prep = prepare_batch(pairs, ref, reference_kind="displacement")
-    out["batch_setup_s_per_member"] = _best(lambda: prepare_batch(pairs, ref, reference_kind="displacement"),
-                                            2) / members
-    for threads in sorted({1, n_threads}):
-        numba.set_num_threads(threads)
-        for kernel in BATCH_KERNELS:
-            full = _best(lambda k=kernel: simulate_batch(pairs, ref, reference_kind="displacement", kernel=k), 2)
-            sim = _best(lambda k=kernel: run_prepared(prep, k), 3)
-            out[f"batch_{kernel}_{threads}_threads_s_per_member_step"] = full / (members * steps)
-            out[f"batch_{kernel}_{threads}_threads_sim_s_per_member_step"] = sim / (members * steps)
-    numba.set_num_threads(n_threads)
     n_single = min(members, 32)
-    full = _best(lambda: [ph.simulate(tw, dr, ref, reference_kind="displacement") for tw, dr in pairs[:n_single]], 2)
-    out["single_s_per_member_step"] = full / (n_single * steps)
     # the simulation alone: run_compiled on plants compiled beforehand, as the batch's run_prepared
     cases = []
     for tw, dr in pairs[:n_single]:
@@ -238,18 +225,45 @@ def bench_batch(members: int, steps: int) -> dict[str, float]:
         cases.append((cp, dr, dr.params(tw, ts), dr.reference_from_displacement(tw, ref, ts)))
     rec = np.zeros((steps, 1), order="F")  # one recorded signal, as the batch records x_sensor only
 
-    def singles():
+    def singles_sim():
         for cp, dr, dp, native in cases:
             run_compiled(cp, cp.init_state(), native, dr.code, dr.init_state(dp), dp, 0, rec,
                          np.zeros(el.N_EV, np.int64), np.zeros(el.N_EV), np.zeros(el.N_EV))
-    out["single_sim_s_per_member_step"] = _best(singles, 3) / (n_single * steps)
+
+    def on_threads(threads, fn):
+        def run():
+            numba.set_num_threads(threads)
+            try:
+                fn()
+            finally:
+                numba.set_num_threads(n_threads)
+        return run
+
     # a controller sweep: one twin, 256 DCA gains (the plant is compiled once for all members)
     gains = [(twin, ph.drive.DCA(offset=0.0, gain_fraction=0.5 + 1.0 * i / members)) for i in range(members)]
-    t = _best(lambda: simulate_batch(gains, ref, reference_kind="displacement"), 2)
-    out["batch_gain_sweep_s_per_member_step"] = t / (members * steps)
-    t = _best(lambda: [ph.simulate(tw, dr, ref, reference_kind="displacement") for tw, dr in gains[:n_single]], 2)
-    out["single_gain_sweep_s_per_member_step"] = t / (n_single * steps)
-    return out
+    B, S = members * steps, n_single * steps
+    timed = {"batch_setup_s_per_member": (lambda: prepare_batch(pairs, ref, reference_kind="displacement"), members),
+             "single_s_per_member_step": (lambda: [ph.simulate(tw, dr, ref, reference_kind="displacement")
+                                                   for tw, dr in pairs[:n_single]], S),
+             "single_sim_s_per_member_step": (singles_sim, S),
+             "batch_gain_sweep_s_per_member_step": (lambda: simulate_batch(gains, ref, reference_kind="displacement"), B),
+             "single_gain_sweep_s_per_member_step": (lambda: [ph.simulate(tw, dr, ref, reference_kind="displacement")
+                                                              for tw, dr in gains[:n_single]], S)}
+    for threads in sorted({1, n_threads}):
+        for kernel in BATCH_KERNELS:
+            timed[f"batch_{kernel}_{threads}_threads_s_per_member_step"] = (on_threads(
+                threads, lambda k=kernel: simulate_batch(pairs, ref, reference_kind="displacement", kernel=k)), B)
+            timed[f"batch_{kernel}_{threads}_threads_sim_s_per_member_step"] = (on_threads(
+                threads, lambda k=kernel: run_prepared(prep, k)), B)
+    # every measurement once per round, in turns, each keeping its best: the machine's speed drifts over
+    # seconds, and a ratio of two minima taken in different seconds would carry that drift
+    best = dict.fromkeys(timed, np.inf)
+    for _ in range(ROUNDS):
+        for key, (fn, _) in timed.items():
+            t0 = time.perf_counter()
+            fn()
+            best[key] = min(best[key], time.perf_counter() - t0)
+    return {key: best[key] / per for key, (_, per) in timed.items()}
 
 
 def bench_cold_start() -> float:
