@@ -23,35 +23,22 @@ STACK = "nec-ae0505d44h40"
 TUBE = "pi-pt130.24"
 
 
-@pytest.fixture(scope="module")
-def stack():
-    return Twin(STACK)
-
-
 def _pair(members, ref, **kw):
     a = simulate_batch(members, ref, kernel="members", **kw)
     b = simulate_batch(members, ref, kernel="stack8", **kw)
     return a, b
 
 
-def _assert_identical(a, b):
-    assert set(a.signals) == set(b.signals)
-    for name in a.signals:
-        np.testing.assert_array_equal(b.signals[name], a.signals[name], err_msg=name)
-    np.testing.assert_array_equal(b.event_counts, a.event_counts)
-    np.testing.assert_array_equal(b.time, a.time)
-
-
 @pytest.mark.parametrize("seed", [None, 7])
 @pytest.mark.parametrize("stride", [1, 3])
-def test_plant_sweep_equals_the_per_member_kernel(stack, seed, stride):
+def test_plant_sweep_equals_the_per_member_kernel(stack, seed, stride, assert_batches_equal):
     # 11 members: one whole block and a padded one; Rs, gain and ADC noise differ per member
     members = [(stack.with_overrides({"sensing.sensing_resistor": 40.0 + 5.0 * i, "adc.noise": 1e-3 * (i % 3)}),
                 DCA(gain_fraction=0.4 + 0.05 * i)) for i in range(11)]
     ref = signals.sine(0.03, stack.sample_time, 40.0, 4e-6, offset=4e-6)  # starts with a step: clips
     a, b = _pair(members, ref, reference_kind="displacement", seed=seed, record=el.REC_NAMES, stride=stride)
     assert b.kernel == "stack8" and a.kernel == "members"
-    _assert_identical(a, b)
+    assert_batches_equal(a, b)
     assert b.signals["x"].shape == (11, -(-ref.size // stride))
     clips = b.event_counts[:, el.EVENT_KINDS.index("adc_clip")]
     assert clips.max() > 0 and len(set(clips.tolist())) > 1  # per-member event counts, exercised
@@ -59,7 +46,7 @@ def test_plant_sweep_equals_the_per_member_kernel(stack, seed, stride):
         assert not np.array_equal(b.signals["vs_meas"][1], b.signals["vs_meas"][4])
 
 
-def test_members_over_the_current_limit_are_rerun_exactly(stack):
+def test_members_over_the_current_limit_are_rerun_exactly(stack, assert_batches_equal):
     # a fast large step under a low current limit: the limited members need closed_loop's re-solve
     limits = (0.02, 10.0, 0.05, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0)
     members = [(stack.with_overrides({"amplifier.current_peak_max": p, "amplifier.current_average_max": 0.8 * p}),
@@ -67,7 +54,7 @@ def test_members_over_the_current_limit_are_rerun_exactly(stack):
     ts = stack.sample_time
     ref = np.minimum(np.arange(400) * ts / 2e-3, 1.0) * 8e-6
     a, b = _pair(members, ref, reference_kind="displacement", seed=2, record=("x", "current", "v_amp"))
-    _assert_identical(a, b)
+    assert_batches_equal(a, b)
     assert b.rerun == (0, 2)
     limited = b.event_counts[:, el.EVENT_KINDS.index("current_limit")]
     assert limited[0] > 0 and limited[2] > 0 and limited[1] == 0

@@ -32,7 +32,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..drive.base import Drive
-from ..errors import PiezoValueError, require_choice, require_int, require_signal
+from ..errors import PiezoTypeError, PiezoValueError, require_choice, require_int, require_signal
 from ..plant import electronics as el
 from ..plant.twin import Twin, compile_many
 from ..plant.kernels import EI_UVH, slip_offsets
@@ -83,7 +83,7 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
 
     ``record`` names the signals kept (of ``electronics.REC_NAMES``); ``stride``
     keeps one sample in that many. ``seed`` None switches noise off; otherwise
-    member b uses seed + b. ``kernel``: "auto", "lanes" or "members" (module
+    member b uses seed + b. ``kernel``: "auto", "stack8", "lanes" or "members" (module
     docstring); "lanes" on a batch whose structure is not uniform is an error.
     """
     require_choice("kernel", kernel, _KERNELS)
@@ -115,7 +115,17 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
     """Validate a batch and compile and stack its members (arguments as :func:`simulate_batch`)."""
     if not members:
         raise PiezoValueError("members: expected at least one (twin, drive) pair, got none")
+    for b, pair in enumerate(members):
+        if not (isinstance(pair, tuple) and len(pair) == 2 and isinstance(pair[0], Twin)
+                and isinstance(pair[1], Drive)):
+            got = (f"({', '.join(type(x).__name__ for x in pair)})" if isinstance(pair, tuple)
+                   else type(pair).__name__)
+            raise PiezoTypeError(f"members[{b}]: expected a (Twin, Drive) pair, got {got}")
+    require_choice("reference_kind", reference_kind, ("native", "displacement"))
     stride = require_int("stride", stride, minimum=1)
+    if isinstance(record, str):
+        raise PiezoTypeError(f"record: expected a sequence of signal names, got the string {record!r} "
+                             f"(write ({record!r},))")
     for name in record:
         if name not in el.REC_NAMES:
             raise PiezoValueError(f"record: expected names from {list(el.REC_NAMES)}, got {name!r}")
@@ -125,6 +135,13 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
         ref = require_signal("reference", ref, min_length=2)  # one row for every member (not copied B times)
     elif ref.ndim != 2 or ref.shape[0] != B:
         raise PiezoValueError(f"reference: expected shape (n,) or ({B}, n), got {ref.shape}")
+    else:
+        if ref.shape[1] < 2:
+            raise PiezoValueError(f"reference: expected at least 2 samples per member, got {ref.shape[1]}")
+        bad = np.argwhere(~np.isfinite(ref))
+        if bad.size:
+            r, c = bad[0]
+            raise PiezoValueError(f"reference: expected finite values, got {ref[r, c]} at member {r}, sample {c}")
     compiled = _compile_members(members, ts)
     packs = [_pack(twin, drive, ref if ref.ndim == 1 else ref[b], reference_kind, ts, compiled)
              for b, (twin, drive) in enumerate(members)]

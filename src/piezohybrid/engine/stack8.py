@@ -7,7 +7,7 @@ are independent: here every stage of a sample is a ``for j in range(W)`` loop ov
 selects), on stack-allocated work arrays, so LLVM's SLP vectoriser packs each
 stage into vector instructions. Per member, the floating-point operations are those
 of ``loop.closed_loop``, in the same order, so each member's record and event counts
-equal its single run bit for bit (``tests/test_batch_stack8.py`` checks it).
+equal its single run bit for bit (``tests/engine/test_stack8.py`` checks it).
 
 What it covers (:func:`unsupported` says why a batch is refused): the DCA
 (``layout.DCA``), one electrode with a dynamic voltage amplifier (its state in the

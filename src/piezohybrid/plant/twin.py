@@ -478,9 +478,10 @@ def _compile_group(twins: list, parts: list, config: PlantConfig) -> list[Compil
         ei = eidx.copy()
         ei[:, EI_NHYST] = hk.shape[1]
         ei[:, EI_NSH] = [shr.shape[1] if shfrac[e] > 0 else 0 for e in range(E)]
-        net_b = Network(net.A[b], net.B[b], net.C[b], net.D[b], net.n_electrodes, net.n_modes, net.state_q,
-                        net.state_vsrc, net.input_cmd, net.input_vh, net.input_h2, net.input_iinj, net.input_fext,
-                        net.output_row, net.state_names)
+        # each member owns its index maps, as a single compile's plant does
+        net_b = Network(net.A[b], net.B[b], net.C[b], net.D[b], net.n_electrodes, net.n_modes, net.state_q.copy(),
+                        net.state_vsrc.copy(), net.input_cmd.copy(), net.input_vh.copy(), net.input_h2.copy(),
+                        net.input_iinj.copy(), net.input_fext.copy(), dict(net.output_row), list(net.state_names))
         isens = np.array([net_b.C[ei[e, EI_ROW_I]] @ Gam[b][:, ei[e, EI_UCMD]] + net_b.D[ei[e, EI_ROW_I], ei[e, EI_UCMD]]
                           for e in range(E)])
         isens[isens == 0.0] = 1.0
