@@ -153,10 +153,11 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
             raise PiezoValueError(f"members[{b}]: controller period {p['elec'][el.EL_TS]:g} s differs from "
                                   f"members[0]'s {first['elec'][el.EL_TS]:g} s; give ts or use one sample rate")
         for key, arr in p.items():
-            if key != "code" and np.shape(arr) != np.shape(first[key]):
+            if key != "code" and getattr(arr, "shape", ()) != getattr(first[key], "shape", ()):
                 raise PiezoValueError(f"members[{b}]: structure differs from members[0] in {key!r} "
                                       f"({np.shape(arr)} vs {np.shape(first[key])}); a batch needs one structure")
-    st = {k: np.ascontiguousarray(np.stack([p[k] for p in packs])) for k in first if k != "code"}
+    # np.array of equal-shaped arrays stacks them as np.stack does, in one pass (np.stack is 2-10x slower here)
+    st = {k: np.ascontiguousarray(np.array([p[k] for p in packs])) for k in first if k != "code"}
     n = ref.shape[-1]
     rows = (n + stride - 1) // stride
     cols = np.array([el.REC_NAMES.index(name) for name in record], dtype=np.int64)

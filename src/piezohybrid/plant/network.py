@@ -226,8 +226,11 @@ def _positive(name: str, v, allow_inf: bool = False) -> None:
     if not isinstance(v, np.ndarray) or v.ndim == 0:
         require_positive(name, v, allow_inf=allow_inf)
         return
-    for b, x in enumerate(np.asarray(v, dtype=float)):
-        require_positive(f"{name} (member {b})", x, allow_inf=allow_inf)
+    x = np.asarray(v, dtype=float)
+    ok = (x > 0) & (np.isfinite(x) | (allow_inf & (x == np.inf)))
+    if not ok.all():
+        b = int(np.flatnonzero(~ok)[0])
+        require_positive(f"{name} (member {b})", x[b], allow_inf=allow_inf)  # raises, naming the member
 
 
 def _set(A, B, nz, row, form):
