@@ -312,7 +312,7 @@ def run_bench(quick: bool = False) -> dict:
     def best_kernel(threads: int, sim: bool) -> float:
         tag = "_sim_s_per_member_step" if sim else "_s_per_member_step"
         return min(batch[f"batch_{kern}_{threads}_threads{tag}"] for kern in BATCH_KERNELS)
-    # the targets are on one core; all cores (2 here) must be faster still
+    # the targets are on one core; all cores (n_all numba threads) must be faster still
     res["batch_vs_single_per_member_step"] = batch["single_s_per_member_step"] / best_kernel(1, False)
     res["batch_vs_single_simulation_only_per_member_step"] = batch["single_sim_s_per_member_step"] / best_kernel(1, True)
     res["batch_vs_single_all_cores_per_member_step"] = batch["single_s_per_member_step"] / best_kernel(n_all, False)
@@ -326,6 +326,9 @@ def run_bench(quick: bool = False) -> dict:
     checked = {"batch_vs_single_per_member_step": "batch_vs_single_target_ratio"}
     targets = {name: (res[checked.get(name, name)] >= goal if name != "cold_start_s" else res[name] <= goal)
                for name, goal in TARGETS.items()}
+    # "faster still on all cores" is strict, and cannot be judged with one thread (None: not measurable)
+    targets["batch_all_cores_vs_one_core"] = (None if n_all == 1 else
+                                              res["batch_all_cores_vs_one_core"] > TARGETS["batch_all_cores_vs_one_core"])
     return {"results": res, "targets": targets, "goals": TARGETS,
             "setup": {"model": "nec-ae0505d44h40, every mechanism on, DCA, 40 kHz", "quick": quick,
                       "cpu_count": os.cpu_count(), "batch_members": 64 if quick else 256,

@@ -156,7 +156,7 @@ def cmd_bench(args) -> int:
         for name, value in report["results"].items():
             print(f"{name:48s} {value:14.4g}")
         for name, ok in report["targets"].items():
-            print(f"target {name:41s} {'met' if ok else 'MISSED'}")
+            print(f"target {name:41s} {'not measurable' if ok is None else ('met' if ok else 'MISSED')}")
     return 0
 
 

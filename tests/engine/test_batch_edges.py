@@ -17,6 +17,7 @@ import pytest
 
 from piezohybrid import signals, simulate
 from piezohybrid.drive import DCA
+from piezohybrid.engine import stack8
 from piezohybrid.engine.batch import prepare_batch, run_prepared, simulate_batch
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
 from piezohybrid.plant import electronics as el
@@ -188,7 +189,10 @@ def test_limits_at_the_kernels_bounds_are_taken_and_exact(stack, ref, pair):
                      {"actuator.creep_capacitance_fraction": [0.03, 0.065, 0.02],
                       "actuator.creep_time_constant": [0.3, 4.0, 0.01],
                       "actuator.creep_strain_efficiency": [0.97, 0.97, 0.9]}):
-        pair([(stack.with_overrides(override), DCA(gain_fraction=g)) for g in (0.5, 1.5)], ref, seed=2, record=ALL)
+        members = [(stack.with_overrides(override), DCA(gain_fraction=g)) for g in (0.5, 1.5)]
+        pair(members, ref, seed=2, record=ALL)
+        cp = members[0][0].compile()
+        assert cp.hk.shape[1] in (stack8.NH_MAX, 1) or cp.PhiT.shape[0] == stack8.NZ_MAX  # at a bound indeed
 
 
 def test_mechanism_mixes_of_one_structure_share_a_block_exactly(stack, ref, pair):

@@ -42,8 +42,9 @@ def test_plant_sweep_equals_the_per_member_kernel(stack, seed, stride, assert_ba
     assert b.signals["x"].shape == (11, -(-ref.size // stride))
     clips = b.event_counts[:, el.EVENT_KINDS.index("adc_clip")]
     assert clips.max() > 0 and len(set(clips.tolist())) > 1  # per-member event counts, exercised
-    if seed is not None:
-        assert not np.array_equal(b.signals["vs_meas"][1], b.signals["vs_meas"][4])
+    if seed is not None:  # two members of identical parameters: only their noise streams differ
+        twins = simulate_batch([members[0]] * 2, ref, reference_kind="displacement", seed=seed, kernel="stack8")
+        assert not np.array_equal(twins.signals["x_sensor"][0], twins.signals["x_sensor"][1])
 
 
 def test_members_over_the_current_limit_are_rerun_exactly(stack, assert_batches_equal):
@@ -97,25 +98,27 @@ def test_a_kernel_numba_cannot_build_falls_back_and_reports_it(stack, monkeypatc
 
 
 def test_unsupported_names_each_limit():
-    eidx = np.zeros((1, 14), dtype=np.int64)
-    from piezohybrid.plant.kernels import EI_NHYST, EI_NSH, EI_VSRC_STATE
+    from piezohybrid.drive import layout
+    from piezohybrid.plant.kernels import EI_NHYST, EI_NSH, EI_VSRC_STATE, N_EI
+    eidx = np.zeros((1, N_EI), dtype=np.int64)
     eidx[0, EI_NHYST], eidx[0, EI_NSH], eidx[0, EI_VSRC_STATE] = 20, 6, 3
     elec = np.zeros((2, el.N_EL))
     elec[:, el.EL_NSUB] = 1.0
     signs = np.ones((2, 1))
     cols = np.array([0, 10])
-    layout_dca = 1
 
     def why(**kw):
-        args = dict(eidx=eidx, elec=elec, signs=signs, code=layout_dca, nz=7, nu=5, rec_src=cols)
+        args = dict(eidx=eidx, elec=elec, signs=signs, code=layout.DCA, nz=7, nu=5, rec_src=cols)
         args.update(kw)
         return stack8.unsupported(**args)
 
     assert why() is None
-    assert "not the DCA" in why(code=0)
+    assert "not the DCA" in why(code=layout.VOLTAGE)
     assert "2 electrodes" in why(eidx=np.vstack([eidx, eidx]))
     e2 = elec.copy(); e2[1, el.EL_NSUB] = 2.0
     assert "sub-step" in why(elec=e2)
+    et = elec.copy(); et[1, el.EL_TIMING] = 1.0
+    assert "after the DAC update" in why(elec=et)
     e3 = elec.copy(); e3[0, el.EL_CURRENT_MODE] = 1.0
     assert "current source" in why(elec=e3)
     assert "sign" in why(signs=-signs)
@@ -128,6 +131,8 @@ def test_unsupported_names_each_limit():
     e7 = eidx.copy(); e7[0, EI_NSH] = stack8.NSH_MAX + 1
     assert "strain plays" in why(eidx=e7)
     assert "states" in why(nz=stack8.NZ_MAX + 1)
+    assert "inputs" in why(nu=stack8.NU_MAX + 1)
+    assert why(nz=stack8.NZ_MAX, nu=stack8.NU_MAX) is None
     assert "mechanical mode" in why(rec_src=np.array([el.N_REC_BASE]))
 
 
@@ -146,30 +151,42 @@ def test_term_lists_reproduce_the_dense_products():
      i0_cf) = stack8.term_lists(PhiT, GamT, CrT, DrT, ivh=1)
     assert 2 not in net_ix.tolist()
     assert (nz + 1) not in net_ix[net_ptr[0]:net_ptr[1]].tolist() and (nz + 1) in net_ix[net_ptr[1]:].tolist()
+    assert (nz + 3) in net_ix[net_ptr[1]:].tolist()  # the column with one zero coefficient is kept
     x = rng.normal(size=(nb, nz + nu, W))
+
+    def ascending(A, B, r, xb):  # closed_loop's dense product of row r: from +0.0, z columns then u, in order
+        acc = 0.0
+        for c in range(A.shape[0]):
+            acc += A[c, r] * xb[c]
+        for c in range(B.shape[0]):
+            acc += B[c, r] * xb[nz + c]
+        return acc
+
     for b in range(nb):
         for j in range(W):
-            dense = PhiT[b, :, :, j].T @ x[b, :nz, j] + GamT[b, :, :, j].T @ x[b, nz:, j]
+            dense = np.array([ascending(PhiT[b, :, :, j], GamT[b, :, :, j], r, x[b, :, j]) for r in range(nz)])
             got = np.full(nz, np.nan)
             for blk in range(net_rows.shape[0]):
-                acc = np.zeros(stack8.RB)
+                acc = np.zeros(stack8.RB)  # the kernel's order: the kept columns, ascending, from +0.0
                 for k in range(net_ptr[blk], net_ptr[blk + 1]):
                     acc += net_cf[b, k, :, j] * x[b, net_ix[k], j]
                 for q, r in enumerate(net_rows[blk]):
                     if r >= 0:
                         got[r] = acc[q]
-            np.testing.assert_allclose(got, dense, rtol=1e-12, atol=1e-12)
-            y = CrT[b, :, :, j].T @ x[b, :nz, j] + DrT[b, :, :, j].T @ x[b, nz:, j]
+            np.testing.assert_array_equal(got, dense)  # bit for bit: the left-out terms are all +-0
+            y = [ascending(CrT[b, :, :, j], DrT[b, :, :, j], r, x[b, :, j]) for r in range(ny)]
             for blk in range(out_rows.shape[0]):
                 acc = np.zeros(stack8.RB)
                 for k in range(out_ptr[blk], out_ptr[blk + 1]):
                     acc += out_cf[b, k, :, j] * x[b, out_ix[k], j]
                 for q, r in enumerate(out_rows[blk]):
                     if r >= 0:
-                        assert acc[q] == pytest.approx(y[r], rel=1e-12, abs=1e-12)
+                        assert acc[q] == y[r]
             np.testing.assert_array_equal(vh_cf[b, :, j], GamT[b, 1, vh_ix, j])
-            i0 = i0_cf[b, :, j] @ x[b, i0_ix, j]
-            assert i0 == pytest.approx(y[0], rel=1e-12, abs=1e-12)
+            i0 = 0.0
+            for k, c in enumerate(i0_ix):
+                i0 += i0_cf[b, k, j] * x[b, c, j]
+            assert i0 == y[0]
     assert sorted(out_rows[out_rows >= 0].tolist()) == [0, 1, 3, 4]
     assert all(c < nz for c in i0_ix)  # D's current column is zero: only C's terms remain
 

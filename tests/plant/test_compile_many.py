@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from piezohybrid import PlantConfig, Twin
-from piezohybrid.errors import PiezoValueError
-from piezohybrid.plant.network import build_network
+from piezohybrid.errors import PiezoTypeError, PiezoValueError
+from piezohybrid.plant.network import build_network, discretize_zoh
 from piezohybrid.plant.twin import compile_many
 
 STACK = "nec-ae0505d44h40"
@@ -91,12 +91,13 @@ def test_member_arrays_that_disagree_in_structure_or_length_or_value_are_errors(
     elec, modes, M, _ = s.electrode_specs(PlantConfig())
     e1 = copy.deepcopy(elec)
     e1[0].r_leak = np.array([1e9, np.inf])
-    with pytest.raises(PiezoValueError, match="r_leak.*finite for some members"):
+    with pytest.raises(PiezoValueError,
+                       match=r"r_leak: expected finite for every member or for none.*inf at members \[1\]"):
         build_network(e1, modes, M)
     e2 = copy.deepcopy(elec)
     e2[0].c_p = np.array([1e-6, 2e-6])
     e2[0].t_p = np.array([1.0, 2.0, 3.0])
-    with pytest.raises(PiezoValueError, match="different lengths"):
+    with pytest.raises(PiezoValueError, match=r"t_p: expected 2 members \(as electrode 0 c_p\), got 3"):
         build_network(e2, modes, M)
     e3 = copy.deepcopy(elec)
     e3[0].c_p = np.array([1e-6, -2e-6])
@@ -104,7 +105,8 @@ def test_member_arrays_that_disagree_in_structure_or_length_or_value_are_errors(
         build_network(e3, modes, M)
     e4 = copy.deepcopy(elec)
     e4[0].c_p = np.ones((2, 2))
-    with pytest.raises(PiezoValueError, match="1-D member arrays"):
+    with pytest.raises(PiezoValueError,
+                       match=r"electrode 0 c_p: expected a number or a \(members,\) array, got shape \(2, 2\)"):
         build_network(e4, modes, M)
 
 
@@ -113,3 +115,21 @@ def test_compile_many_rejects_a_bad_configuration_and_period():
         compile_many([Twin(STACK)], None, PlantConfig(source="charge"))
     with pytest.raises(PiezoValueError, match="ts"):
         compile_many([Twin(STACK)], -1.0)
+
+
+def test_bad_twins_member_signs_shapes_and_entries_are_errors_naming_them():
+    s = Twin(STACK)
+    with pytest.raises(PiezoTypeError, match=r"twins\[1\]: expected a Twin, got str"):
+        compile_many([s, "nec"])
+    elec, modes, M, _ = s.electrode_specs(PlantConfig())
+    e1 = copy.deepcopy(elec)
+    e1[0].t_p = np.array([1.0, -2.0])
+    with pytest.raises(PiezoValueError, match=r"electrode 0 t_p \(member 1\): expected a value >= 0, got -2.0"):
+        build_network(e1, modes, M)
+    net = build_network(elec, modes, M)
+    with pytest.raises(PiezoValueError, match=r"A, B: expected shapes"):
+        discretize_zoh(net.A[None], net.B, 1e-5)
+    A = net.A.copy()
+    A[2, 3] = np.nan
+    with pytest.raises(PiezoValueError, match=r"network A\[2, 3\]: expected a finite entry, got nan"):
+        discretize_zoh(A, net.B, 1e-5)

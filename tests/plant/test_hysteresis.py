@@ -803,3 +803,17 @@ def test_virgin_series_limits_all_elastic_all_saturated_and_odd():
     qn, vhn = h.maxwell_slip_virgin_series(-1e3, c, k, f)
     assert (qn, vhn) == (-q, -vh)
     assert h.maxwell_slip_virgin_series(5.0, c, np.zeros(0), np.zeros(0)) == (5.0 * c, 0.0)
+
+
+def test_virgin_series_rejects_bad_capacitance_elements_and_voltage():
+    k, f = np.array([1e5, 2e5]), np.array([1.0, 2.0])
+    with pytest.raises(PiezoValueError, match="c"):
+        h.maxwell_slip_virgin_series(1.0, -1e-6, k, f)
+    with pytest.raises(PiezoValueError, match="v"):
+        h.maxwell_slip_virgin_series(np.nan, 1e-6, k, f)
+    with pytest.raises(PiezoValueError, match=r"k: expected values > 0, got -1.0 at index 1"):
+        h.maxwell_slip_virgin_series(1.0, 1e-6, np.array([1e5, -1.0]), f)
+    with pytest.raises(PiezoValueError, match=r"f: expected values >= 0"):
+        h.maxwell_slip_virgin_series(1.0, 1e-6, k, np.array([1.0, -2.0]))
+    with pytest.raises(PiezoValueError, match=r"k, f: expected two 1-D arrays of one length"):
+        h.maxwell_slip_virgin_series(1.0, 1e-6, k, f[:1])

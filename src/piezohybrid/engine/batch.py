@@ -1,8 +1,10 @@
 """Many simulations in one compiled call: one (twin, drive) parameter set per member, run across cores.
 
-All members must share the structure of the first (same preset kind, the same
-mechanisms, hysteresis element counts and drive kind); their parameter values
-may differ. Each member has its own noise stream (seed + member index).
+All members must share the array structure of the first (preset kind, state,
+element and branch counts, drive kind): mechanism switches that keep the arrays'
+shapes (noise, quantisation, offset, coupling, leakage, sensor dynamics) may be
+mixed, and so may every parameter value. Each member has its own noise stream
+(seed + member index).
 
 Three kernels give the same result, member by member and bit for bit:
 
@@ -35,7 +37,7 @@ from ..drive.base import Drive
 from ..errors import PiezoTypeError, PiezoValueError, require_choice, require_int, require_signal
 from ..plant import electronics as el
 from ..plant.twin import Twin, compile_many
-from ..plant.kernels import EI_UVH, slip_offsets
+from ..plant.kernels import EI_Q, EI_UVH, slip_offsets
 from . import stack8
 from .lanes import LANES, from_lanes, lane_work_rows, lanes_batch, to_lanes
 from .loop import closed_loop, work_size
@@ -81,10 +83,16 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
                    stride: int = 1, kernel: str = "auto") -> BatchResult:
     """Run every (twin, drive) member on ``reference`` (1-D, or 2-D with one row per member).
 
-    ``record`` names the signals kept (of ``electronics.REC_NAMES``); ``stride``
-    keeps one sample in that many. ``seed`` None switches noise off; otherwise
-    member b uses seed + b. ``kernel``: "auto", "stack8", "lanes" or "members" (module
-    docstring); "lanes" on a batch whose structure is not uniform is an error.
+    ``reference`` is one sample per controller period, in each drive's native unit or,
+    with ``reference_kind="displacement"``, in metres [m]; ``ts`` is the controller
+    period [s] (None: each twin's own, which must then agree). ``record`` names the
+    signals kept (of ``electronics.REC_NAMES``); ``stride`` keeps one sample in that
+    many. ``seed`` None switches noise off; otherwise member b uses seed + b.
+    ``kernel``: "auto", "stack8", "lanes" or "members" (module docstring). "stack8" on
+    a batch it does not cover or on a numba that cannot build it, and "lanes" on a
+    batch whose structure is not uniform, are errors. The result's ``kernel``,
+    ``kernel_note`` and ``rerun`` say which kernel ran, why a faster one did not, and
+    which members stack8 handed to ``closed_loop``.
     """
     require_choice("kernel", kernel, _KERNELS)
     prep = prepare_batch(members, reference, reference_kind=reference_kind, ts=ts, seed=seed, record=record,
@@ -116,9 +124,9 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
     if not members:
         raise PiezoValueError("members: expected at least one (twin, drive) pair, got none")
     for b, pair in enumerate(members):
-        if not (isinstance(pair, tuple) and len(pair) == 2 and isinstance(pair[0], Twin)
+        if not (isinstance(pair, (tuple, list)) and len(pair) == 2 and isinstance(pair[0], Twin)
                 and isinstance(pair[1], Drive)):
-            got = (f"({', '.join(type(x).__name__ for x in pair)})" if isinstance(pair, tuple)
+            got = (f"({', '.join(type(x).__name__ for x in pair)})" if isinstance(pair, (tuple, list))
                    else type(pair).__name__)
             raise PiezoTypeError(f"members[{b}]: expected a (Twin, Drive) pair, got {got}")
     require_choice("reference_kind", reference_kind, ("native", "displacement"))
@@ -224,7 +232,7 @@ def _stack8_build():
         return None, f"{type(exc).__name__}: {exc}"
 
 
-def _run_stack8(blocks, st, code, seeds, cols, rows, stride):
+def _run_stack8(kernel, st, code, seeds, cols, rows, stride):
     """The stack8 kernel on members padded to whole blocks of 8; members that reached the current limit
     are re-run with ``closed_loop`` (``_run_members``). Returns (rec, evc, the re-run member indices)."""
     W = stack8.W
@@ -232,20 +240,22 @@ def _run_stack8(blocks, st, code, seeds, cols, rows, stride):
     Bp = -(-B // W) * W
     pick = np.minimum(np.arange(Bp), B - 1)
 
-    def inner(a, read_only=False):  # (B, ...) -> blocks (nb, ..., W), member innermost, never a view of st
-        blocks = to_lanes(a if Bp == B else a[pick], True, W)
+    def inner(a, read_only=False):  # (B, ...) -> blocks (nb, ..., W), member innermost; a view of st only if read_only
+        out = to_lanes(a if Bp == B else a[pick], True, W)
         # to_lanes returns a view when the move is trivial (a member axis next to size-1 axes): the kernel
         # updates its state arrays in place, and the prepared batch must not change
-        return blocks if read_only or not np.shares_memory(blocks, a) else blocks.copy()
+        return out if read_only or not np.shares_memory(out, a) else out.copy()
 
-    PhiT, GamT, CrT, DrT = (inner(st[k]) for k in ("PhiT", "GamT", "CrT", "DrT"))
+    PhiT, GamT, CrT, DrT = (inner(st[k], read_only=True) for k in ("PhiT", "GamT", "CrT", "DrT"))
     ivh = int(st["eidx"][0, 0, EI_UVH])
     terms = stack8.term_lists(PhiT, GamT, CrT, DrT, ivh)
     nb = Bp // W
     rec = np.empty((nb, rows, cols.size, W))  # the kernel writes every row
     evc = np.zeros((nb, el.N_EV, W), dtype=np.int64)
     hfk = slip_offsets(st["hk"], st["hf"])
-    blocks(inner(st["native"], read_only=True), inner(st["dstate"]), inner(st["dparams"]), PhiT, GamT, CrT, DrT,
+    iq = int(st["eidx"][0, 0, EI_Q])
+    kernel(inner(st["native"], read_only=True), inner(st["dstate"]), inner(st["dparams"]),
+           np.ascontiguousarray(GamT[:, ivh, iq, :]),
            np.ascontiguousarray(st["eidx"][0]), inner(st["hk"][:, 0]), inner(st["hf"][:, 0]), inner(hfk[:, 0]),
            inner(st["hs"][:, 0]), inner(st["hmax"][:, 0]), inner(st["htheta"][:, 0]), inner(st["shr"][:, 0]),
            inner(st["shw"][:, 0]), inner(st["shs"][:, 0]), inner(st["shfrac"][:, 0]), inner(st["elec"]),

@@ -32,8 +32,7 @@ compilation only (the 8-trip member loops are unrolled before the loop vectorise
 runs, so only the SLP vectoriser packs them).
 
 Layouts (one block of ``W`` members, member index last): ref (n, W); dstate
-(N_STATE, W); dp (N_PARAMS, W); PhiT (nz, nz, W); GamT (nu, nz, W); CrT (nz, ny, W);
-DrT (nu, ny, W); hk, hf, hfk, hs (nh, W); hmax, htheta, shfrac (W,); shr, shw, shs
+(N_STATE, W); dp (N_PARAMS, W); gq (W,) Gamma[q, v_h]; hk, hf, hfk, hs (nh, W); hmax, htheta, shfrac (W,); shr, shw, shs
 (nsh, W); elec (N_EL, W); phis (4, W); gams (2, W); xs (3, W); z (nz, W); u (nu, W);
 rec (rows, ncols, W); ev_count (N_EV, W); member-major: rng_s (W, 4), rng_c (W, 2).
 """
@@ -207,7 +206,7 @@ def _normal_lanes(rs, ur, nx, P, krow, nrm, d, rng_s):
 N_K = 36
 
 
-def _kernel(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, shs, shfrac,
+def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, shs, shfrac,
             elec, phis, gams, xs, z, u, seeds, rec, ev_count, rng_s, rng_c, net_ptr, net_ix, net_cf,
             net_rows, out_ptr, out_ix, out_cf, out_rows, vh_ix, vh_cf, i0_ix, i0_cf, rec_src, stride):
     """8 members of the stack under the DCA for ``ref.shape[0]`` samples (layouts: module docstring).
@@ -217,7 +216,7 @@ def _kernel(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, 
     incremented. State arrays are updated in place. The network products run over row blocks (see
     :func:`term_lists`): ``net_*`` for Phi z + Gamma u with x = [z; u], ``out_*`` for the used rows of
     C z + D u; ``vh_*`` is the Gamma[:, v_h] column and ``i0_*`` the current row of [C D] (applied to
-    the new state); ``GamT`` is read for Gamma[q, v_h] only.
+    the new state); ``gq`` (W,) is Gamma[q, v_h] [C/V], the charge's sensitivity to v_h over a step.
     """
     nz = z.shape[0]
     nu = u.shape[0]
@@ -246,9 +245,9 @@ def _kernel(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, 
     swl = _local(NSH_MAX, np.float64)
     ssl = _local(NSH_MAX, np.float64)
     st = _local(12, np.float64)  # per-lane scalars of the loop
-    acc = _local(RB, np.float64)
-    vacc = _local(2, np.float64)
-    fx = _local(7, np.float64)  # exchange with the scalar solve fallback  # v, dv of the trial (constant indices: registers)  # accumulators of one row block (constant indices: registers)
+    acc = _local(RB, np.float64)  # accumulators of one row block (constant indices: registers)
+    vacc = _local(2, np.float64)  # v, dv of the trial (constant indices: registers)
+    fx = _local(7, np.float64)  # exchange with the scalar solve fallback
     nrm = _local(3, np.float64)
     rs = _local(4, np.uint64)
     ur = _local(1, np.uint64)
@@ -289,7 +288,7 @@ def _kernel(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, 
         P[K_IAVG, j] = elec[EL_IAVG, j]
         P[K_ALPHA, j] = elec[EL_AVG_ALPHA, j]
         P[K_TH, j] = htheta[j]
-        P[K_G, j] = GamT[ivh, iq, j]
+        P[K_G, j] = gq[j]
         P[K_KD, j] = dp[P_K, j]
         P[K_GD, j] = dp[P_GAIN, j]
         P[K_OFFD, j] = dp[P_OFFSET, j]
@@ -554,7 +553,7 @@ stack8_kernel = njit(cache=True, **OPTS)(_kernel)
 
 
 @njit(cache=True, parallel=True)
-def stack8_blocks(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, shs, shfrac,
+def stack8_blocks(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, shs, shfrac,
                   elec, phis, gams, xs, z, u, seeds, rec, ev_count, rng_s, rng_c, net_ptr, net_ix, net_cf, net_rows,
                   out_ptr, out_ix, out_cf, out_rows, vh_ix, vh_cf, i0_ix, i0_cf, rec_src, stride):
     """:func:`stack8_kernel` over every block of ``W`` members (the leading axis), blocks across threads.
@@ -564,7 +563,7 @@ def stack8_blocks(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs, 
     and ``stride``.
     """
     for b in prange(ref.shape[0]):
-        stack8_kernel(ref[b], dstate[b], dp[b], PhiT[b], GamT[b], CrT[b], DrT[b], eidx, hk[b], hf[b], hfk[b], hs[b],
+        stack8_kernel(ref[b], dstate[b], dp[b], gq[b], eidx, hk[b], hf[b], hfk[b], hs[b],
                       hmax[b], htheta[b], shr[b], shw[b], shs[b], shfrac[b], elec[b], phis[b], gams[b], xs[b], z[b],
                       u[b], seeds[b], rec[b], ev_count[b], rng_s[b], rng_c[b], net_ptr, net_ix, net_cf[b], net_rows,
                       out_ptr, out_ix, out_cf[b], out_rows, vh_ix, vh_cf[b], i0_ix, i0_cf[b], rec_src, stride)
@@ -575,7 +574,7 @@ def _sig_blocks():
     f = [None] + [types.Array(types.float64, d, "C") for d in (1, 2, 3, 4, 5)]
     i = [None] + [types.Array(types.int64, d, "C") for d in (1, 2, 3)]
     u8 = types.Array(types.uint64, 3, "C")
-    return types.void(f[3], f[3], f[3], f[4], f[4], f[4], f[4], i[2], f[3], f[3], f[3], f[3], f[2], f[2], f[3], f[3],
+    return types.void(f[3], f[3], f[3], f[2], i[2], f[3], f[3], f[3], f[3], f[2], f[2], f[3], f[3],
                       f[3], f[2], f[3], f[3], f[3], f[3], f[3], f[3], i[2], f[4], i[3], u8, f[3],
                       i[1], i[1], f[4], i[2], i[1], i[1], f[4], i[2], i[1], f[3], i[1], f[3], i[1], types.int64)
 
@@ -667,6 +666,6 @@ def unsupported(eidx: np.ndarray, elec: np.ndarray, signs: np.ndarray, code: int
         return f"{nsh} strain plays (the kernel takes at most {NSH_MAX})"
     if nz > NZ_MAX or nu > NU_MAX:
         return f"{nz} states and {nu} inputs (the kernel takes at most {NZ_MAX} and {NU_MAX})"
-    if np.any(rec_src >= N_REC_BASE):
+    if np.any(rec_src >= N_REC_BASE):  # a guard for callers of the kernel: simulate_batch records REC_NAMES only
         return "a recorded signal is a mechanical mode"
     return None

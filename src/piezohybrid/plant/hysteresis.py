@@ -44,6 +44,7 @@ from piezohybrid.errors import (
     require_choice,
     require_finite,
     require_int,
+    require_positive,
     require_signal,
 )
 
@@ -291,11 +292,17 @@ def maxwell_slip_virgin_series(v: float, c: float, k: np.ndarray, f: np.ndarray)
     the order of their thresholds f_i / k_i, and on the segment where the first m have saturated
     q = c (v - F_m) / (1 + c K_m) (F_m: their breakaway voltages, K_m: the elastance of the rest).
 
-    v : terminal voltage [V]; c : series capacitance [F]; k : element elastances [V/C] (> 0);
-    f : breakaway voltages [V] (> 0). Returns (q [C], H(q) [V]).
+    v : terminal voltage [V]; c : series capacitance [F] (> 0); k : element elastances [V/C] (> 0);
+    f : breakaway voltages [V] (>= 0). Returns (q [C], H(q) [V]).
     """
+    c = require_positive("c", c)
+    v = require_finite("v", v)
     k = np.asarray(k, dtype=float)
     f = np.asarray(f, dtype=float)
+    if k.ndim != 1 or f.shape != k.shape:
+        raise PiezoValueError(f"k, f: expected two 1-D arrays of one length, got shapes {k.shape} and {f.shape}")
+    _require_positive_all("k", k)
+    _require_positive_all("f", f, allow_zero=True)
     if k.size == 0 or v == 0.0:
         q = c * v
         return q, 0.0
@@ -405,7 +412,7 @@ def _require_positive_all(name: str, arr: np.ndarray, *, allow_zero: bool = Fals
     if np.any(bad):
         i = int(np.argmax(bad))
         rel = ">= 0" if allow_zero else "> 0"
-        raise PiezoValueError(f"{name}: expected values {rel}, got {arr[i]!r} at index {i}")
+        raise PiezoValueError(f"{name}: expected values {rel}, got {float(arr[i])!r} at index {i}")
 
 
 def _state_vector(name: str, value, size: int) -> np.ndarray:

@@ -47,6 +47,8 @@ class ElectrodeSpec:
     r_series : resistance of the voltage-source path [Ohm] (inf: current source
     only); c_series : capacitance inserted in series [F] (inf: none);
     amp_gain : amplifier gain [V/V]; amp_bandwidth : [Hz] (inf: static).
+    Any numeric field (creep tuples entry by entry) may hold a (members,) array:
+    one value per member of a sweep (see :func:`build_network`).
     """
 
     c_p: float
@@ -63,7 +65,7 @@ class ElectrodeSpec:
 
 @dataclass
 class ModeSpec:
-    """One mechanical mode: mass [kg], damping [N s/m], stiffness [N/m]."""
+    """One mechanical mode: mass [kg], damping [N s/m], stiffness [N/m] (each a number or a (members,) array)."""
 
     mass: float
     damping: float
@@ -72,7 +74,11 @@ class ModeSpec:
 
 @dataclass
 class Network:
-    """Continuous state-space model and the index maps the kernels need."""
+    """Continuous state-space model and the index maps the kernels need.
+
+    A (nz, nz), B (nz, nu), C (n_out, nz), D (n_out, nu); with member-array specs each
+    has a leading member axis (see :func:`build_network`).
+    """
 
     A: np.ndarray
     B: np.ndarray
@@ -192,18 +198,21 @@ def build_network(electrodes: list[ElectrodeSpec], modes: list[ModeSpec], coupli
 
 def _members(electrodes, modes) -> int:
     """The member count of specs whose fields hold arrays (0 if every field is a number)."""
-    sizes = set()
-    for spec in list(electrodes) + list(modes):
-        for v in vars(spec).values():
-            for x in (v if isinstance(v, tuple) else (v,)):
+    sizes: dict = {}  # member count -> the first field that has it
+    labelled = [(f"electrode {e}", s) for e, s in enumerate(electrodes)] + [(f"mode {j}", s) for j, s in enumerate(modes)]
+    for label, spec in labelled:
+        for name, v in vars(spec).items():
+            for k, x in enumerate(v if isinstance(v, tuple) else (v,)):
                 if not isinstance(x, np.ndarray) or x.ndim == 0:
                     continue
+                field = f"{label} {name}" + (f"[{k}]" if isinstance(v, tuple) else "")
                 if x.ndim > 1:
-                    raise PiezoValueError(f"network specs: expected numbers or 1-D member arrays, got shape {x.shape}")
-                sizes.add(len(x))
+                    raise PiezoValueError(f"{field}: expected a number or a (members,) array, got shape {x.shape}")
+                sizes.setdefault(len(x), field)
     if len(sizes) > 1:
-        raise PiezoValueError(f"network specs: member arrays of different lengths {sorted(sizes)}")
-    return sizes.pop() if sizes else 0
+        (n0, f0), (n1, f1) = list(sizes.items())[:2]
+        raise PiezoValueError(f"{f1}: expected {n0} members (as {f0}), got {n1}")
+    return next(iter(sizes)) if sizes else 0
 
 
 def _col(v) -> np.ndarray | float:
@@ -217,7 +226,8 @@ def _finite(name: str, v) -> bool:
         return math.isfinite(v)
     f = np.isfinite(v)
     if f.ndim and f.any() != f.all():
-        raise PiezoValueError(f"{name}: finite for some members and inf for others (a batch shares one structure)")
+        raise PiezoValueError(f"{name}: expected finite for every member or for none (a batch shares one "
+                              f"structure), got inf at members {np.flatnonzero(~f).tolist()}")
     return bool(np.all(f))
 
 
@@ -245,8 +255,11 @@ def _check_electrode(e: int, el: ElectrodeSpec) -> None:
     _positive(f"electrode {e} c_series", el.c_series, allow_inf=True)
     _positive(f"electrode {e} amp_gain", el.amp_gain)
     _positive(f"electrode {e} amp_bandwidth", el.amp_bandwidth, allow_inf=True)
-    if np.any(np.asarray(el.t_p) < 0):
-        raise PiezoValueError(f"electrode {e} t_p: expected a value >= 0, got {el.t_p}")
+    t_p = np.atleast_1d(np.asarray(el.t_p, dtype=float))
+    if np.any(t_p < 0):
+        b = int(np.flatnonzero(t_p < 0)[0])
+        member = f" (member {b})" if np.ndim(el.t_p) else ""
+        raise PiezoValueError(f"electrode {e} t_p{member}: expected a value >= 0, got {t_p[b]}")
     n = {len(el.creep_c), len(el.creep_tau), len(el.creep_eta)}
     if len(n) != 1:
         raise PiezoValueError(f"electrode {e} creep branches: expected equal lengths, got {n}")
@@ -270,6 +283,10 @@ def discretize_zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, 
     same as one call per member.
     """
     require_positive("h", h)
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    if A.ndim not in (2, 3) or B.ndim != A.ndim or A.shape[:-1] != B.shape[:-1] or A.shape[-1] != A.shape[-2]:
+        raise PiezoValueError(f"A, B: expected shapes (nz, nz) and (nz, nu), or both with a leading member axis, "
+                              f"got {A.shape} and {B.shape}")
     if A.ndim == 3:
         pairs = [discretize_zoh(a, b, h) for a, b in zip(A, B)]
         if len(pairs) == 1:
@@ -280,7 +297,10 @@ def discretize_zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, 
     aug[:nz, :nz] = A * h
     aug[:nz, nz:] = B * h
     if not np.all(np.isfinite(aug)):
-        raise PiezoValueError("network: A and B must be finite (check the electrode and mode parameters)")
+        r, c = np.argwhere(~np.isfinite(aug))[0]
+        which = f"A[{r}, {c}]" if c < nz else f"B[{r}, {c - nz}]"
+        raise PiezoValueError(f"network {which}: expected a finite entry, got {aug[r, c] / h} "
+                              "(check the electrode and mode parameters)")
     bal, _, _, scale, info = dgebal(aug, scale=1, permute=0)
     if info != 0:
         raise PiezoValueError(f"network: balancing failed (LAPACK dgebal info {info})")

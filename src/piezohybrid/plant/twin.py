@@ -26,7 +26,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..errors import PiezoValueError, require_positive
+from ..errors import PiezoTypeError, PiezoValueError, require_positive
 from ..presets import Preset, load_preset
 from . import electronics as el
 from .kernels import (EI_NHYST, EI_NSH, EI_Q, EI_ROW_I, EI_ROW_Q, EI_ROW_QINT, EI_ROW_VCSER,
@@ -390,11 +390,16 @@ def hysteresis_theta(g: float, elastance: float, damping: float = 0.05) -> float
 def compile_many(twins, ts: float | None = None, config: PlantConfig | None = None) -> list[CompiledPlant]:
     """Discretise and pack many twins at once (a parameter sweep); plant b equals ``twins[b].compile(ts, config)``.
 
-    Twins of one structure (kind, mechanisms, sub-steps, period, element and branch counts, which
-    resistors and capacitors are finite) share one network assembly with a member axis (see
-    ``network.build_network``), so a sweep pays the Python of the assembly once; each member's
-    numbers are those of its own compile, bit for bit. ``ts`` None: each twin's own sample time.
+    twins : sequence of Twin; ts : controller period [s] (None: each twin's ``sample_time``);
+    config : PlantConfig (None: the default). Twins of one structure (kind, mechanisms, sub-steps,
+    period, element and branch counts, which resistors and capacitors are finite) share one network
+    assembly with a member axis (see ``network.build_network``), so a sweep pays the Python of the
+    assembly once; each member's numbers are those of its own compile, bit for bit. Returns one
+    CompiledPlant per twin, in order.
     """
+    for b, twin in enumerate(twins):
+        if not isinstance(twin, Twin):
+            raise PiezoTypeError(f"twins[{b}]: expected a Twin, got {type(twin).__name__}")
     config = config or PlantConfig()
     if config.source not in ("voltage", "current"):
         raise PiezoValueError(f"config.source: expected 'voltage' or 'current', got {config.source!r}")
