@@ -276,6 +276,7 @@ def bench_cold_start() -> float:
 
 def run_bench(quick: bool = False) -> dict:
     """All measurements, their ratios, and whether each target is met."""
+    import numba
     # the machine may be shared and its speed drifts over seconds: the compiled loop and its
     # peers are measured in turns, three rounds, and each keeps its best
     comp = bench_compiled(1.0 if quick else 10.0)
@@ -307,7 +308,7 @@ def run_bench(quick: bool = False) -> dict:
               if key.endswith("_s_per_member_step")},
            "batch_setup_ms_per_member": batch["batch_setup_s_per_member"] * 1e3,
            "cold_start_s": cold}
-    n_all = max(int(k.split("_threads")[0].rsplit("_", 1)[1]) for k in batch if "_threads_" in k)
+    n_all = numba.get_num_threads()  # bench_batch times one thread and this many
 
     def best_kernel(threads: int, sim: bool) -> float:
         tag = "_sim_s_per_member_step" if sim else "_s_per_member_step"

@@ -144,12 +144,8 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
     elif ref.ndim != 2 or ref.shape[0] != B:
         raise PiezoValueError(f"reference: expected shape (n,) or ({B}, n), got {ref.shape}")
     else:
-        if ref.shape[1] < 2:
-            raise PiezoValueError(f"reference: expected at least 2 samples per member, got {ref.shape[1]}")
-        bad = np.argwhere(~np.isfinite(ref))
-        if bad.size:
-            r, c = bad[0]
-            raise PiezoValueError(f"reference: expected finite values, got {ref[r, c]} at member {r}, sample {c}")
+        for b in range(B):  # each member's row, as a 1-D reference is checked
+            require_signal(f"reference[{b}]", ref[b], min_length=2)
     compiled = _compile_members(members, ts)
     packs = [_pack(twin, drive, ref if ref.ndim == 1 else ref[b], reference_kind, ts, compiled)
              for b, (twin, drive) in enumerate(members)]

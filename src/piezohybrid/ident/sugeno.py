@@ -46,7 +46,6 @@ from piezohybrid.ident.regressors import (
     Normaliser,
     normaliser_apply,
     regressor_fill,
-    regressor_push,
     regressor_push_input,
     regressor_push_output,
     online_state,
