@@ -164,6 +164,16 @@ def test_hybrid_velocity_reports_table_1_and_never_loses_at_its_best_n(results):
         assert min(hyb) >= 0.8 * m[f"onestep_mae_um_f{f}"]
 
 
+def test_hybrid_velocity_reports_the_recordings_own_error(results):
+    """The recorded displacement against the twin's true one: at least the resolution's floor (a uniform
+    quantisation error of +/-0.045 um has a mean magnitude of 0.0225 um; noise only adds to it), rising
+    with the triangle's speed (the sensor's low-pass lags by a time, so its error grows with the rate)."""
+    m = results("ch4-hybrid-velocity").metrics
+    floors = [m[f"sensor_mae_um_f{f}"] for f in (15, 20, 50, 75)]
+    assert floors[0] >= 0.09 / 4 * 0.95
+    assert floors == sorted(floors) and floors[-1] > 2.0 * floors[0]
+
+
 @pytest.mark.xfail(strict=True, reason="known miss: the twin's cross-validated fuzzy model has a free-run MAE within "
                    "5-15 % of its one-step MAE on these triangles, so there is little accumulated error for the "
                    "method to remove (the rig's model had 0.46-1.6 um); the cutoff sweep in params.cutoff_sweep "

@@ -250,7 +250,8 @@ def _hybrid_realisation(seed: int, epochs: int, sweep: bool = False) -> dict:
     gain = float(np.mean([fit_velocity_gain(r.vs, r.y, r.dt) for r in train]))
     first = max(spec.first_index, max(HYBRID_N))
     out = {"rules": int(model.estimator_.model_.n_rules), "rcond": rc, "rcond_cv_rmse_um": scores,
-           "velocity_gain_um_per_v_s": gain, "first_sample": first, "mae": _hybrid_maes(model, tests, gain, first)}
+           "velocity_gain_um_per_v_s": gain, "first_sample": first, "mae": _hybrid_maes(model, tests, gain, first),
+           "sensor_mae": {f: _mae(rec.y_true, rec.y, first) for f, rec in tests.items()}}
     if sweep:
         out["sweep"] = {f"{c:g}": (out["mae"] if c == rc else
                                    _hybrid_maes(_fit_fuzzy(spec, train, c, acc, rej, epochs=epochs), tests, gain,
@@ -295,6 +296,7 @@ def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
         metrics[f"improvement_pct_f{f}"] = 100.0 * (1.0 - med[k] / metrics[f"mae_um_fuzzy_f{f}"])
         published[f"improvement_pct_f{f}"] = 100.0 * (1.0 - min(pub[1:]) / pub[0])
         metrics[f"onestep_mae_um_f{f}"] = float(np.median(one))
+        metrics[f"sensor_mae_um_f{f}"] = float(np.median([r["sensor_mae"][f] for r in runs]))
         # each realisation's own best-N cut, to show the spread
         cuts[f] = [float(100.0 * (1.0 - h.min() / a)) for h, a in zip(hyb, alone)]
     first = runs[0]["first_sample"]
@@ -314,6 +316,10 @@ def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "onestep_mae_um_* is the model's one-step MAE: a hybrid with exact increments cannot do much "
              "better than it, so where the free run is not worse than one-step prediction the method has "
              "nothing to remove.",
+             "sensor_mae_um_* is the recorded displacement's own MAE against the twin's true displacement over "
+             "the same samples (0.09 um resolution, noise and the sensor's low-pass lag): the part of every "
+             "column's error that lies in the measurement the errors are taken against, which neither the model "
+             "nor the method can remove.",
              "params.cutoff_sweep (first realisation) refits the model at every cutoff of "
              f"{list(SWEEP_RCONDS)} and repeats the table for each: the less regularised models carry more "
              "accumulated error (mae_um_fuzzy above onestep_mae_um), and there the method cuts more; the figure "

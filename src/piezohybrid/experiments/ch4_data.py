@@ -27,13 +27,18 @@ UM = 1e6
 
 @dataclass
 class Record:
-    """One record at the model rate: commanded voltage u [V], displacement y [um], sensing voltage vs [V]."""
+    """One record at the model rate: commanded voltage u [V], displacement y [um], sensing voltage vs [V].
+
+    ``y`` is what the sensor recorded; ``y_true`` [um], the twin's true displacement at the same
+    instants, is kept beside it to measure the recording's own error (None where not known).
+    """
 
     name: str
     u: np.ndarray
     y: np.ndarray
     vs: np.ndarray
     dt: float = TS_MODEL
+    y_true: np.ndarray | None = None
 
 
 def ch4_twin() -> Twin:
@@ -53,7 +58,9 @@ def _record(twin: Twin, name: str, volts: np.ndarray, seed: int) -> Record:
     # t_k-1, the alignment ch4.3 eq 21 needs (vs[0] = 0: no current before the record)
     blocks = res["vs_meas"][:n].reshape(-1, DECIMATE).mean(axis=1)
     vs = np.concatenate(([0.0], blocks[:-1]))
-    return Record(name, np.ascontiguousarray(u), np.ascontiguousarray(y), np.ascontiguousarray(vs))
+    y_true = res["x"][:n:DECIMATE] * UM
+    return Record(name, np.ascontiguousarray(u), np.ascontiguousarray(y), np.ascontiguousarray(vs),
+                  y_true=np.ascontiguousarray(y_true))
 
 
 def training_records(twin: Twin | None = None, seed: int = 0, duration: float = 2.0) -> list[Record]:
