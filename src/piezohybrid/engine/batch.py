@@ -36,7 +36,7 @@ from numba import njit, prange
 from ..drive.base import Drive
 from ..errors import PiezoTypeError, PiezoValueError, require_choice, require_int, require_signal
 from ..plant import electronics as el
-from ..plant.twin import Twin, compile_many
+from ..plant.twin import CompiledPlant, Twin, compile_many
 from ..plant.kernels import EI_Q, EI_UVH, slip_offsets
 from . import stack8
 from .lanes import LANES, from_lanes, lane_work_rows, lanes_batch, to_lanes
@@ -146,8 +146,8 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
     else:
         for b in range(B):  # each member's row, as a 1-D reference is checked
             require_signal(f"reference[{b}]", ref[b], min_length=2)
-    compiled = _compile_members(members, ts)
-    packs = [_pack(twin, drive, ref if ref.ndim == 1 else ref[b], reference_kind, ts, compiled)
+    plants = _compile_members(members, ts)
+    packs = [_pack(twin, drive, ref if ref.ndim == 1 else ref[b], reference_kind, plants[b])
              for b, (twin, drive) in enumerate(members)]
     first = packs[0]
     for b, p in enumerate(packs[1:], start=1):
@@ -317,29 +317,22 @@ def _run_lanes(st, code, seeds, cols, rows, stride):
     return from_lanes(rec)[:B], from_lanes(evc)[:B]
 
 
-def _plant_key(twin: Twin, drive: Drive, ts) -> tuple:
-    cfg = drive.plant_config()
-    return id(twin), cfg.source, cfg.c_series, cfg.r_parallel, cfg.adc_timing, ts
-
-
-def _compile_members(members: Sequence[tuple[Twin, Drive]], ts) -> dict:
-    """The members' compiled plants by ``_plant_key``: members that share a Twin and a plant configuration share
+def _compile_members(members: Sequence[tuple[Twin, Drive]], ts) -> list[CompiledPlant]:
+    """The members' compiled plants, in order: members that share a Twin and a plant configuration share
     one plant, and the twins of one configuration are compiled together (``plant.twin.compile_many``)."""
-    by_cfg: dict = {}
+    by_cfg: dict = {}  # configuration -> (PlantConfig, {id(twin): twin})
+    keys = []
     for twin, drive in members:
-        key = _plant_key(twin, drive, ts)
         cfg = drive.plant_config()
-        group = by_cfg.setdefault((cfg.source, cfg.c_series, cfg.r_parallel, cfg.adc_timing), (cfg, {}))
-        group[1].setdefault(key, twin)
-    compiled: dict = {}
-    for cfg, twins in by_cfg.values():
-        for key, cp in zip(twins, compile_many(list(twins.values()), ts, cfg)):
-            compiled[key] = (twins[key], cp)  # the twin is kept so its id stays unique
-    return compiled
+        ck = (cfg.source, cfg.c_series, cfg.r_parallel, cfg.adc_timing)
+        by_cfg.setdefault(ck, (cfg, {}))[1].setdefault(id(twin), twin)  # members keeps every twin alive
+        keys.append((ck, id(twin)))
+    compiled = {(ck, tid): cp for ck, (cfg, twins) in by_cfg.items()
+                for tid, cp in zip(twins, compile_many(list(twins.values()), ts, cfg))}
+    return [compiled[k] for k in keys]
 
 
-def _pack(twin: Twin, drive: Drive, ref: np.ndarray, reference_kind: str, ts, compiled: dict) -> dict[str, Any]:
-    cp = compiled[_plant_key(twin, drive, ts)][1]
+def _pack(twin: Twin, drive: Drive, ref: np.ndarray, reference_kind: str, cp: CompiledPlant) -> dict[str, Any]:
     native = drive.reference_from_displacement(twin, ref, cp.ts) if reference_kind == "displacement" else ref
     dparams = drive.params(twin, cp.ts)
     st = cp.init_state()

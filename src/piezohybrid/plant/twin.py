@@ -450,9 +450,7 @@ def _compile_group(twins: list, parts: list, config: PlantConfig) -> list[Compil
     else:
         electrodes = [_stack_specs([p[2][e] for p in parts]) for e in range(E)]
         modes = [_stack_specs([p[3][j] for p in parts]) for j in range(len(modes0))]
-    net = build_network(electrodes, modes, M)
-    if net.A.ndim == 2:  # one twin: give the network the member axis
-        net.A, net.B, net.C, net.D = net.A[None], net.B[None], net.C[None], net.D[None]
+    net = _with_member_axis(build_network(electrodes, modes, M))
     if twins[0].kind == "tube" and not twins[0].mechanisms["coupling"]:
         _remove_back_coupling(net, electrodes, M)
     Phi, Gam = discretize_zoh(net.A, net.B, ts / nsub)
@@ -502,6 +500,13 @@ def _compile_group(twins: list, parts: list, config: PlantConfig) -> list[Compil
     return out
 
 
+def _with_member_axis(net: Network) -> Network:
+    """``net`` with a leading member axis on A, B, C, D (added if it was built from the specs of one twin)."""
+    if net.A.ndim == 2:
+        net.A, net.B, net.C, net.D = net.A[None], net.B[None], net.C[None], net.D[None]
+    return net
+
+
 def _remove_back_coupling(net: Network, electrodes, M) -> None:
     """Tube without coupling: keep the force on the modes but drop the back-EMF terms.
 
@@ -511,9 +516,7 @@ def _remove_back_coupling(net: Network, electrodes, M) -> None:
     el0 = [copy.deepcopy(x) for x in electrodes]
     for x in el0:
         x.t_p = np.zeros_like(np.asarray(x.t_p, dtype=float))
-    n0 = build_network(el0, [ModeSpec(1.0, 0.0, 1.0) for _ in range(M.shape[0])], M)
-    if n0.A.ndim == 2:  # specs of one twin: the member axis of net
-        n0.A, n0.B, n0.C, n0.D = n0.A[None], n0.B[None], n0.C[None], n0.D[None]
+    n0 = _with_member_axis(build_network(el0, [ModeSpec(1.0, 0.0, 1.0) for _ in range(M.shape[0])], M))
     mech_rows = set()
     for j in range(M.shape[0]):
         xs = int(np.argmax(net.C[0, net.output_row[("x", j)]]))
