@@ -113,6 +113,25 @@ def test_two_epochs_match_naive_reference():
     np.testing.assert_allclose(an.model_.consequents, best[2], rtol=1e-7, atol=1e-9)
 
 
+def test_sigma_floor_is_min_sigma_ratio_times_the_initial_sigma():
+    # documented: min_sigma_ratio is the floor of each sigma as a fraction of its initial value.
+    # A long step (0.3 in parameter space) with a floor of 0.9 sigma_0 clips some widths.
+    X, y = smooth_data(80, seed=3)
+    init = sugeno_from_subclust(X, y, 0.6)
+    step, ratio = 0.3, 0.9
+    an = Anfis(n_epochs=2, initial_step=step, min_sigma_ratio=ratio).fit(X, y, init=init)
+    Q0, e0, C1, S1_raw = naive_epoch(init.centres, init.sigmas, X, y, step)
+    floor = ratio * init.sigmas
+    assert np.any(S1_raw < floor) and np.any(S1_raw > floor)    # the floor is active for some widths only
+    S1 = np.maximum(S1_raw, floor)
+    Q1, e1, _, _ = naive_epoch(C1, S1, X, y, step)
+    _, e1_raw, _, _ = naive_epoch(C1, S1_raw, X, y, step)
+    assert abs(e1 - e1_raw) > 1e-6 * e1                            # the two are distinguishable
+    np.testing.assert_allclose(an.train_error_, [e0, e1], rtol=1e-9)
+    if an.best_epoch_ == 1:
+        np.testing.assert_allclose(an.model_.sigmas, S1, rtol=1e-12)
+
+
 def test_reduces_training_error_on_smooth_function():
     X, y = smooth_data(400, seed=4)
     init = sugeno_from_subclust(X, y, 0.5)

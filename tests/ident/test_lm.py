@@ -111,6 +111,21 @@ def test_mu_max_reached_when_no_step_can_lower_the_cost():
     np.testing.assert_array_equal(res.p, [-1.2, 1.0])
 
 
+def test_a_step_of_equal_cost_is_not_accepted():
+    # "A step is accepted only when the cost falls": on a plateau (a residual that does not
+    # depend on p, with a Jacobian that claims it does) every trial step has exactly the
+    # cost of p0, so none may be taken; the solver must end at mu_max, not converged.
+    res = levenberg_marquardt(lambda p: np.array([1.0, -2.0]), lambda p: np.array([[1.0], [1.0]]), [0.3],
+                              mu_max=1e3)
+    assert not res.converged
+    assert res.n_iter == 0
+    assert "mu_max" in res.message
+    np.testing.assert_array_equal(res.p, [0.3])
+    np.testing.assert_array_equal(res.history, [2.5])
+    # mu0 = 1e-3 times 10 per rejected step: 1e-3 .. 1e3 are tried, 7 trials after p0
+    assert res.n_fev == 1 + 7
+
+
 def test_rank_deficient_problem_is_solved():
     # two parameters enter only through their sum: J^T J is singular, the damping copes
     x = np.linspace(0.0, 1.0, 20)

@@ -342,6 +342,35 @@ def test_first_sample_is_initial_extremum():
     np.testing.assert_array_equal(tr.count, [0] * 5)
 
 
+def test_equal_extreme_values_keep_the_latest_instant():
+    # documented: "Among equal extreme values the latest instant is kept" (a flat top, a flat bottom)
+    u = np.array([0.0, 1.0, 2.0, 2.0, 1.0, 0.0, 0.0, 1.0])
+    y = 10.0 * np.arange(u.size)
+    np.testing.assert_array_equal(turning_points(u), [3, 6])
+    tr = extremum_trace(u, y)
+    np.testing.assert_array_equal(tr.index, [0, 0, 0, 0, 3, 3, 3, 6])
+    np.testing.assert_array_equal(tr.y_ex, [0.0, 0.0, 0.0, 0.0, 30.0, 30.0, 30.0, 60.0])
+    # mirror image: the flat bottom first
+    np.testing.assert_array_equal(turning_points(-u), [3, 6])
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_moving_back_by_exactly_the_threshold_confirms_nothing(sign):
+    # documented: a turning point needs the input to move back by MORE than the threshold.
+    # All values are exact in binary, so the equality case is exact.
+    h = 0.5
+    u = sign * np.array([2.0, 1.0, 0.0, 0.5, 0.75])   # back by exactly h at j = 3, by 0.75 at j = 4
+    tr = extremum_trace(u, threshold=h)
+    np.testing.assert_array_equal(tr.count, [0, 0, 0, 0, 1])
+    np.testing.assert_array_equal(tr.index, [0, 0, 0, 0, 2])
+    # before a direction is known: a move of exactly h from the first sample sets none, so
+    # 0.5 is no running extremum and coming back from it confirms nothing
+    v = sign * np.array([0.0, 0.5, -0.25, -0.75])
+    tr = extremum_trace(v, threshold=h)
+    np.testing.assert_array_equal(tr.count, [0, 0, 0, 0])
+    np.testing.assert_array_equal(tr.u_ex, [0.0] * 4)
+
+
 # ---------------------------------------------------------------------------
 # Bad inputs
 # ---------------------------------------------------------------------------

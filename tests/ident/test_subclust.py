@@ -113,6 +113,21 @@ def test_accept_boundary_moves_with_accept_ratio():
     assert len(subclust(two_groups(4, 2, 0.25), 0.5, BOX, accept=0.9, reject=r + 0.01)[0]) == 1
 
 
+def test_ratio_equal_to_reject_ends_the_search():
+    # "the end of the search if P / P1 <= reject": the boundary itself stops.
+    # Three points at 0 and one at 1, r_a = 0.05 (r_b = 0.0625): 4 (1 / 0.05)^2 = 1600 and
+    # 4 (1 / 0.0625)^2 = 1024 are both beyond float64 underflow of exp, so the groups do not
+    # interact at all: P_A = 3, P_B = 1, and the first centre (A) zeroes P_A exactly. The
+    # next candidate has P / P1 = 1 / 3 exactly and is far (distance test 1/3 + 20 >= 1).
+    X = np.array([[0.0], [0.0], [0.0], [1.0]])
+    np.testing.assert_array_equal(potentials(X, 0.05), [3.0, 3.0, 3.0, 1.0])
+    C, _ = subclust(X, 0.05, reject=1.0 / 3.0)
+    np.testing.assert_array_equal(C, [[0.0]])
+    # just below the boundary the grey zone applies and the far point is a centre
+    C, _ = subclust(X, 0.05, reject=np.nextafter(1.0 / 3.0, 0.0))
+    np.testing.assert_array_equal(C, [[0.0], [1.0]])
+
+
 def test_centres_in_data_units_and_sigma_from_range():
     X = two_groups(4, 2, 0.4) * 10 - 3               # data on [-3, 1]
     C, s = subclust(X, 0.5)

@@ -221,6 +221,17 @@ def test_reads_a_controldesk_v5_capture(tmp_path):
     assert tr.metadata["layout"] == "controldesk" and tr.metadata["description"] == "capture 1"
 
 
+def test_controldesk_time_unit_is_honoured(tmp_path):
+    # X.Unit = "ms": a raster of 0.5 ms steps is dt = 5e-4 s, t0 = 2 ms = 2e-3 s
+    s = controldesk_struct(n=10)
+    s["X"] = {"Name": "Time", "Type": "Time", "Data": 2.0 + 0.5 * np.arange(10), "Unit": "ms"}
+    path = tmp_path / "cd_ms.mat"
+    scipy.io.savemat(str(path), {"exp_002": s}, oned_as="row")
+    tr = read_mat(path)
+    assert tr.dt == pytest.approx(5e-4, rel=1e-12)
+    assert tr.t0 == pytest.approx(2e-3, rel=1e-12)
+
+
 def test_reads_a_simulink_structure_with_time(tmp_path):
     t = np.arange(30) * 0.002
     sig = np.empty((1, 2), dtype=[("values", object), ("dimensions", object), ("label", object),
@@ -323,6 +334,23 @@ def test_non_uniform_time_names_file_column_and_first_bad_index(tmp_path):
     path = write_text(tmp_path / "dec.csv", "t,u\n1,0\n0,0\n")
     with pytest.raises(PiezoValueError, match=r"dec\.csv: time column 't': expected increasing time"):
         read_csv(path)
+
+
+def test_time_uniformity_tolerance_is_relative_to_the_step(tmp_path):
+    # TIME_RTOL (1e-6) is relative to the median step, so the verdict does not depend on dt:
+    # a 1e-4 relative step error is rejected at 1 MHz sampling ...
+    path = write_text(tmp_path / "fast.csv", "t [s],u\n0,0\n1e-6,0\n2e-6,0\n3.0001e-6,0\n4e-6,0\n")
+    with pytest.raises(PiezoValueError, match=r"fast\.csv: time column 't'.*first bad index 3"):
+        read_csv(path)
+    # ... and the same column written in microseconds is rejected too
+    path = write_text(tmp_path / "fast_us.csv", "t [us],u\n0,0\n1,0\n2,0\n3.0001,0\n4,0\n")
+    with pytest.raises(PiezoValueError, match=r"fast_us\.csv: time column 't'.*first bad index 3"):
+        read_csv(path)
+    # while a 5e-7 relative error at dt = 1000 s is within the tolerance
+    path = write_text(tmp_path / "slow.csv", "t [s],u\n0,0\n1000,1\n2000,2\n3000.0005,3\n4000,4\n")
+    tr = read_csv(path)
+    assert tr.dt == pytest.approx(1000.0, rel=1e-12)
+    np.testing.assert_array_equal(tr["u"], [0.0, 1.0, 2.0, 3.0, 4.0])
 
 
 def test_ragged_rows_and_text_cells(tmp_path):

@@ -26,7 +26,7 @@ Iteration ``k`` (1-based) is one Jacobian evaluation plus the trial steps until 
 accepted; it is what neural-network training calls an epoch. The solver stops when
 
 * the gradient is small: ``max|g| <= tol``, or the cost is exactly zero (converged);
-* an accepted step lowers the cost by less than ``tol * cost`` (converged);
+* an accepted step lowers the cost by at most ``tol`` times the cost before the step (converged);
 * an accepted step is small: ``||dp|| <= tol * (||p|| + tol)`` (converged);
 * ``mu`` would exceed ``mu_max``: no step lowers the cost any more (not converged);
 * ``max_iter`` iterations were run (not converged);
