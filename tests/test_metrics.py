@@ -110,6 +110,20 @@ def test_single_valued_curve_has_no_hysteresis():
     assert m.max_hysteresis_pct(u, u ** 3 + 0.2 * u) < 0.05
 
 
+def test_hysteresis_grid_spans_only_the_overlap_of_the_branches():
+    """u rises from -1 to 1 and falls back only to 0.8: the branches overlap on [0.8, 1] only.
+
+    Rising y = u, falling y = u + (1 - u)/2: the width (1 - u)/2 is largest, 0.1, at the end of the
+    overlap u = 0.8; y spans 2, so 5 %. The 100-bin grid over the overlap (bins of 0.002) resolves it
+    to within half a bin of u (0.0005 in width, 0.025 %).
+    """
+    up = np.linspace(-1.0, 1.0, 20001)
+    down = np.linspace(1.0, 0.8, 2001)[1:]
+    u = np.concatenate((up, down))
+    y = np.concatenate((up, down + 0.5 * (1.0 - down)))
+    assert m.max_hysteresis_pct(u, y) == pytest.approx(5.0, abs=0.03)
+
+
 def test_hysteresis_needs_a_loop():
     u = np.linspace(0, 1, 100)
     with pytest.raises(PiezoValueError, match="u"):
@@ -182,6 +196,14 @@ def test_settling_time_edge_cases():
         m.settling_time(t[::-1], y)
     with pytest.raises(PiezoValueError, match="tol_frac"):
         m.settling_time(t, y, tol_frac=0.0)
+
+
+def test_settling_time_band_edge_counts_as_inside():
+    # |y - final| <= tol |final| is inside: 1.25 and 0.75 lie exactly on the edge of the 25 % band of 1.0
+    t = np.arange(6.0)
+    y = np.array([0.0, 0.5, 1.25, 0.75, 1.0, 1.0])
+    assert m.settling_time(t, y, tol_frac=0.25) == 2.0
+    assert m.settling_time(t, y, tol_frac=0.25, final=1.0) == 2.0
 
 
 # ----------------------------------------------------------------------------- SNR / SINAD

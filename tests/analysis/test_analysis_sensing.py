@@ -41,6 +41,17 @@ def test_choose_resistor_unbounded_when_adc_branch_is_small():
     assert sensing.choose_sensing_resistor(25e-6, 100.0, Q_PER_M, 10.0, rp=10.0, r_adc=20.0) == math.inf
 
 
+def test_choose_resistor_unbounded_when_adc_branch_equals_the_limit():
+    # With the ADC branch exactly at the limit R_T = v_adc_max / (2 pi f Q' D), R_T = Rs || branch stays
+    # below it for every finite Rs and reaches it only as Rs -> inf: the answer is the open resistor.
+    v_max = 2.0 * math.pi * 50.0
+    limit = v_max / (2.0 * math.pi * 1.0 * 1.0 * 1.0)   # f = 1 Hz, D = 1 m, Q' = 1 C/m
+    assert sensing.sensing_voltage_amplitude(limit, 1.0, 1.0, 1.0) == v_max
+    assert sensing.choose_sensing_resistor(1.0, 1.0, 1.0, v_max, rp=0.0, r_adc=limit) == math.inf
+    assert sensing.choose_sensing_resistor(1.0, 1.0, 1.0, v_max, rp=0.0, r_adc=2.0 * limit) == pytest.approx(
+        2.0 * limit, rel=1e-12)   # Rs || 2L = L  =>  Rs = 2L
+
+
 def test_snr_closed_form_and_20db_per_decade():
     noise = 1e-3
     s1 = sensing.snr_db(50.0, 1.0, 5e-6, Q_PER_M, noise)

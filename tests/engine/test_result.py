@@ -405,3 +405,17 @@ def test_plot_on_given_axes(result):
     with pytest.raises(PiezoTypeError, match="scale"):
         result.plot(scale={"m": 1e6})
     assert isinstance(fig.axes[0], Axes)
+
+
+# --------------------------------------------------------------------------- units of a simulated run
+
+def test_simulated_signals_carry_their_si_units():
+    """Each recorded signal of simulate() carries the SI unit of its quantity (the DCA's reference and
+    aux are charges)."""
+    from piezohybrid import Twin, simulate
+    from piezohybrid.drive import DCA
+    res = simulate(Twin("nec-ae0505d44h40"), DCA(), np.zeros(20), ts=1e-4, seed=None)
+    expected = {"dac": "V", "v_amp": "V", "v_piezo": "V", "current": "A", "vs": "V", "vs_meas": "V",
+                "q_core": "C", "q_delivered": "C", "x": "m", "x_sensor": "m", "v_sense_element": "V",
+                "drive_aux": "C", "native_reference": "C"}
+    assert {name: res.units[name] for name in expected} == expected

@@ -301,6 +301,16 @@ def test_raster_ramp_with_fewer_lines_holds_at_the_top():
     np.testing.assert_array_equal(y[400:], 2.0)
 
 
+def test_raster_default_line_count_is_not_lost_to_rounding():
+    # 0.3 s of 0.1 s lines is 3 complete lines, although 0.3 / 0.1 == 2.9999999999999996 in floating point
+    assert 0.3 / (0.5 / 5.0) < 3.0
+    x, y = sig.raster(0.3, 1e-3, 5.0, 1.0, 2.0)
+    t = np.arange(300) * 1e-3
+    np.testing.assert_allclose(y, -2.0 + 4.0 * t / 0.3, atol=1e-12)   # a ramp over all 3 lines, no hold
+    x3, y3 = sig.raster(0.3, 1e-3, 5.0, 1.0, 2.0, n_lines=3)
+    np.testing.assert_array_equal(y, y3)
+
+
 def test_raster_stair():
     x, y = sig.raster(1.0, 1e-3, 5.0, 1.0, 3.0, y_shape="stair")  # 10 lines
     held = y.reshape(10, 100)

@@ -402,6 +402,24 @@ def test_maxwell_slope_is_elastic_sum_after_reversal_and_zero_when_all_slip():
     assert slope == pytest.approx(k.sum())  # just after reversal all are elastic
 
 
+def test_maxwell_slope_at_exactly_the_breakaway_point_is_the_slipping_sides():
+    """Hand-worked, exact in binary: k = (2, 4) V/C, f = (1, 1) V, sliders at rest.
+
+    At q = 0.25 C element 2 sits exactly at its breakaway voltage (4 * 0.25 = 1 V): it
+    contributes f = 1 V and, as documented, the slope of the slipping side (0); element 1
+    is elastic (0.5 V, slope 2). At q = 0.5 C both are at or past breakaway.
+    """
+    k, f, s = np.array([2.0, 4.0]), np.array([1.0, 1.0]), np.zeros(2)
+    assert maxwell_slip_trial(0.25, k, f, s) == (1.5, 2.0)
+    assert maxwell_slip_trial(-0.25, k, f, s) == (-1.5, 2.0)
+    assert maxwell_slip_trial(0.5, k, f, s) == (2.0, 0.0)
+    assert maxwell_slip_trial(-0.5, k, f, s) == (-2.0, 0.0)
+    assert MaxwellSlip(k, f).trial(0.25) == (1.5, 2.0)
+    # the slope is the one-sided derivative going on into slip (outward from the elastic range)
+    dq = 2.0 ** -20
+    assert (maxwell_slip_trial(0.25 + dq, k, f, s)[0] - 1.5) / dq == 2.0
+
+
 def test_maxwell_equals_stop_and_play_pi():
     rng = np.random.default_rng(14)
     ms = example_maxwell()
@@ -424,6 +442,21 @@ def test_maxwell_equals_stop_and_play_pi():
     # slider positions are the play outputs
     order = np.argsort(r, kind="stable")
     np.testing.assert_allclose(pi.state, ms.state[order], rtol=0, atol=1e-18)
+
+
+def test_maxwell_to_pi_carries_the_state_of_unsorted_elements():
+    """Elements not in threshold order (f/k = 4e-7, 1e-7, 6e-7, 3e-7 C): after a path has moved the
+    sliders, the converted PI model must continue the same operator (same output on the rest of the path)."""
+    rng = np.random.default_rng(21)
+    k = np.array([1.0e7, 3.0e7, 0.5e7, 2.0e7])
+    f = np.array([4.0, 3.0, 3.0, 6.0])
+    assert np.any(np.diff(f / k) < 0)
+    ms = MaxwellSlip(k, f)
+    q = random_walk(rng, 2000, 1e-7)
+    ms.apply(q[:1000])
+    assert np.any(ms.state != 0.0)
+    pi = ms.to_prandtl_ishlinskii()
+    np.testing.assert_allclose(pi.apply(q[1000:]), ms.apply(q[1000:]), rtol=0, atol=1e-9 * f.sum())
 
 
 def test_maxwell_from_pi_equivalent():
@@ -535,6 +568,21 @@ def test_preisach_demagnetised_state_matches_decaying_input():
     np.testing.assert_array_equal(r.state, q.state)
     r.reset("positive")
     assert np.all(r.state == 1.0)
+
+
+def test_preisach_relay_switches_at_exactly_its_thresholds():
+    """Hand-worked: u >= alpha sets +1 (tested first), u <= beta sets -1, in between the relay holds.
+
+    Relay 0 sits on the diagonal (alpha = beta = 1), relay 1 at (alpha, beta) = (2, 0); start at -1.
+    """
+    alpha, beta, w = np.array([1.0, 2.0]), np.array([1.0, 0.0]), np.array([1.0, 10.0])
+    state = np.array([-1.0, -1.0])
+    expected = [(1.0, [1.0, -1.0]), (2.0, [1.0, 1.0]), (1.0, [1.0, 1.0]), (0.5, [-1.0, 1.0]),
+                (0.0, [-1.0, -1.0]), (1.0, [1.0, -1.0])]
+    for u, relays in expected:
+        y = preisach_step(u, alpha, beta, w, state)
+        assert state.tolist() == relays
+        assert y == float(np.dot(w, relays))
 
 
 def test_preisach_matches_plain_reference_and_step():

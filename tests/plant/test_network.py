@@ -126,6 +126,21 @@ def test_leakage_divides_the_dc_voltage():
     assert _out(net, z, u, "i") == approx(g / (r + rl), rel=1e-12)
 
 
+def test_leakage_is_across_the_terminals_including_the_hysteresis_voltage():
+    """R_L is across the electrode (dq/dt = i - v_pz / R_L), so at DC the divider R, R_L sets v_pz whatever
+    the slip voltage v_h: v_pz = V R_L/(R + R_L), i = V/(R + R_L), and v_p = v_pz - v_h carries the rest."""
+    r, rl, g, vh = 1e3, 1e5, 10.0, 3.0
+    net = build_network([ElectrodeSpec(c_p=1e-6, r_leak=rl, t_p=0.0, r_series=r, amp_gain=g)], [],
+                        np.zeros((0, 1)))
+    u = np.zeros(net.B.shape[1])
+    u[net.input_cmd[0]] = 1.0
+    u[net.input_vh[0]] = vh
+    z = _dc_state(net, u)
+    assert _out(net, z, u, "v_pz") == approx(g * rl / (r + rl), rel=1e-12)
+    assert _out(net, z, u, "i") == approx(g / (r + rl), rel=1e-12)
+    assert _out(net, z, u, "v_p") == approx(g * rl / (r + rl) - vh, rel=1e-12)
+
+
 def test_twin_stack_charge_per_metre_is_the_network_dc_ratio():
     """The twin's small-signal charge per metre equals q/x of its own network at DC (no creep or leakage)."""
     twin = Twin(STACK).with_mechanisms(creep=False, leakage=False)

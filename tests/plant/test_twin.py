@@ -229,6 +229,50 @@ def test_quasi_static_hysteresis_is_rate_independent():
     assert gap_creep > 3 * gap
 
 
+@pytest.mark.parametrize("ts", [1e-5, 1e-3])  # theta = 1/2 (trapezoidal) and a stiff step (theta > 1/2)
+def test_voltage_ramp_from_rest_settles_on_the_virgin_curve_of_the_slip_elements(ts):
+    """Static equilibrium after a monotonic ramp from the virgin state to V, then a hold.
+
+    No current flows, so V = v_h + v_p; the mechanics is at rest, k x = T v_p, so the core
+    charge q = C_p v_p + T x = (C_p + T^2/k) v_p. The sliders never reversed, so
+    v_h = H(q) = sum_i clip(k_i q, -f_i, f_i). The root of q = C_core (V - H(q)) is found
+    here by bisection (brentq), and x = T (V - H(q)) / k.
+    """
+    from scipy.optimize import brentq
+    quiet = dict(creep=False, leakage=False, amplifier_dynamics=False, noise=False, quantization=False,
+                 strain_hysteresis=False)
+    twin = Twin(STACK).with_mechanisms(**quiet)
+    d = twin.derived()
+    cp = twin.compile(ts)
+    k, f = cp.hk[0], cp.hf[0]
+    assert k.size > 1
+    v = 60.0
+    ramp = v * np.arange(1, int(round(0.02 / ts)) + 1) * ts / 0.02
+    ref = np.concatenate((ramp, np.full(int(round(0.01 / ts)), v)))
+    res = simulate(twin, VoltageDrive(), ref, ts=ts, seed=None)
+    assert not res.events
+    c_core = d["c_p"] + d["t_p"] ** 2 / d["stiffness"]
+
+    def hyst(q):
+        return float(np.sum(np.clip(k * q, -f, f)))
+
+    q = brentq(lambda q: q - c_core * (v - hyst(q)), 0.0, c_core * v, xtol=1e-20, rtol=1e-15)
+    assert hyst(q) > 0.2 * v                              # the slip voltage is a large part of V here
+    assert res["q_core"][-1] == approx(q, rel=1e-9)
+    assert res["v_piezo"][-1] == approx(v, rel=1e-9)
+    assert res["x"][-1] == approx(d["t_p"] * (v - hyst(q)) / d["stiffness"], rel=1e-9)
+
+
+def test_dac_rounds_the_command_to_the_nearest_lsb():
+    """The DAC holds the multiple of its LSB 2 range / 2^bits nearest to the command ref / G."""
+    twin = Twin(STACK)
+    lsb = 2 * twin.value("dac.range") / 2 ** twin.value("dac.bits")
+    gain = twin.value("amplifier.gain")
+    codes = np.array([3.3, 3.7, -3.3, -3.7, 100.45, -100.55, 0.2, -0.2, 7.0])
+    res = simulate(twin, VoltageDrive(), codes * lsb * gain, ts=1e-4, seed=None)
+    np.testing.assert_array_equal(res["dac"] / lsb, [3, 4, -3, -4, 100, -101, 0, 0, 7])
+
+
 # --------------------------------------------------------------------------- leakage (ch2 eq 2.10)
 
 def _held_charge_decay(twin, drive, ts, duration, q0=20e-6):
