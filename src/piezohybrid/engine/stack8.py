@@ -370,23 +370,28 @@ def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, 
             am = P[K_AMP_NOISE, j]
             cmdn = amp_in + am * nrm[2, j]
             cmd = _sel(am > 0.0, cmdn, amp_in)
-            ul[icmd, j] = cmd
-            st[S_VH0, j] = ul[ivh, j]
-            ul[ivh, j] = 0.0
-            st[S_Q0, j] = zl[iq, j]
+            nrm[0, j] = cmd  # the deviates are consumed: row 0 carries the command to the next loop
             sig[0, j] = ref[n, j]
             sig[1, j] = dac
-            sig[2, j] = zl[iv, j]
             sig[3, j] = yl[1, j]
             sig[4, j] = i_now
             sig[5, j] = i_now * P[K_RT, j]
             sig[6, j] = vs
-            sig[7, j] = zl[iq, j]
             sig[8, j] = yl[3, j]
             sig[9, j] = yl[4, j]
             sig[10, j] = disp
             sig[11, j] = q_est
             sig[12, j] = vs
+        # the network rows chosen at run time (icmd, ivh, iq, iv) in a loop of their own: with them
+        # inside the loop above, LLVM kept that loop scalar (8 turns of about 120 instructions, about a
+        # third of the kernel's time); without them it is packed like the other stages
+        for j in range(W):
+            ul[icmd, j] = nrm[0, j]
+            st[S_VH0, j] = ul[ivh, j]
+            ul[ivh, j] = 0.0
+            st[S_Q0, j] = zl[iq, j]
+            sig[2, j] = zl[iv, j]
+            sig[7, j] = zl[iq, j]
         # strain-hysteresis plays (pi_step), element outside, lane inside
         if nsh > 0:
             for j in range(W):
