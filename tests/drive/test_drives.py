@@ -601,3 +601,42 @@ def test_inverse_pi_identified_on_the_twin_beats_linear_voltage_drive():
     e_ff = M.max_abs_error_pct(xr[m], ff["x_sensor"][m], fit="affine")
     e_lin = M.max_abs_error_pct(xr[m], lin["x_sensor"][m], fit="affine")
     assert e_ff < 0.5 * e_lin
+
+
+# --------------------------------------------------------------------------- DCA stability boundary and PID reach
+
+def test_dca_gain_at_the_eq10_stability_limit_is_rejected_and_just_below_accepted():
+    twin = ph.Twin(STACK)
+    ts = twin.sample_time
+    d = twin.derived()
+    a = np.exp(-ts / (d["r_total"] * d["c_free"]))
+    k_max = (1 + a) * d["r_total"] / ts                 # ch3 eq 10: the loop pole reaches -1
+    with pytest.raises(PiezoValueError, match="stability limit"):
+        DCA(k=k_max).params(twin, ts)
+    DCA(k=k_max * (1 - 1e-9)).params(twin, ts)
+
+
+def test_pid_reach_is_the_tightest_of_rails_dac_and_amplifier_input():
+    # stack: rails -20/120 V, DAC +/-10 V and input -2/12 V times gain 10
+    assert PIDDrive.reach(ph.Twin(STACK)) == (-20.0, 100.0)
+    assert PIDDrive.reach(ph.Twin(STACK, overrides={"amplifier.rail_low": -200.0, "amplifier.input_low": -20.0})) == (
+        -100.0, 100.0)
+    assert PIDDrive.reach(ph.Twin(STACK, overrides={"amplifier.input_low": -1.0})) == (-10.0, 100.0)
+    # tube: rails +/-180 V, DAC +/-10 V and input +/-5 V times gain 50
+    assert PIDDrive.reach(ph.Twin(TUBE)) == (-180.0, 180.0)
+
+
+@pytest.mark.parametrize("preset", ["nec-ae0505d44h40", "pi-pt130.24"])
+@pytest.mark.parametrize("timing", ["before_update", "after_update"])
+def test_dca_dc_gain_is_the_steady_state_of_the_twin(preset, timing):
+    # on an ideal capacitor the loop settles on q = dc_gain * q_desired; the series path includes the
+    # amplifier's output resistance, which eq 10's R_T leaves out (a 0.05-0.3 % difference here)
+    twin = ph.Twin(preset).ideal_capacitor()
+    d = twin.derived()
+    assert d["r_series"] > d["r_total"]
+    ts, q_d = 1e-4, 1e-7
+    dr = DCA(adc_timing=timing)
+    ref = q_d * np.minimum(np.arange(4000) / 1000.0, 1.0)  # a ramp: a step would clip the ADC
+    res = ph.simulate(twin, dr, ref, ts=ts, seed=None)
+    assert len(res.events) == 0
+    assert res["q_core"][-1] / q_d == pytest.approx(dr.dc_gain(twin, ts), rel=1e-9)

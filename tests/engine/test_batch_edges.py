@@ -15,8 +15,9 @@ check the validation at the public boundary of ``simulate_batch`` (each was a ga
 import numpy as np
 import pytest
 
-from piezohybrid import signals, simulate
-from piezohybrid.drive import DCA
+from piezohybrid import Twin, signals, simulate
+from piezohybrid.analysis import baselines
+from piezohybrid.drive import DCA, CapacitorInsertion
 from piezohybrid.engine import stack8
 from piezohybrid.engine.batch import prepare_batch, run_prepared, simulate_batch
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
@@ -314,3 +315,37 @@ def test_a_member_pair_in_the_wrong_order_is_a_type_error_naming_the_member(stac
 def test_a_bare_string_record_is_a_type_error_saying_how_to_write_it(stack):
     with pytest.raises(PiezoTypeError, match=r"record.*\('x_sensor',\)"):
         simulate_batch([(stack, DCA())] * 2, np.zeros(50), record="x_sensor")
+
+
+# --------------------------------------------------------------------------- one-step current limit; series capacitors
+
+def test_a_current_limit_crossed_in_one_step_only_is_re_solved(stack, pair):
+    """The limit just below the peak of the unlimited step response: one step over the limit is enough for
+    stack8 to hand the member to closed_loop."""
+    ref = np.concatenate([np.zeros(20), np.full(200, 1e-6)])
+    free = simulate(stack, DCA(), ref, reference_kind="displacement", seed=None)
+    peak = float(np.max(np.abs(free["current"])))
+    tight = stack.with_overrides({"amplifier.current_peak_max": 0.999 * peak})
+    _, b = pair([(stack, DCA()), (tight, DCA())], ref, seed=None, record=("current", "x"))
+    assert b.rerun == (1,)
+    assert np.max(np.abs(b.signals["current"][1])) <= 0.999 * peak * (1 + 1e-6)
+    np.testing.assert_array_equal(b.signals["current"][0], free["current"])
+    assert b.event_counts[0, EV("current_limit")] == 0 < b.event_counts[1, EV("current_limit")]
+
+
+def test_members_of_one_twin_with_different_series_capacitors_get_their_own_plants():
+    """One Twin object behind two capacitor insertions: each member settles at its own series charge
+    C_s C_p / (C_s + C_p) V (ch2 eq 2.13) and equals its single run."""
+    twin = Twin(STACK).ideal_capacitor()
+    cp = twin.derived()["c_free"]
+    v = 20.0
+    ref = np.full(2000, v)
+    drives = [CapacitorInsertion(1e-6), CapacitorInsertion(10e-6)]
+    res = simulate_batch([(twin, d) for d in drives], ref, ts=1e-4, seed=None, record=("q_core",), kernel="members")
+    for b, d in enumerate(drives):
+        cs = d.c_series
+        assert res.signals["q_core"][b][-1] == pytest.approx(cs * cp / (cs + cp) * v, rel=1e-9)
+        assert res.signals["q_core"][b][-1] == pytest.approx(cp * baselines.capacitor_insertion_ratio(cs, cp) * v,
+                                                             rel=1e-9)
+        single = simulate(twin, d, ref, ts=1e-4, seed=None)
+        np.testing.assert_array_equal(res.signals["q_core"][b], single["q_core"])

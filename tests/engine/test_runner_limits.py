@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from piezohybrid import LimitError, PlantConfig, Twin, signals, simulate
-from piezohybrid.drive import DCA, VoltageDrive
+from piezohybrid.drive import DCA, PIDDrive, VoltageDrive
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
 
 STACK = "nec-ae0505d44h40"
@@ -256,3 +256,26 @@ def test_unknown_override_and_preset_name_the_field():
         Twin("no-such-rig")
     with pytest.raises(PiezoValueError, match="adc_timing"):
         DCA(adc_timing="whenever")
+
+
+# --------------------------------------------------------------------------- low-side limits; soft events on raise
+
+def test_low_rail_and_low_input_events_report_the_low_limits():
+    twin = Twin(STACK, overrides={"amplifier.rail_low": -10.0}).with_mechanisms(hysteresis=False)
+    v = signals.sine(0.05, 1e-4, 20.0, 40.0, offset=-10.0)       # down to -50 V asked
+    res = simulate(twin, VoltageDrive(), v, ts=1e-4, seed=None)
+    rail = event(res, "rail")
+    assert rail.limit == -10.0 and rail.extreme < -10.0
+    assert np.min(res["v_amp"]) == pytest.approx(-10.0, rel=1e-12)
+    inp = event(res, "amp_input_clip")
+    assert inp.limit == -2.0 and inp.extreme < -2.0
+
+
+def test_drive_saturation_alone_does_not_raise():
+    twin = Twin(STACK).with_mechanisms(noise=False, quantization=False)
+    t = signals.time_vector(0.06, 1e-4)
+    ref = np.minimum(t / 0.04, 1.0) * 20e-6        # slow enough for the ADC; asks for more than 30 V at the end
+    res = simulate(twin, PIDDrive(kp=1e7, u_max=30.0), ref, ts=1e-4, seed=None, on_limit="raise")
+    assert "drive_saturation" in kinds(res)
+    assert kinds(res) <= {"drive_saturation", "near_rail"}
+    assert np.max(res["v_amp"]) == pytest.approx(30.0, rel=1e-9)

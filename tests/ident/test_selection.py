@@ -117,3 +117,36 @@ def test_identify_rejects_a_bad_cutoff(model, rcond, match):
     u, y = RECORDS[0]
     with pytest.raises(PiezoValueError, match=match):
         identify_trace(u, y, 1e-3, IdentifyOptions(model=model, rcond=rcond))
+
+
+# --------------------------------------------------------------------------- capped finite run; identify extrema
+
+class _Offset:
+    first_index = 1
+
+    def __init__(self, offset):
+        self.offset = offset
+
+    def predict(self, u, y, steps_ahead=None):
+        return np.asarray(y) + self.offset
+
+
+def test_free_run_rmse_caps_a_finite_run_further_off_than_the_range():
+    y = np.linspace(-2.0, 3.0, 50)                       # range 5
+    assert free_run_rmse(_Offset(4.9), np.zeros(50), y) == pytest.approx(4.9, rel=1e-12)
+    assert free_run_rmse(_Offset(12.0), np.zeros(50), y) == 5.0
+    assert free_run_rmse(_Offset(-1e200), np.zeros(50), y) == 5.0
+
+
+@pytest.mark.parametrize("extrema,u_ext,y_ext", [("none", False, False), ("u", True, False), ("both", True, True)])
+def test_identify_extrema_option_and_the_default_threshold_of_one_percent_of_the_input_range(extrema, u_ext, y_ext):
+    k = np.arange(400)
+    u = 2.5 * np.sin(2 * np.pi * k / 100) + 0.5          # range 5 (from -2 to 3)
+    y = np.zeros(k.size)
+    for n in range(1, k.size):
+        y[n] = 0.8 * y[n - 1] + 0.2 * u[n - 1]
+    model, _ = identify_trace(u, y, 1e-3, IdentifyOptions(model="arx", extrema=extrema))
+    assert (model.spec.use_u_ext, model.spec.use_y_ext) == (u_ext, y_ext)
+    assert model.spec.extremum_threshold == pytest.approx(0.05, rel=1e-9)
+    given, _ = identify_trace(u, y, 1e-3, IdentifyOptions(model="arx", extrema=extrema, threshold=0.3))
+    assert given.spec.extremum_threshold == 0.3

@@ -5,7 +5,9 @@ ch2 eq 2.13, the DC-feedback charge amplifier of ch2 eqs 2.16-2.18 (derived here
 for the full circuit), rate independence of the quasi-static hysteresis, the
 leakage decay of a held charge (time constant R_L C and an exact discrete-time
 eigenvalue derived here), the tube's quadrant geometry and datasheet gain, the
-sensor's second-order low-pass (scipy), and the mechanism switches.
+sensor's second-order low-pass (scipy), the mechanism switches, and the datasheet calibrations
+(virgin stroke, axial stroke, resonances), the creep steady state, the ADC clip level behind the
+input divider, the averaging window of the current limit and the theta weight's damping bound.
 """
 import numpy as np
 import pytest
@@ -15,7 +17,7 @@ from piezohybrid import PlantConfig, Twin, metrics, signals, simulate
 from piezohybrid.analysis import baselines
 from piezohybrid.drive import DCA, CapacitorInsertion, ChargeAmplifier, VoltageDrive
 from piezohybrid.errors import PiezoValueError
-from piezohybrid.plant.twin import MECHANISMS
+from piezohybrid.plant.twin import MECHANISMS, hysteresis_theta
 
 STACK = "nec-ae0505d44h40"
 TUBE = "pi-pt130.24"
@@ -431,3 +433,136 @@ def test_plant_config_with_unknown_source_or_timing_is_rejected_at_compile():
         twin.compile(1e-4, PlantConfig(source="charge"))
     with pytest.raises(PiezoValueError, match="adc_timing"):
         twin.compile(1e-4, PlantConfig(adc_timing="later"))
+
+
+# --------------------------------------------------------------------------- calibrations and closed forms
+
+@pytest.mark.parametrize("topology", ["low_side", "high_side"])
+def test_adc_clip_level_in_sensed_volts_includes_the_input_divider(topology):
+    """The ADC sees V_s R_in/(R_p + R_in) (low side) or V_s (high side), times the channel gain, clipped at
+    its range; the reading is referred back to V_s, so it saturates at range (R_p + R_in)/(R_in g)."""
+    ov = {"sensing.topology": topology, "sensing.channel_gain": 2.0, "sensing.protection_resistor": 100e3}
+    twin = Twin(STACK, overrides=ov).ideal_capacitor()
+    s = twin.preset.values["sensing"]
+    adc_range = twin.value("adc.range")
+    div = s["adc_input_resistance"] / (s["protection_resistor"] + s["adc_input_resistance"])
+    if topology == "high_side":
+        div = 1.0
+    res = simulate(twin, VoltageDrive(), np.full(50, 40.0), ts=1e-4, seed=None)
+    clip = next(e for e in res.events if e.kind == "adc_clip")
+    assert np.max(res["vs"]) > 1.5 * adc_range / (div * 2.0)           # the true V_s is well beyond the clip level
+    assert np.max(res["vs_meas"]) == approx(adc_range / (div * 2.0), rel=1e-12)
+    assert clip.count >= 1
+
+
+def test_parallel_resistor_of_a_charge_amplifier_adds_to_the_leakage():
+    """R1 across the piezo and R_L in parallel: at DC V_p = (R1 || R_L) / R2 V_ref (ch2 eq 2.18 with the leak)."""
+    cp = Twin(STACK).ideal_capacitor().derived()["c_free"]
+    r1 = 1.0 / (2 * np.pi * 1.0 * cp)
+    cs = 10e-6
+    r2 = r1 * cp / cs
+    twin = Twin(STACK, overrides={"actuator.leakage_resistance": r1}).with_mechanisms(**only("leakage"))
+    ref = np.ones(20000)
+    ref[0] = 0.0
+    res = simulate(twin, ChargeAmplifier(cs, r2=r2, r1=r1), ref, ts=1e-4, seed=None)
+    assert res["v_piezo"][-1] == approx(0.5 * r1 / r2, rel=1e-6)
+
+
+def test_creep_branches_are_fractions_of_the_clamped_capacitance_at_steady_state():
+    """Held voltage V (coupling and creep only, fast creep): every branch charges to C_k v_p with
+    C_k = f_k C_p, so q = V (C_p (1 + sum f) + T_p^2/k (1 + sum eta f)) and x = T_p V (1 + sum eta f)/k."""
+    twin = Twin(STACK, overrides={"actuator.creep_time_constant": [1e-3, 2e-3]}).with_mechanisms(
+        **only("creep", "coupling"))
+    d = twin.derived()
+    a = twin.preset.values["actuator"]
+    f = np.array(a["creep_capacitance_fraction"])
+    eta = np.array(a["creep_strain_efficiency"])
+    v = 20.0
+    res = simulate(twin, VoltageDrive(), np.full(4000, v), ts=1e-4, seed=None)
+    cp, tp, k = d["c_p"], d["t_p"], d["stiffness"]
+    assert d["c_free"] - cp > 0.05 * cp               # the coupling makes C_p differ from C
+    q = v * (cp * (1 + f.sum()) + tp ** 2 / k * (1 + (eta * f).sum()))
+    assert res["q_core"][-1] == approx(q, rel=1e-6)
+    assert res["x"][-1] == approx(tp * v * (1 + (eta * f).sum()) / k, rel=1e-6)
+
+
+@pytest.mark.parametrize("preset", [STACK, TUBE])
+def test_mode_resonances_and_damping_are_the_datasheet_values(preset):
+    twin = Twin(preset)
+    a = twin.preset.values["actuator"]
+    _, modes, _, names = twin.electrode_specs(PlantConfig())
+    want = {"x": a.get("resonance", a.get("bending_resonance")), "y": a.get("bending_resonance"),
+            "z": a.get("axial_resonance")}
+    for mode, name in zip(modes, names):
+        assert np.sqrt(mode.stiffness / mode.mass) / (2 * np.pi) == approx(want[name], rel=1e-12)
+        assert mode.damping / (2 * np.sqrt(mode.stiffness * mode.mass)) == approx(a["damping_ratio"], rel=1e-12)
+
+
+def _static_displacement(cp, u_cmd):
+    """DC displacement of every mode for a held amplifier input per electrode (A x + B u = 0)."""
+    net = cp.network
+    u = np.zeros(net.B.shape[1])
+    u[net.input_cmd] = u_cmd
+    xs = np.linalg.lstsq(net.A, -net.B @ u, rcond=None)[0]
+    return np.array([net.C[net.output_row[("x", j)]] @ xs + net.D[net.output_row[("x", j)]] @ u
+                     for j in range(len(cp.mode_names))])
+
+
+def test_tube_uniform_voltage_on_all_quadrants_gives_the_datasheet_axial_stroke():
+    twin = Twin(TUBE).with_mechanisms(hysteresis=False, creep=False, strain_hysteresis=False, leakage=False)
+    a = twin.preset.values["actuator"]
+    g = twin.value("amplifier.gain")
+    cp = twin.compile(1e-4)
+    v = 10.0
+    x, y, z = _static_displacement(cp, np.full(4, v / g))
+    assert abs(z) == approx(a["axial_stroke_at_rated_voltage"] / a["rated_voltage"] * v, rel=1e-5)
+    assert abs(x) < 1e-5 * abs(z) and abs(y) < 1e-5 * abs(z)
+    x, y, z = _static_displacement(cp, np.array([v, -v, 0.0, 0.0]) / g)
+    assert x == approx(a["xy_deflection_at_rated_voltage"] / a["rated_voltage"] * 2 * v, rel=1e-5)
+
+
+def test_stack_virgin_stroke_at_rated_voltage_is_the_datasheet_value():
+    """The calibration of k: the quasi-static virgin curve reaches the datasheet stroke at rated voltage."""
+    reach = {"dac.range": 20.0, "amplifier.input_high": 20.0, "amplifier.rail_high": 200.0}   # 150 V is above the rig's
+    twin = Twin(STACK, overrides=reach).with_mechanisms(creep=False, strain_hysteresis=False, leakage=False,
+                                                        amplifier_dynamics=False, noise=False, quantization=False,
+                                                        offset=False)
+    a = twin.preset.values["actuator"]
+    ts = 1e-4
+    vr = a["rated_voltage"]
+    t = signals.time_vector(0.3, ts)
+    v = np.minimum(t / 0.2, 1.0) * vr
+    res = simulate(twin, VoltageDrive(), v, ts=ts, seed=None)
+    assert not [e for e in res.events if e.kind != "near_rail"]
+    assert res["x"][-1] == approx(a["stroke_at_rated_voltage"], rel=1e-4)
+
+
+@pytest.mark.parametrize("substeps", [1, 4])
+def test_average_current_window_is_in_seconds_whatever_the_substeps(substeps):
+    """A constant current I above the average limit: the exponential average (window tau) passes the limit
+    at t = -tau ln(1 - I_avg/I), whatever the plant's sub-steps."""
+    tau, i_avg, i = 1e-3, 0.03, 0.05
+    twin = Twin(STACK, overrides={"amplifier.current_average_window": tau, "amplifier.current_average_max": i_avg,
+                                  "amplifier.current_peak_max": 0.1, "controller.substeps": substeps}
+                ).ideal_capacitor()
+    ts, cs = 1e-4, 10e-6
+    ref = signals.time_vector(0.004, ts) * i / cs
+    res = simulate(twin, ChargeAmplifier(cs), ref, ts=ts, seed=None)
+    ev = next(e for e in res.events if e.kind == "current_average_limit")
+    # the current flows from t = Ts (backward difference of the ramp); the limit acts from the next sample on
+    t_cross = ts - tau * np.log(1 - i_avg / i)
+    assert t_cross <= ev.time_first <= t_cross + ts * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("x", [1e-3, 0.05, 0.2, 1.0, 10.0, 1e3])
+@pytest.mark.parametrize("damping", [0.05, 0.2])
+def test_hysteresis_theta_is_the_smallest_weight_that_damps_the_parasitic_mode(x, damping):
+    th = hysteresis_theta(x, 1.0, damping)
+    assert 0.5 <= th <= 1.0
+    mode = (1 - th) * x / (1 + th * x)
+    assert mode <= damping * (1 + 1e-12)
+    if th > 0.5:                                        # not smaller: the bound is met with equality
+        assert mode == approx(damping, rel=1e-12)
+    else:
+        assert 0.5 * x / (1 + 0.5 * x) <= damping * (1 + 1e-12)
+    assert hysteresis_theta(-x, 1.0, damping) == th

@@ -409,3 +409,12 @@ def test_missing_unit_in_a_file_is_an_error(tmp_path):
 def test_numpy_scalar_overrides_are_numbers():
     p = load_preset(STACK, {"adc.bits": np.int64(12), "sensing.sensing_resistor": np.float32(100.0)})
     assert p.get("adc.bits") == 12 and p.get("sensing.sensing_resistor") == 100.0
+
+
+# --------------------------------------------------------------------------- average limit equal to the peak limit
+
+def test_average_current_limit_equal_to_the_peak_limit_is_accepted():
+    p = load_preset(STACK, {"amplifier.current_average_max": 2.0, "amplifier.current_peak_max": 2.0})
+    assert p.get("amplifier.current_average_max") == p.get("amplifier.current_peak_max") == 2.0
+    with pytest.raises(PiezoValueError, match="current_average_max"):
+        load_preset(STACK, {"amplifier.current_average_max": 2.0 * (1 + 1e-12), "amplifier.current_peak_max": 2.0})

@@ -150,9 +150,11 @@ class DCA(Drive):
     def dc_gain(self, twin: Twin, ts: float) -> float:
         """Steady-state true charge / desired charge of this DCA on the twin's nominal capacitance.
 
-        With R the whole series path, a = exp(-Ts/(R C)) and beta = R C (1 - a)/Ts:
-        after-update timing (ch3 eq 10 exactly) gives beta b / (1 - a + b) with
-        b = Ts k / R_T; before-update timing gives beta k C / (a k C + beta).
+        With R the whole series path (R_T and the amplifier's output resistance),
+        a = exp(-Ts/(R C)) and beta = R C (1 - a)/Ts: after-update timing gives
+        beta b / (1 - a + b) with b = Ts k / R (ch3 eq 10, where R = R_T: the DSP's
+        estimate is the delivered charge whatever R_T is, so the loop sees the whole
+        path); before-update timing gives beta k C / (a k C + beta).
         """
         d = twin.derived()
         r, c = d["r_series"], d["c_free"]
@@ -160,7 +162,7 @@ class DCA(Drive):
         a = np.exp(-ts / (r * c))
         beta = r * c * (1.0 - a) / ts
         if self.adc_timing == "after_update":
-            b = ts * k / d["r_total"]
+            b = ts * k / r
             return beta * b / (1.0 - a + b)
         return beta * k * c / (a * k * c + beta)
 
