@@ -349,3 +349,17 @@ def test_members_of_one_twin_with_different_series_capacitors_get_their_own_plan
                                                              rel=1e-9)
         single = simulate(twin, d, ref, ts=1e-4, seed=None)
         np.testing.assert_array_equal(res.signals["q_core"][b], single["q_core"])
+
+
+@pytest.mark.parametrize("kernel", ["stack8", "lanes", "members"])
+def test_a_prepared_batch_whose_row_count_was_changed_is_refused(stack, ref, kernel):
+    # the kernels write every record row without bounds checks: a wrong row count must stop before them
+    prep = prepare_batch([(stack, DCA())] * 2, ref[:101], stride=4)
+    assert prep.rows == 26
+    for rows in (25, 27):
+        prep.rows = rows
+        with pytest.raises(PiezoValueError, match=r"prep\.rows: expected 26 rows for 101 samples at stride 4"):
+            run_prepared(prep, kernel)
+    prep.rows, prep.stride = 26, 0
+    with pytest.raises(PiezoValueError, match=r"prep\.stride"):
+        run_prepared(prep, kernel)

@@ -186,6 +186,11 @@ def run_prepared(prep: PreparedBatch, kernel: str = "auto", with_info: bool = Fa
     """
     require_choice("kernel", kernel, _KERNELS)
     st = prep.arrays
+    n = st["native"].shape[1]
+    stride = require_int("prep.stride", prep.stride, minimum=1)
+    if prep.rows != -(-n // stride):  # the kernels write rows 0 .. rows - 1 without bounds checks
+        raise PiezoValueError(f"prep.rows: expected {-(-n // stride)} rows for {n} samples at stride {stride}, "
+                              f"got {prep.rows!r}")
     uniform = _uniform_structure(st)
     why8 = uniform if uniform is not None else stack8_unsupported(st, prep.code, prep.cols)
     if kernel == "stack8" and why8 is not None:
