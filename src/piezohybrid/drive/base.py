@@ -152,9 +152,10 @@ class DCA(Drive):
 
         With R the whole series path (R_T and the amplifier's output resistance),
         a = exp(-Ts/(R C)) and beta = R C (1 - a)/Ts: after-update timing gives
-        beta b / (1 - a + b) with b = Ts k / R (ch3 eq 10, where R = R_T: the DSP's
-        estimate is the delivered charge whatever R_T is, so the loop sees the whole
-        path); before-update timing gives beta k C / (a k C + beta).
+        beta b / (1 - a + b) with b = Ts k / R (ch3 eq 10 writes R_T, the whole path
+        there: the DSP's estimate is the delivered charge whatever R_T is, so an output
+        resistance in series enters like R_T); before-update timing gives
+        beta k C / (a k C + beta).
         """
         d = twin.derived()
         r, c = d["r_series"], d["c_free"]

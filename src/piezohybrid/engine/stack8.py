@@ -384,7 +384,7 @@ def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, 
             sig[12, j] = vs
         # the network rows chosen at run time (icmd, ivh, iq, iv) in a loop of their own: with them
         # inside the loop above, LLVM kept that loop scalar (8 turns of about 120 instructions, about a
-        # third of the kernel's time); without them it is packed like the other stages
+        # fifth of the kernel's time); without them it is packed like the other stages
         for j in range(W):
             ul[icmd, j] = nrm[0, j]
             st[S_VH0, j] = ul[ivh, j]
