@@ -236,3 +236,73 @@ def test_presets_show_unknown_exits_2(capsys):
     assert code == 2
     assert "no-such-rig" in err and STACK in err
     assert out == ""
+
+
+# --- option handling reaching the code (audit: each option must change what runs) ---------------------
+def test_reproduce_passes_quick_and_seed_to_the_experiment(capsys, monkeypatch):
+    from piezohybrid.experiments import Experiment, ExperimentResult
+    calls = []
+
+    def probe(quick=False, seed=0):
+        calls.append((quick, seed))
+        return ExperimentResult("ch9-probe", "probe", {"x": 1.0 + seed}, {"x": 2.0})
+    get("ch3-snr")  # load the registry before adding the probe
+    monkeypatch.setitem(REGISTRY, "ch9-probe", Experiment("ch9-probe", "probe", probe))
+    code, out, err = run(capsys, "reproduce", "--only", "ch9-probe", "--seed", "7", "--json")
+    assert code == 0, err
+    assert calls == [(False, 7)]
+    assert json.loads(out)["experiments"][0]["metrics"] == {"x": 8.0}
+    code, out, err = run(capsys, "reproduce", "--only", "ch9-probe", "--quick")
+    assert code == 0, err
+    assert calls[1] == (True, 0)
+    row = next(line for line in out.splitlines() if line.split()[:1] == ["x"])
+    assert list(map(float, row.split()[1:3])) == [1.0, 2.0]  # twin, then thesis
+
+
+def test_simulate_ts_option_sets_the_controller_period(capsys, tmp_path):
+    path = tmp_path / "ts.csv"
+    code, out, err = run(capsys, *SIM[:-1], "0.01", "--ts", "1e-4", "--out", str(path))
+    assert code == 0, err
+    assert "100 samples at 0.0001 s" in out
+    res = SimulationResult.from_csv(path)
+    assert res.dt == pytest.approx(1e-4, rel=1e-12)
+    twin = Twin(STACK)
+    ref = signals.triangle(0.01, 1e-4, 5.0, 4e-6, offset=4e-6, phase=-np.pi / 2)
+    expected = simulate(twin, DCA(), ref, reference_kind="displacement", ts=1e-4, seed=0)
+    np.testing.assert_array_equal(res["x_sensor"], expected["x_sensor"])
+
+
+def test_simulate_capacitor_insertion_uses_c_series(capsys, tmp_path):
+    from piezohybrid.drive import CapacitorInsertion
+    path = tmp_path / "ci.csv"
+    argv = ["simulate", "--drive", "capacitor_insertion", "--c-series", "2e-6", "--signal", "triangle", "--freq", "5",
+            "--amplitude", "4um", "--offset", "4um", "--duration", "0.01", "--out", str(path)]
+    code, _, err = run(capsys, *argv)
+    assert code == 0, err
+    twin = Twin(STACK)
+    ref = signals.triangle(0.01, twin.sample_time, 5.0, 4e-6, offset=4e-6, phase=-np.pi / 2)
+    expected = simulate(twin, CapacitorInsertion(2e-6), ref, reference_kind="displacement", seed=0)
+    res = SimulationResult.from_csv(path)
+    np.testing.assert_array_equal(res["v_piezo"], expected["v_piezo"])
+    assert res.params["drive"]["name"] == expected.params["drive"]["name"]
+
+
+@pytest.mark.parametrize("amplitude, offset", [("0.004mm", "0.004 mm"), ("4000nm", "4000 nm"), ("4e-6 m", "4 um"),
+                                               ("4000nm", "4um")])  # the last: a start of -1e-21 m, no ramp
+def test_simulate_lengths_in_every_unit_give_the_same_reference(capsys, tmp_path, amplitude, offset):
+    path = tmp_path / "u.csv"
+    argv = list(SIM[:-1]) + ["0.01", "--out", str(path)]
+    argv[argv.index("--amplitude") + 1] = amplitude
+    argv[argv.index("--offset") + 1] = offset
+    code, _, err = run(capsys, *argv)
+    assert code == 0, err
+    ref = signals.triangle(0.01, Twin(STACK).sample_time, 5.0, 4e-6, offset=4e-6, phase=-np.pi / 2)
+    np.testing.assert_allclose(SimulationResult.from_csv(path)["reference"], ref, rtol=1e-12, atol=1e-18)
+
+
+def test_simulate_length_without_unit_exits_2(capsys):
+    argv = list(SIM)
+    argv[argv.index("--amplitude") + 1] = "5"
+    code, out, err = run(capsys, *argv)
+    assert code == 2 and "--amplitude" in err and "unit" in err
+    assert out == ""

@@ -128,8 +128,9 @@ def _quantity(flag: str, text: str) -> float:
 def _signal(sg, kind, duration, ts, freq, amp, offset):
     """The reference, starting at its lowest point with zero slope (the twin starts at rest).
 
-    If that point is not 0, a 50 ms raised-cosine ramp from 0 is put in front, so
-    the run does not begin with a step the drive cannot follow.
+    If that point is not 0 (beyond rounding: 1e-9 of the signal's scale), a 50 ms
+    raised-cosine ramp from 0 is put in front, so the run does not begin with a
+    step the drive cannot follow.
     """
     import numpy as np
     if kind == "sine":
@@ -140,7 +141,7 @@ def _signal(sg, kind, duration, ts, freq, amp, offset):
         ref = sg.step(duration, ts, amp, t_step=min(0.01, duration / 2), offset=offset)
     else:
         ref = sg.chirp(duration, ts, 1.0, freq, amp, offset=offset)
-    if ref[0] != 0.0:
+    if abs(ref[0]) > 1e-9 * max(abs(amp), abs(offset)):
         n = max(int(round(0.05 / ts)), 2)
         ramp = ref[0] * 0.5 * (1.0 - np.cos(np.pi * np.arange(n) / n))
         ref = np.concatenate([ramp, ref])

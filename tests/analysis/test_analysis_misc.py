@@ -200,3 +200,12 @@ def test_tube_bad_inputs():
         tube.gdcde_loop_tf(50e3, C_TUBE, -1.0, 1.0)
     with pytest.raises(PiezoValueError, match="wc"):
         tube.complementary_filters(0.0)
+
+
+def test_tube_negative_charge_gain_is_rejected():
+    """K [m/C] >= 0 like Kc: a negative gain would flip the loop's feedback sign."""
+    with pytest.raises(PiezoValueError, match=r"^k: "):
+        tube.loop_corner_rad_s(50e3, C_TUBE, 2.3e8, -1e-3)
+    with pytest.raises(PiezoValueError, match=r"^k: "):
+        tube.gdcde_loop_tf(50e3, C_TUBE, 2.3e8, -1e-3)
+    assert tube.loop_corner_rad_s(50e3, C_TUBE, 2.3e8, 0.0) == pytest.approx(1 / (50e3 * C_TUBE))

@@ -234,3 +234,15 @@ def test_horizon_figure_log_axes_and_diverged_points_left_out():
     np.testing.assert_allclose(a.get_xdata(), h)
     np.testing.assert_allclose(b.get_xdata(), [1, 1000])
     np.testing.assert_allclose(b.get_ydata(), [0.02, 1.0])
+
+
+def test_free_run_figure_cuts_only_beyond_five_ranges():
+    """A prediction inside the measured range is drawn unchanged; inf is drawn at mean + 5 ranges."""
+    y = np.sin(np.linspace(0, 6, 300))
+    bad = 1.5 * y
+    bad[200:] = np.inf
+    fig = F.free_run_figure(y, {"a": {"good": y, "bad": bad}}, 1e-3, "t")
+    _, good, cut = fig.get_axes()[0].get_lines()
+    np.testing.assert_array_equal(good.get_ydata(), y)
+    np.testing.assert_allclose(cut.get_ydata()[:200], 1.5 * y[:200])
+    np.testing.assert_allclose(cut.get_ydata()[200:], np.mean(y) + 5 * np.ptp(y))

@@ -32,24 +32,25 @@ def window(res: SimulationResult, t0: float, t1: float | None = None) -> np.ndar
 
 
 def calibrated_run(twin: Twin, drive: Drive, shape: np.ndarray, target_range: float, ts: float, seed: int,
-                   t_analyse: float, signal: str = "x_sensor", iterations: int = 3) -> tuple[SimulationResult, float]:
+                   t_analyse: float, signal: str = "x_sensor", iterations: int = 6,
+                   rtol: float = 2e-3) -> tuple[SimulationResult, float]:
     """Run ``drive`` on a displacement-shaped reference scaled until the measured range is ``target_range`` [m].
 
     ``shape`` is the reference shape in metres (its own range is the first
-    guess). The scale is corrected by target/measured over the samples after
-    ``t_analyse`` [s], ``iterations`` times. Returns the last result and the scale.
+    guess). The range is measured over the samples after ``t_analyse`` [s]; while
+    it is off by more than ``rtol`` (relative) the scale is corrected by
+    target/measured and the run repeated, at most ``iterations`` corrections.
+    Returns the last result and the scale it was run at (the pair always belongs
+    together; the last result may miss by more than ``rtol`` if the corrections ran out).
     """
     scale = 1.0
-    res = None
+    res = simulate(twin, drive, shape, reference_kind="displacement", ts=ts, seed=seed)
     for _ in range(iterations):
-        res = simulate(twin, drive, shape * scale, reference_kind="displacement", ts=ts, seed=seed)
-        m = window(res, t_analyse)
-        measured = float(np.ptp(res[signal][m]))
-        if measured <= 0:
+        measured = float(np.ptp(res[signal][window(res, t_analyse)]))
+        if measured <= 0 or abs(measured / target_range - 1.0) < rtol:
             break
         scale *= target_range / measured
-        if abs(measured / target_range - 1.0) < 2e-3:
-            break
+        res = simulate(twin, drive, shape * scale, reference_kind="displacement", ts=ts, seed=seed)
     return res, scale
 
 
