@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import piezohybrid as ph
-from piezohybrid.bench_loop import run_stack_dca, supported
+from piezohybrid.bench.hand_loop import run_stack_dca, supported
 from piezohybrid.engine.runner import run_compiled
 from piezohybrid.plant import electronics as el
 
@@ -20,7 +20,7 @@ def _both(twin, drive, ref_m, seed):
     st_e = cp.init_state()
     rec_e = np.zeros((n, el.N_REC_BASE + 1), order="F")
     ev_e = np.zeros(el.N_EV, np.int64)
-    run_compiled(cp, st_e, native, drive.code, drive.init_state(dp), dp, seed, rec_e, ev_e, np.zeros(el.N_EV),
+    run_compiled(cp, st_e, native, drive, drive.init_state(dp), dp, seed, rec_e, ev_e, np.zeros(el.N_EV),
                  np.zeros(el.N_EV))
     st_h = cp.init_state()
     rec_h = np.zeros((n, el.N_REC_BASE + 1))

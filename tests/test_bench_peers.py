@@ -21,7 +21,7 @@ def test_python_control_peer_follows_the_engine_trajectory():
     rec = np.zeros((steps, el.N_REC_BASE + 1), order="F")
     z_hist = []
     for k in range(steps):  # one sample at a time, as the peer's update function does
-        run_compiled(cp, st, native[k:k + 1], drive.code, ds, dp, -1, rec[k:k + 1],
+        run_compiled(cp, st, native[k:k + 1], drive, ds, dp, -1, rec[k:k + 1],
                      np.zeros(el.N_EV, np.int64), np.zeros(el.N_EV), np.zeros(el.N_EV))
         z_hist.append(st["z"].copy())
     nz = cp.PhiT.shape[0]
@@ -32,7 +32,7 @@ def test_python_control_peer_follows_the_engine_trajectory():
     assert np.max(np.abs(got - want) / scale) < 1e-9
     # and one call over the whole reference (the engine's own path) ends in the same state
     st1 = cp.init_state()
-    run_compiled(cp, st1, native, drive.code, drive.init_state(dp), dp, -1, rec, np.zeros(el.N_EV, np.int64),
+    run_compiled(cp, st1, native, drive, drive.init_state(dp), dp, -1, rec, np.zeros(el.N_EV, np.int64),
                  np.zeros(el.N_EV), np.zeros(el.N_EV))
     np.testing.assert_allclose(x[:nz, -1], z_hist[-2], rtol=1e-9, atol=1e-12 * scale.max())
     np.testing.assert_allclose(st1["z"], z_hist[-1], rtol=1e-7, atol=1e-9 * scale.max())

@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from numba import njit
 
 import piezohybrid as ph
 from piezohybrid.drive import (DCA, CapacitorInsertion, ChargeAmplifier, Comstock, InversePIDrive, PIDDrive,
@@ -16,7 +17,8 @@ from piezohybrid.drive import (DCA, CapacitorInsertion, ChargeAmplifier, Comstoc
 from piezohybrid.drive.charge_amp import (CA_S_Q, CO_S_MODE, CO_S_T, charge_amp_params, charge_amp_step,
                                           comstock_params, comstock_step)
 from piezohybrid.drive.dca import dca_init_state, dca_params, dca_step
-from piezohybrid.drive.dispatch import drive_step
+from piezohybrid.drive.registry import drive_step, drive_tag
+from piezohybrid.drive.feedforward import inverse_pi_drive_step
 from piezohybrid.drive.feedforward import inverse_pi_init_state, inverse_pi_params, inverse_pi_step
 from piezohybrid.drive.layout import N_OUT, OUT_AUX, OUT_DAC, OUT_IINJ, OUT_VSENSE
 from piezohybrid.drive.pid import S_D, S_I, pid_params, pid_step
@@ -389,7 +391,7 @@ def kernel_cases():
         ("charge_amp", charge_amp_step, charge_amp_params(30e-6, 1e-4, 1e6, 1e-8), lambda p: np.zeros(2)),
         ("comstock", comstock_step, comstock_params(30e-6, 1e-4, 0.005, 0.001, 1e-8), lambda p: np.zeros(4)),
         ("pid", pid_step, pid_params(1e6, 3e9, 10.0, 1e-4, -20.0, 120.0, 10.0), lambda p: np.zeros(3)),
-        ("inverse_pi", None, np.concatenate(([10.0], packed)), lambda p: inverse_pi_init_state(p[1:])),
+        ("inverse_pi", inverse_pi_drive_step, np.concatenate(([10.0], packed)), lambda p: inverse_pi_init_state(p[1:])),
     ]
 
 
@@ -398,18 +400,29 @@ def random_inputs(n, seed):
     return rng.normal(0, 1e-6, n) * 10, rng.normal(0, 0.1, n), rng.normal(0, 5e-6, n)
 
 
-def test_codes_match_layout():
-    assert layout.CODES == {"voltage": 0, "dca": 1, "charge_amp": 2, "comstock": 3, "pid": 4, "inverse_pi": 5}
-    for cls, code in ((VoltageDrive, "voltage"), (CapacitorInsertion, "voltage"), (DCA, "dca"),
-                      (ChargeAmplifier, "charge_amp"), (Comstock, "comstock"), (PIDDrive, "pid"),
-                      (InversePIDrive, "inverse_pi")):
-        assert cls.code == layout.CODES[code], cls
+def test_every_builtin_drive_is_registered_with_its_own_step():
+    from piezohybrid.drive import DRIVES
+    from piezohybrid.drive.feedforward import inverse_pi_drive_step
+    expected = {VoltageDrive: voltage_step, CapacitorInsertion: voltage_step, DCA: dca_step,
+                ChargeAmplifier: charge_amp_step, Comstock: comstock_step, PIDDrive: pid_step,
+                InversePIDrive: inverse_pi_drive_step}
+    for cls, step in expected.items():
+        assert cls.step is step, cls
+        assert DRIVES[cls.name] is cls or issubclass(cls, DRIVES[cls.name]), cls
+    keys = {cls.tag().key for cls in expected}
+    assert len(keys) == 6  # capacitor insertion is the voltage drive's step on another plant
+    assert CapacitorInsertion.tag().key == VoltageDrive.tag().key
+
+
+@njit
+def _call_through_tag(tag, state, params, ref, vs, disp, t, out):
+    drive_step(tag, state, params, ref, vs, disp, t, out)
 
 
 @pytest.mark.parametrize("case", range(6))
-def test_dispatcher_equals_each_step_function(case):
+def test_the_registry_calls_each_step_function(case):
     kind, step, params, fresh = kernel_cases()[case]
-    code = layout.CODES[kind]
+    tag = drive_tag(step)
     refs, vss, disps = random_inputs(200, case)
     if kind == "inverse_pi":
         refs = 20e-6 * np.sin(np.linspace(0, 12, 200)) * np.linspace(1, 0.2, 200)
@@ -417,7 +430,7 @@ def test_dispatcher_equals_each_step_function(case):
     o1, o2 = np.zeros(N_OUT), np.zeros(N_OUT)
     for k in range(refs.size):
         t = k * 1e-4
-        drive_step(code, s1, params, refs[k], vss[k], disps[k], t, o1)
+        _call_through_tag(tag, s1, params, refs[k], vss[k], disps[k], t, o1)
         if kind == "inverse_pi":
             v = inverse_pi_step(s2, params[1:], refs[k])
             o2[:4] = (v / params[0], 0.0, 0.0, v)
@@ -426,6 +439,11 @@ def test_dispatcher_equals_each_step_function(case):
         np.testing.assert_array_equal(o1, o2)
         np.testing.assert_array_equal(s1, s2)
     assert np.any(o1 != 0.0)
+
+
+def test_a_step_that_is_not_compiled_is_refused():
+    with pytest.raises(PiezoTypeError, match="step"):
+        drive_tag(voltage_step.py_func)
 
 
 @pytest.mark.parametrize("case", range(6))
@@ -441,15 +459,13 @@ def test_kernels_equal_their_py_func(case):
             assert a == pytest.approx(b, rel=1e-14, abs=1e-18)
         np.testing.assert_allclose(s1, s2, rtol=1e-14, atol=1e-20)
         return
-    code = layout.CODES[kind]
-    for jit, py, extra in ((step, step.py_func, ()), (drive_step, drive_step.py_func, (code,))):
-        s1, s2 = fresh(params), fresh(params)
-        o1, o2 = np.zeros(N_OUT), np.zeros(N_OUT)
-        for k in range(refs.size):
-            jit(*extra, s1, params, refs[k], vss[k], disps[k], k * 1e-4, o1)
-            py(*extra, s2, params, refs[k], vss[k], disps[k], k * 1e-4, o2)
-            np.testing.assert_allclose(o1, o2, rtol=1e-13, atol=1e-18)
-            np.testing.assert_allclose(s1, s2, rtol=1e-13, atol=1e-18)
+    s1, s2 = fresh(params), fresh(params)
+    o1, o2 = np.zeros(N_OUT), np.zeros(N_OUT)
+    for k in range(refs.size):
+        step(s1, params, refs[k], vss[k], disps[k], k * 1e-4, o1)
+        step.py_func(s2, params, refs[k], vss[k], disps[k], k * 1e-4, o2)
+        np.testing.assert_allclose(o1, o2, rtol=1e-13, atol=1e-18)
+        np.testing.assert_allclose(s1, s2, rtol=1e-13, atol=1e-18)
 
 
 # ----------------------------------------------------------------------------- drive classes
@@ -587,12 +603,13 @@ def test_class_params_and_reference_maps(stack):
 
 
 def test_inverse_pi_identified_on_the_twin_beats_linear_voltage_drive():
-    """InversePIDrive.identify fits the PI on the twin's own voltage-drive data (ch2 section 2.3.2)."""
+    """identify_inverse_pi fits the PI on the twin's own voltage-drive data (ch2 section 2.3.2)."""
     import piezohybrid as ph
     from piezohybrid import metrics as M
     from piezohybrid.drive import InversePIDrive
     twin = ph.Twin("nec-ae0505d44h40")
-    drive = InversePIDrive.identify(twin, amplitude=60.0)
+    from piezohybrid.engine.feedforward import identify_inverse_pi
+    drive = identify_inverse_pi(twin, amplitude=60.0)
     ts = 1e-4
     xr = ph.signals.triangle(0.6, ts, 5.0, 4e-6, offset=4e-6, phase=-np.pi / 2)
     ff = ph.simulate(twin, drive, xr, reference_kind="displacement", ts=ts)

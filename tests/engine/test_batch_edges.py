@@ -165,7 +165,7 @@ def test_each_mechanism_switch_picks_the_kernel_and_says_why(stack, ref, mechani
     if reason is None:
         assert (auto.kernel, auto.kernel_note) == ("stack8", "")
     else:
-        assert auto.kernel == "lanes" and auto.kernel_note.startswith(f"stack8: {reason}")
+        assert auto.kernel == "members" and auto.kernel_note.startswith(f"stack8: {reason}")
         with pytest.raises(PiezoValueError, match=f"'stack8' does not cover this batch: {reason}"):
             simulate_batch(members, ref, kernel="stack8", **kw)
 
@@ -176,10 +176,10 @@ def test_each_mechanism_switch_picks_the_kernel_and_says_why(stack, ref, mechani
       "actuator.creep_time_constant": [0.3, 4.0, 0.01, 0.001],
       "actuator.creep_strain_efficiency": [0.97, 0.97, 0.97, 0.97]}, "9 states"),
 ])
-def test_structures_just_past_the_kernels_limits_fall_back_to_lanes(stack, ref, override, reason):
+def test_structures_just_past_the_kernels_limits_fall_back_to_members(stack, ref, override, reason):
     members = [(stack.with_overrides(override), DCA())] * 2
     auto = simulate_batch(members, ref, reference_kind="displacement", seed=1)
-    assert auto.kernel == "lanes" and reason in auto.kernel_note
+    assert auto.kernel == "members" and reason in auto.kernel_note
     with pytest.raises(PiezoValueError, match=reason):
         simulate_batch(members, ref, reference_kind="displacement", seed=1, kernel="stack8")
 
@@ -209,7 +209,7 @@ def test_mechanism_mixes_of_one_structure_share_a_block_exactly(stack, ref, pair
             np.testing.assert_array_equal(b.signals[name][m], _single(one, name), err_msg=f"{m}: {name}")
     mixed = simulate_batch(members + [(stack.with_mechanisms(strain_hysteresis=False), DCA())], ref,
                            reference_kind="displacement", seed=3)
-    assert mixed.kernel == "members" and "index tables differ" in mixed.kernel_note and "lanes:" in mixed.kernel_note
+    assert mixed.kernel == "members" and "index tables differ" in mixed.kernel_note and mixed.kernel_note.startswith("stack8: ")
 
 
 def test_a_member_does_not_depend_on_its_block_mates(stack, ref):
@@ -351,7 +351,7 @@ def test_members_of_one_twin_with_different_series_capacitors_get_their_own_plan
         np.testing.assert_array_equal(res.signals["q_core"][b], single["q_core"])
 
 
-@pytest.mark.parametrize("kernel", ["stack8", "lanes", "members"])
+@pytest.mark.parametrize("kernel", ["stack8", "members"])
 def test_a_prepared_batch_whose_row_count_was_changed_is_refused(stack, ref, kernel):
     # the kernels write every record row without bounds checks: a wrong row count must stop before them
     prep = prepare_batch([(stack, DCA())] * 2, ref[:101], stride=4)

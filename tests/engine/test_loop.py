@@ -200,7 +200,7 @@ def _run_in_parts(twin, drive, ref, parts):
     for part in np.array_split(ref, parts):
         rec = np.zeros((part.size, el.N_REC_BASE + len(cp.mode_names)))
         evc, evf, eve = np.zeros(el.N_EV, dtype=np.int64), np.zeros(el.N_EV), np.zeros(el.N_EV)
-        runner.run_compiled(cp, st, np.ascontiguousarray(part), drive.code, ds, dp, -1, rec, evc, evf, eve)
+        runner.run_compiled(cp, st, np.ascontiguousarray(part), drive, ds, dp, -1, rec, evc, evf, eve)
         recs.append(rec)
     return np.vstack(recs)
 

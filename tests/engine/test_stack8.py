@@ -68,12 +68,12 @@ def test_auto_takes_stack8_and_says_why_not_otherwise(stack):
     r = simulate_batch([(stack, DCA())] * 3, ref, reference_kind="displacement")
     assert (r.kernel, r.kernel_note) == ("stack8", "")
     v = simulate_batch([(stack, VoltageDrive())] * 3, np.full(100, 10.0))
-    assert v.kernel == "lanes" and "not the DCA" in v.kernel_note
+    assert v.kernel == "members" and "not the DCA" in v.kernel_note
     after = simulate_batch([(stack, DCA(adc_timing="after_update"))] * 2, ref, reference_kind="displacement")
-    assert after.kernel == "lanes" and "after the DAC update" in after.kernel_note
+    assert after.kernel == "members" and "after the DAC update" in after.kernel_note
     mixed = [(stack, DCA()), (stack.with_overrides({"controller.substeps": 2}), DCA())]
     m = simulate_batch(mixed, ref, reference_kind="displacement")
-    assert m.kernel == "members" and "lanes:" in m.kernel_note
+    assert m.kernel == "members" and m.kernel_note.startswith("stack8: ")
 
 
 def test_explicit_stack8_on_a_batch_it_does_not_cover_is_an_error_naming_why(stack):
@@ -90,7 +90,7 @@ def test_a_kernel_numba_cannot_build_falls_back_and_reports_it(stack, monkeypatc
     monkeypatch.setattr(batch_mod, "_stack8_build", lambda: (None, "LoweringError: simulated"))
     ref = signals.sine(0.005, stack.sample_time, 100.0, 1e-6, offset=1e-6)
     r = simulate_batch([(stack, DCA())] * 2, ref, reference_kind="displacement", seed=None)
-    assert r.kernel == "lanes" and "could not be built" in r.kernel_note and "simulated" in r.kernel_note
+    assert r.kernel == "members" and "could not be built" in r.kernel_note and "simulated" in r.kernel_note
     ok = simulate_batch([(stack, DCA())] * 2, ref, reference_kind="displacement", seed=None, kernel="members")
     np.testing.assert_array_equal(r.signals["x_sensor"], ok.signals["x_sensor"])
     with pytest.raises(PiezoValueError, match="could not be built"):
@@ -98,7 +98,7 @@ def test_a_kernel_numba_cannot_build_falls_back_and_reports_it(stack, monkeypatc
 
 
 def test_unsupported_names_each_limit():
-    from piezohybrid.drive import layout
+    from piezohybrid.drive import DCA, VoltageDrive
     from piezohybrid.plant.kernels import EI_NHYST, EI_NSH, EI_VSRC_STATE, N_EI
     eidx = np.zeros((1, N_EI), dtype=np.int64)
     eidx[0, EI_NHYST], eidx[0, EI_NSH], eidx[0, EI_VSRC_STATE] = 20, 6, 3
@@ -108,12 +108,12 @@ def test_unsupported_names_each_limit():
     cols = np.array([0, 10])
 
     def why(**kw):
-        args = dict(eidx=eidx, elec=elec, signs=signs, code=layout.DCA, nz=7, nu=5, rec_src=cols)
+        args = dict(eidx=eidx, elec=elec, signs=signs, drive=DCA.tag(), nz=7, nu=5, rec_src=cols)
         args.update(kw)
         return stack8.unsupported(**args)
 
     assert why() is None
-    assert "not the DCA" in why(code=layout.VOLTAGE)
+    assert "not the DCA" in why(drive=VoltageDrive.tag())
     assert "2 electrodes" in why(eidx=np.vstack([eidx, eidx]))
     e2 = elec.copy(); e2[1, el.EL_NSUB] = 2.0
     assert "sub-step" in why(elec=e2)
@@ -191,7 +191,7 @@ def test_term_lists_reproduce_the_dense_products():
     assert all(c < nz for c in i0_ix)  # D's current column is zero: only C's terms remain
 
 
-@pytest.mark.parametrize("kernel", ["stack8", "lanes", "members"])
+@pytest.mark.parametrize("kernel", ["stack8", "members"])
 def test_a_prepared_batch_is_not_changed_by_running_it(stack, kernel):
     # 8 members fill one block exactly: the block layout of the (members, 1) DCA state is then a view
     from piezohybrid.engine.batch import prepare_batch, run_prepared

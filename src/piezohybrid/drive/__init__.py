@@ -1,6 +1,15 @@
-"""Drives and estimators as per-sample step functions, and the thin classes that configure them."""
-from .base import (DCA, CapacitorInsertion, ChargeAmplifier, Comstock, Drive, InversePIDrive, PIDDrive,
-                   VoltageDrive)
+"""Drives and estimators as per-sample step functions, and the thin classes that configure them.
 
-__all__ = ["Drive", "VoltageDrive", "CapacitorInsertion", "DCA", "ChargeAmplifier", "Comstock", "PIDDrive",
-           "InversePIDrive"]
+Each drive is one module (its step, params layout and class); the lines below register the
+built-in ones (a class with a ``step`` registers itself when it is created, see ``registry``).
+"""
+from . import layout
+from .base import DRIVES, Drive
+from .charge_amp import ChargeAmplifier, Comstock
+from .dca import DCA
+from .feedforward import InversePIDrive
+from .pid import PIDDrive
+from .voltage import CapacitorInsertion, VoltageDrive
+
+__all__ = ["Drive", "DRIVES", "layout", "VoltageDrive", "CapacitorInsertion", "DCA", "ChargeAmplifier",
+           "Comstock", "PIDDrive", "InversePIDrive"]

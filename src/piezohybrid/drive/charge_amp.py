@@ -24,6 +24,8 @@ import numpy as np
 from numba import njit
 
 from ..errors import PiezoValueError, require_finite, require_positive
+from ..plant.twin import PlantConfig
+from .base import Drive
 from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_VSENSE
 
 CA_CS, CA_G2, CA_IBIAS, CA_TS = 0, 1, 2, 3
@@ -99,3 +101,58 @@ def comstock_step(state, params, ref, vs, disp, t, out):
     out[OUT_IINJ] = i
     out[OUT_VSENSE] = vsense
     out[OUT_AUX] = state[CO_S_Q]
+
+
+class ChargeAmplifier(Drive):
+    """Ideal analog charge amplifier with sensing capacitor and optional DC-feedback path (ch2 eqs 2.15-2.18).
+
+    c_sense : C_s [F]; r2 : resistor across C_s [Ohm] (inf: none); r1 : resistor
+    across the piezo [Ohm] (inf: none); i_bias : op-amp input bias current [A];
+    grounded_load : the Fleming & Moheimani (2005) topology (same charge, the
+    flag is recorded). The reference is V_ref [V] (load charge C_s V_ref).
+    """
+
+    step = charge_amp_step
+    reference_unit = "V"
+    aux_unit = "C"
+    name = "charge_amplifier"
+
+    def __init__(self, c_sense: float, r2: float = np.inf, r1: float = np.inf, i_bias: float = 0.0,
+                 grounded_load: bool = True):
+        self.c_sense = require_positive("c_sense", c_sense)
+        self.r2 = require_positive("r2", r2, allow_inf=True)
+        self.r1 = require_positive("r1", r1, allow_inf=True)
+        self.i_bias = require_finite("i_bias", i_bias)
+        self.grounded_load = bool(grounded_load)
+
+    def plant_config(self):
+        return PlantConfig(source="current", r_parallel=self.r1)
+
+    def params(self, twin, ts):
+        return charge_amp_params(self.c_sense, ts, self.r2, self.i_bias)
+
+    def reference_from_displacement(self, twin, x, ts=None):
+        return np.asarray(x) * twin.charge_per_metre / self.c_sense
+
+
+class Comstock(ChargeAmplifier):
+    """Comstock's (1981) charge amplifier with periodic reset (ch2 Fig 2.15).
+
+    c_sense [F], period between resets [s], t_init initialisation time [s], i_bias [A].
+    """
+
+    step = comstock_step
+    name = "comstock"
+
+    def __init__(self, c_sense: float, period: float = 1.0, t_init: float = 0.02, i_bias: float = 0.0):
+        super().__init__(c_sense, i_bias=i_bias)
+        self.period = require_positive("period", period)
+        self.t_init = require_positive("t_init", t_init)
+        if self.t_init >= self.period:
+            raise PiezoValueError(f"t_init: expected a value below period={period}, got {t_init}")
+
+    def plant_config(self):
+        return PlantConfig(source="current")
+
+    def params(self, twin, ts):
+        return comstock_params(self.c_sense, ts, self.period, self.t_init, self.i_bias)

@@ -34,6 +34,11 @@ from numba import njit
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_signal
 from piezohybrid.plant.hysteresis import PrandtlIshlinskii, fit_prandtl_ishlinskii
+from piezohybrid.plant.stages import play
+from piezohybrid.plant.twin import Twin
+
+from .base import Drive
+from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_VSENSE
 
 __all__ = [
     "HEADER_SIZE",
@@ -66,8 +71,7 @@ def inverse_pi_step(state, params, desired):
     y = (desired - params[2]) * params[1]
     u = params[3] * y + params[4]
     for j in range(n):
-        r = params[HEADER_SIZE + j]
-        z = min(max(state[j], y - r), y + r)  # branch-free play
+        z = play(y, params[HEADER_SIZE + j], state[j])
         state[j] = z
         u += params[HEADER_SIZE + n + j] * z
     return u
@@ -215,3 +219,42 @@ class InversePIFeedforward:
         out = np.empty_like(d)
         inverse_pi_run(state, self._params, d, out)
         return out
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def inverse_pi_drive_step(state, params, ref, vs, disp, t, out):
+    """One sample of the feedforward drive: params = [amplifier gain G [V/V], *inverse_pi_params]."""
+    v = inverse_pi_step(state, params[1:], ref)
+    out[OUT_DAC] = v / params[0]
+    out[OUT_IINJ] = 0.0
+    out[OUT_VSENSE] = 0.0
+    out[OUT_AUX] = v
+
+
+class InversePIDrive(Drive):
+    """Inverse Prandtl-Ishlinskii feedforward (ch2 section 2.3.2): ``model`` maps volts to metres.
+
+    Identify the model from voltage-drive data of the twin with
+    :func:`piezohybrid.engine.feedforward.identify_inverse_pi` (or fit one to a recording with
+    :func:`piezohybrid.plant.hysteresis.fit_prandtl_ishlinskii`). The reference is the desired displacement [m].
+    """
+
+    step = inverse_pi_drive_step
+    reference_unit = "m"
+    aux_unit = "V"
+    name = "inverse_pi"
+
+    def __init__(self, model: PrandtlIshlinskii):
+        if not isinstance(model, PrandtlIshlinskii):
+            raise PiezoTypeError(f"model: expected a PrandtlIshlinskii, got {type(model).__name__}")
+        self.model = model
+        self._packed = inverse_pi_params(model)
+
+    def params(self, twin, ts):
+        return np.concatenate(([twin.value("amplifier.gain")], self._packed))
+
+    def init_state(self, params):
+        return inverse_pi_init_state(params[1:])
+
+    def reference_from_displacement(self, twin, x, ts=None):
+        return np.asarray(x, dtype=float)

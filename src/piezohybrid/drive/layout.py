@@ -20,14 +20,3 @@ OUT_VSENSE = 2
 OUT_AUX = 3
 OUT_SAT = 4
 N_OUT = 5
-
-#: Integer codes of the built-in drives (the engine's dispatch).
-VOLTAGE = 0
-DCA = 1
-CHARGE_AMP = 2
-COMSTOCK = 3
-PID = 4
-INVERSE_PI = 5
-
-CODES = {"voltage": VOLTAGE, "dca": DCA, "charge_amp": CHARGE_AMP, "comstock": COMSTOCK,
-         "pid": PID, "inverse_pi": INVERSE_PI}

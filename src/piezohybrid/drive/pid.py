@@ -14,6 +14,8 @@ import numpy as np
 from numba import njit
 
 from ..errors import PiezoValueError, require_finite, require_positive
+from ..plant.twin import Twin
+from .base import Drive
 from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_SAT, OUT_VSENSE
 
 P_KP, P_KI, P_KD, P_TS, P_UMIN, P_UMAX, P_TF, P_GAIN = range(8)
@@ -62,3 +64,46 @@ def pid_step(state, params, ref, vs, disp, t, out):
     out[OUT_IINJ] = 0.0
     out[OUT_VSENSE] = 0.0
     out[OUT_AUX] = state[S_I]
+
+
+class PIDDrive(Drive):
+    """Displacement-feedback PID on the twin's sensor (ch2 section 2.3.1), with anti-windup.
+
+    kp [V/m], ki [V/(m s)], kd [V s/m]; u_min, u_max output limits [V] (default
+    the amplifier rails). The reference is the desired displacement [m].
+    """
+
+    step = pid_step
+    reference_unit = "m"
+    aux_unit = "V"
+    name = "pid"
+
+    def __init__(self, kp: float, ki: float = 0.0, kd: float = 0.0, u_min: float | None = None,
+                 u_max: float | None = None, t_filter: float | None = None):
+        self.kp, self.ki, self.kd = (float(require_finite(n, v)) for n, v in (("kp", kp), ("ki", ki), ("kd", kd)))
+        for name in ("kp", "ki", "kd"):
+            if getattr(self, name) < 0:
+                raise PiezoValueError(f"{name}: expected a gain >= 0, got {getattr(self, name)}")
+        self.u_min = None if u_min is None else require_finite("u_min", u_min)
+        self.u_max = None if u_max is None else require_finite("u_max", u_max)
+        if self.u_min is not None and self.u_max is not None and self.u_min >= self.u_max:
+            raise PiezoValueError(f"u_min: expected a value below u_max={self.u_max}, got {self.u_min}")
+        self.t_filter = None if t_filter is None else require_positive("t_filter", t_filter)
+
+    @staticmethod
+    def reach(twin: Twin) -> tuple[float, float]:
+        """The amplifier output range the DAC can command [V]: rails, DAC range and input range times the gain."""
+        v = twin.preset.values
+        g = v["amplifier"]["gain"]
+        hi = min(v["amplifier"]["rail_high"], g * v["dac"]["range"], g * v["amplifier"]["input_high"])
+        lo = max(v["amplifier"]["rail_low"], -g * v["dac"]["range"], g * v["amplifier"]["input_low"])
+        return lo, hi
+
+    def params(self, twin, ts):
+        lo, hi = self.reach(twin)
+        lo = lo if self.u_min is None else self.u_min
+        hi = hi if self.u_max is None else self.u_max
+        return pid_params(self.kp, self.ki, self.kd, ts, lo, hi, twin.value("amplifier.gain"), self.t_filter)
+
+    def reference_from_displacement(self, twin, x, ts=None):
+        return np.asarray(x, dtype=float)

@@ -6,6 +6,9 @@ The reference is the desired amplifier output voltage [V]; the DAC gets ref / G.
 import numpy as np
 from numba import njit
 
+from ..errors import require_positive
+from ..plant.twin import PlantConfig
+from .base import Drive
 from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_VSENSE
 
 P_GAIN = 0
@@ -25,3 +28,37 @@ def voltage_step(state, params, ref, vs, disp, t, out):
     out[OUT_IINJ] = 0.0
     out[OUT_VSENSE] = 0.0
     out[OUT_AUX] = ref
+
+
+class VoltageDrive(Drive):
+    """Open-loop voltage drive; the reference is the amplifier output voltage [V]."""
+
+    step = voltage_step
+    reference_unit = "V"
+    aux_unit = "V"
+    name = "voltage"
+
+    def params(self, twin, ts):
+        return voltage_params(twin.value("amplifier.gain"))
+
+    def reference_from_displacement(self, twin, x, ts=None):
+        return np.asarray(x) * twin.volts_per_metre
+
+
+class CapacitorInsertion(VoltageDrive):
+    """Voltage drive through a capacitor in series with the piezo (ch2 eqs 2.11-2.13).
+
+    c_series : inserted capacitance [F]. The reference is the amplifier output voltage [V].
+    """
+
+    name = "capacitor_insertion"
+
+    def __init__(self, c_series: float = 1e-6):
+        self.c_series = require_positive("c_series", c_series)
+
+    def plant_config(self):
+        return PlantConfig(c_series=self.c_series)
+
+    def reference_from_displacement(self, twin, x, ts=None):
+        c = twin.derived()["c_free"]
+        return np.asarray(x) * twin.volts_per_metre * (self.c_series + c) / self.c_series

@@ -13,14 +13,11 @@ Three kernels give the same result, member by member and bit for bit:
   members per block vectorised across members, blocks in parallel. Members whose
   current reaches the amplifier's limit are re-run with ``closed_loop`` (the
   kernel counts such steps but does not re-solve them);
-- ``"lanes"`` (``engine.lanes``): blocks of ``LANES`` members advance together,
-  stage by stage, so the core overlaps the members' serial chains and the
-  network products vectorise across members; blocks run in parallel
-  (``numba.prange``). Needs one structure in the whole batch (the same index
-  table, sub-steps, ADC timing and source mode);
-- ``"members"``: ``loop.closed_loop`` once per member, members in parallel.
+- ``"members"``: ``loop.closed_loop`` once per member, members in parallel (any
+  drive, user drives included).
 
-``kernel="auto"`` takes the first of stack8, lanes, members that the batch allows;
+Both kernels call the same stage functions (``plant.stages``) and the same drive
+laws. ``kernel="auto"`` takes stack8 where the batch allows it, else members;
 ``BatchResult.kernel`` says which ran and ``BatchResult.kernel_note`` why a faster
 one did not (stack8 is compiled on first use; if numba cannot build it, auto falls
 back and says so).
@@ -36,16 +33,13 @@ from numba import njit, prange
 from ..drive.base import Drive
 from ..errors import PiezoTypeError, PiezoValueError, require_choice, require_int, require_signal
 from ..plant import electronics as el
+from ..plant.compiled import PlantArrays, PlantState, member_arrays, member_state
 from ..plant.twin import CompiledPlant, Twin, compile_many
-from ..plant.kernels import EI_Q, EI_UVH, slip_offsets
+from ..plant.kernels import EI_Q, EI_UVH
 from . import stack8
-from .lanes import LANES, from_lanes, lane_work_rows, lanes_batch, to_lanes
-from .loop import closed_loop, work_size
+from .loop import Record, Scratch, closed_loop, work_size
 
-_KERNELS = ("auto", "stack8", "lanes", "members")
-# arrays whose member axis goes innermost in the lanes kernel (the others stay member-major)
-_LANE_INNER = ("PhiT", "GamT", "CrT", "DrT", "signs", "hmax", "htheta", "shfrac", "isens", "elec", "phis", "gams",
-               "xs", "z", "u", "native")
+_KERNELS = ("auto", "stack8", "members")
 _STRUCTURAL = (el.EL_NSUB, el.EL_TIMING, el.EL_CURRENT_MODE, el.EL_SENSE_E)
 
 
@@ -57,7 +51,7 @@ class BatchResult:
     signals: dict[str, np.ndarray]
     event_counts: np.ndarray  # (members, n_event_kinds)
     event_kinds: tuple
-    kernel: str = "members"  # the kernel that ran: "stack8", "lanes" or "members"
+    kernel: str = "members"  # the kernel that ran: "stack8" or "members"
     kernel_note: str = ""  # why auto did not take a faster kernel ("" if it took the fastest)
     rerun: tuple = ()  # members the stack8 kernel handed to closed_loop (current limit reached)
 
@@ -67,15 +61,13 @@ class BatchResult:
 
 
 @njit(cache=True, parallel=True)
-def _batch_kernel(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hfk, hs, hs_next, hmax,
-                  htheta,
-                  shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seeds, rec, evc, evf, eve, work,
-                  rng_s, rng_c, rec_src, stride):
-    for b in prange(PhiT.shape[0]):
-        closed_loop(ref[b], kind, dstate[b], dparams[b], PhiT[b], GamT[b], CrT[b], DrT[b], CiT[b], DiT[b],
-                    eidx[b], signs[b], hk[b], hf[b], hfk[b], hs[b], hs_next[b], hmax[b], htheta[b], shr[b], shw[b], shs[b], shfrac[b],
-                    isens[b], elec[b], phis[b], gams[b], xs[b], z[b], u[b], seeds[b], rec[b], evc[b],
-                    evf[b], eve[b], work[b], rng_s[b], rng_c[b], rec_src, stride)
+def _batch_kernel(drive, ref, dstate, dparams, plant, st, scratch, record):
+    """``closed_loop`` for every member (the structures' leading axis), members across threads."""
+    for b in prange(ref.shape[0]):
+        closed_loop(drive, ref[b], dstate[b], dparams[b], member_arrays(plant, b), member_state(st, b),
+                    Scratch(scratch.work[b], scratch.hs_next[b], scratch.rng_s[b], scratch.rng_c[b], scratch.seed[b]),
+                    Record(record.rec[b], record.rec_src, record.stride, record.ev_count[b], record.ev_first[b],
+                           record.ev_extreme[b]))
 
 
 def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference_kind: str = "native",
@@ -88,9 +80,8 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
     period [s] (None: each twin's own, which must then agree). ``record`` names the
     signals kept (of ``electronics.REC_NAMES``); ``stride`` keeps one sample in that
     many. ``seed`` None switches noise off; otherwise member b uses seed + b.
-    ``kernel``: "auto", "stack8", "lanes" or "members" (module docstring). "stack8" on
-    a batch it does not cover or on a numba that cannot build it, and "lanes" on a
-    batch whose structure is not uniform, are errors. The result's ``kernel``,
+    ``kernel``: "auto", "stack8" or "members" (module docstring). "stack8" on a batch it
+    does not cover or on a numba that cannot build it is an error. The result's ``kernel``,
     ``kernel_note`` and ``rerun`` say which kernel ran, why a faster one did not, and
     which members stack8 handed to ``closed_loop``.
     """
@@ -108,7 +99,7 @@ class PreparedBatch:
     """The stacked per-member arrays of a batch, ready for a kernel (see :func:`prepare_batch`)."""
 
     arrays: dict
-    code: int
+    drive: Any  # the members' drive tag
     seeds: np.ndarray
     cols: np.ndarray
     rows: int
@@ -151,17 +142,17 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
              for b, (twin, drive) in enumerate(members)]
     first = packs[0]
     for b, p in enumerate(packs[1:], start=1):
-        if p["code"] != first["code"]:
+        if p["drive"].key != first["drive"].key:
             raise PiezoValueError(f"members[{b}]: drive kind differs from members[0] (a batch runs one kind of drive)")
         if p["elec"][el.EL_TS] != first["elec"][el.EL_TS]:
             raise PiezoValueError(f"members[{b}]: controller period {p['elec'][el.EL_TS]:g} s differs from "
                                   f"members[0]'s {first['elec'][el.EL_TS]:g} s; give ts or use one sample rate")
         for key, arr in p.items():
-            if key != "code" and getattr(arr, "shape", ()) != getattr(first[key], "shape", ()):
+            if key != "drive" and getattr(arr, "shape", ()) != getattr(first[key], "shape", ()):
                 raise PiezoValueError(f"members[{b}]: structure differs from members[0] in {key!r} "
                                       f"({np.shape(arr)} vs {np.shape(first[key])}); a batch needs one structure")
     # np.array of equal-shaped arrays stacks them as np.stack does, in one pass (np.stack is 2-10x slower here)
-    st = {k: np.ascontiguousarray(np.array([p[k] for p in packs])) for k in first if k != "code"}
+    st = {k: np.ascontiguousarray(np.array([p[k] for p in packs])) for k in first if k != "drive"}
     n = ref.shape[-1]
     rows = (n + stride - 1) // stride
     cols = np.array([el.REC_NAMES.index(name) for name in record], dtype=np.int64)
@@ -174,7 +165,7 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
                                   f"(member b uses seed + b), got {seed}")
         seeds = seed + np.arange(B, dtype=np.int64)
     ts_used = float(first["elec"][el.EL_TS])
-    return PreparedBatch(st, int(first["code"]), seeds, cols, rows, stride, np.arange(rows) * stride * ts_used,
+    return PreparedBatch(st, first["drive"], seeds, cols, rows, stride, np.arange(rows) * stride * ts_used,
                          tuple(record))
 
 
@@ -192,16 +183,14 @@ def run_prepared(prep: PreparedBatch, kernel: str = "auto", with_info: bool = Fa
         raise PiezoValueError(f"prep.rows: expected {-(-n // stride)} rows for {n} samples at stride {stride}, "
                               f"got {prep.rows!r}")
     uniform = _uniform_structure(st)
-    why8 = uniform if uniform is not None else stack8_unsupported(st, prep.code, prep.cols)
+    why8 = uniform if uniform is not None else stack8_unsupported(st, prep.drive, prep.cols)
     if kernel == "stack8" and why8 is not None:
         raise PiezoValueError(f"kernel: 'stack8' does not cover this batch: {why8}")
-    if kernel == "lanes" and uniform is not None:
-        raise PiezoValueError(f"kernel: 'lanes' needs one structure in the whole batch; {uniform}")
     note = ""
     if kernel in ("auto", "stack8") and why8 is None:
         blocks, err = _stack8_build()
         if blocks is not None:
-            rec, evc, rerun = _run_stack8(blocks, st, prep.code, prep.seeds, prep.cols, prep.rows, prep.stride)
+            rec, evc, rerun = _run_stack8(blocks, st, prep.drive, prep.seeds, prep.cols, prep.rows, prep.stride)
             info = {"kernel": "stack8", "kernel_note": "", "rerun": rerun}
             return (rec, evc, info) if with_info else (rec, evc)
         if kernel == "stack8":
@@ -209,19 +198,14 @@ def run_prepared(prep: PreparedBatch, kernel: str = "auto", with_info: bool = Fa
         note = f"stack8 could not be built ({err})"
     elif kernel == "auto":
         note = f"stack8: {why8}"
-    use_lanes = kernel == "lanes" or (kernel == "auto" and uniform is None)
-    if kernel == "auto" and not use_lanes:
-        note += f"; lanes: {uniform}"
-    run = _run_lanes if use_lanes else _run_members
-    rec, evc = run(st, prep.code, prep.seeds, prep.cols, prep.rows, prep.stride)
-    info = {"kernel": "lanes" if use_lanes else "members", "kernel_note": note if kernel == "auto" else "",
-            "rerun": ()}
+    rec, evc = _run_members(st, prep.drive, prep.seeds, prep.cols, prep.rows, prep.stride)
+    info = {"kernel": "members", "kernel_note": note if kernel == "auto" else "", "rerun": ()}
     return (rec, evc, info) if with_info else (rec, evc)
 
 
-def stack8_unsupported(st: dict[str, np.ndarray], code: int, cols: np.ndarray) -> str | None:
-    """None if the stacked batch ``st`` (one structure) fits the stack8 kernel, else what keeps it out."""
-    return stack8.unsupported(st["eidx"][0], st["elec"], st["signs"], code, st["PhiT"].shape[1],
+def stack8_unsupported(st: dict[str, np.ndarray], drive, cols: np.ndarray) -> str | None:
+    """None if the stacked batch ``st`` (one structure, drive tag ``drive``) fits the stack8 kernel, else why not."""
+    return stack8.unsupported(st["eidx"][0], st["elec"], st["signs"], drive, st["PhiT"].shape[1],
                               st["GamT"].shape[1], cols)
 
 
@@ -233,7 +217,7 @@ def _stack8_build():
         return None, f"{type(exc).__name__}: {exc}"
 
 
-def _run_stack8(kernel, st, code, seeds, cols, rows, stride):
+def _run_stack8(kernel, st, drive, seeds, cols, rows, stride):
     """The stack8 kernel on members padded to whole blocks of 8; members that reached the current limit
     are re-run with ``closed_loop`` (``_run_members``). Returns (rec, evc, the re-run member indices)."""
     W = stack8.W
@@ -242,8 +226,8 @@ def _run_stack8(kernel, st, code, seeds, cols, rows, stride):
     pick = np.minimum(np.arange(Bp), B - 1)
 
     def inner(a, read_only=False):  # (B, ...) -> blocks (nb, ..., W), member innermost; a view of st only if read_only
-        out = to_lanes(a if Bp == B else a[pick], True, W)
-        # to_lanes returns a view when the move is trivial (a member axis next to size-1 axes): the kernel
+        out = stack8.to_blocks(a if Bp == B else a[pick])
+        # to_blocks returns a view when the move is trivial (a member axis next to size-1 axes): the kernel
         # updates its state arrays in place, and the prepared batch must not change
         return out if read_only or not np.shares_memory(out, a) else out.copy()
 
@@ -253,21 +237,22 @@ def _run_stack8(kernel, st, code, seeds, cols, rows, stride):
     nb = Bp // W
     rec = np.empty((nb, rows, cols.size, W))  # the kernel writes every row
     evc = np.zeros((nb, el.N_EV, W), dtype=np.int64)
-    hfk = slip_offsets(st["hk"], st["hf"])
+    hfk = st["hfk"]
     iq = int(st["eidx"][0, 0, EI_Q])
-    kernel(inner(st["native"], read_only=True), inner(st["dstate"]), inner(st["dparams"]),
-           np.ascontiguousarray(GamT[:, ivh, iq, :]),
-           np.ascontiguousarray(st["eidx"][0]), inner(st["hk"][:, 0]), inner(st["hf"][:, 0]), inner(hfk[:, 0]),
-           inner(st["hs"][:, 0]), inner(st["hmax"][:, 0]), inner(st["htheta"][:, 0]), inner(st["shr"][:, 0]),
-           inner(st["shw"][:, 0]), inner(st["shs"][:, 0]), inner(st["shfrac"][:, 0]), inner(st["elec"]),
-           inner(st["phis"]), inner(st["gams"]), inner(st["xs"]), inner(st["z"]), inner(st["u"]), inner(seeds), rec,
-           evc, np.zeros((nb, W, 4), dtype=np.uint64), np.zeros((nb, W, 2)), *terms, cols, int(stride))
-    rec = from_lanes(rec)[:B]
-    evc = from_lanes(evc)[:B]
+    blocks = stack8.Block(inner(st["native"], read_only=True), inner(st["dstate"]), inner(st["dparams"]),
+                          np.ascontiguousarray(GamT[:, ivh, iq, :]), inner(st["hk"][:, 0]), inner(st["hf"][:, 0]),
+                          inner(hfk[:, 0]), inner(st["hs"][:, 0]), inner(st["hmax"][:, 0]), inner(st["htheta"][:, 0]),
+                          inner(st["shr"][:, 0]), inner(st["shw"][:, 0]), inner(st["shs"][:, 0]),
+                          inner(st["shfrac"][:, 0]), inner(st["elec"]), inner(st["phis"]), inner(st["gams"]),
+                          inner(st["xs"]), inner(st["z"]), inner(st["u"]), inner(seeds), rec, evc,
+                          np.zeros((nb, W, 4), dtype=np.uint64), np.zeros((nb, W, 2)))
+    kernel(blocks, stack8.Terms(*terms), np.ascontiguousarray(st["eidx"][0]), cols, int(stride))
+    rec = stack8.from_blocks(rec)[:B]
+    evc = stack8.from_blocks(evc)[:B]
     over = np.flatnonzero(evc[:, el.EV_CURRENT_PEAK] > 0)
     if over.size:
         sub = {k: v[over] for k, v in st.items()}
-        rec_o, evc_o = _run_members(sub, code, seeds[over], cols, rows, stride)
+        rec_o, evc_o = _run_members(sub, drive, seeds[over], cols, rows, stride)
         rec[over] = rec_o
         evc[over] = evc_o
     return rec, evc, tuple(int(b) for b in over)
@@ -283,43 +268,19 @@ def _uniform_structure(st: dict[str, np.ndarray]) -> str | None:
     return None
 
 
-def _run_members(st, code, seeds, cols, rows, stride):
+def _run_members(st, drive, seeds, cols, rows, stride):
     """The per-member kernel: ``closed_loop`` for each member, members across threads (``st`` is not modified)."""
     B = seeds.shape[0]
     rec = np.zeros((B, rows, cols.size))
     evc = np.zeros((B, el.N_EV), dtype=np.int64)
-    work = np.zeros((B, work_size(st["PhiT"].shape[1], st["eidx"].shape[1], st["CrT"].shape[2])))
-    _batch_kernel(st["native"], code, st["dstate"].copy(), st["dparams"], st["PhiT"], st["GamT"], st["CrT"],
-                  st["DrT"], st["CiT"], st["DiT"], st["eidx"], st["signs"], st["hk"], st["hf"],
-                  slip_offsets(st["hk"], st["hf"]), st["hs"].copy(), np.zeros_like(st["hs"]), st["hmax"], st["htheta"],
-                  st["shr"], st["shw"], st["shs"].copy(), st["shfrac"], st["isens"], st["elec"], st["phis"], st["gams"],
-                  st["xs"].copy(), st["z"].copy(), st["u"].copy(), seeds, rec, evc, np.zeros((B, el.N_EV)), np.zeros((B, el.N_EV)), work,
-                  np.zeros((B, 4), dtype=np.uint64), np.zeros((B, 2)), cols, stride)
-    return rec, evc
-
-
-def _run_lanes(st, code, seeds, cols, rows, stride):
-    """The lanes kernel: members padded to whole blocks of ``LANES`` (copies of the last member, dropped after)."""
-    B = seeds.shape[0]
-    Bp = -(-B // LANES) * LANES
-    pick = np.minimum(np.arange(Bp), B - 1)
-    lanes = {k: to_lanes(st[k][pick], k in _LANE_INNER) for k in _LANE_INNER + ("dstate", "dparams", "hk", "hf",
-                                                                               "hs", "shr", "shw", "shs")}
-    hfk = to_lanes(slip_offsets(st["hk"], st["hf"])[pick], False)
-    nb = Bp // LANES
+    plant = PlantArrays(*(st[k] for k in PlantArrays._fields))
+    state = PlantState(*(st[k].copy() for k in PlantState._fields))
     nz, E, ny = st["PhiT"].shape[1], st["eidx"].shape[1], st["CrT"].shape[2]
-    seeds_b = to_lanes(seeds[pick], False)
-    rec = np.zeros((nb, rows, cols.size, LANES))
-    evc = np.zeros((nb, el.N_EV, LANES), dtype=np.int64)
-    w = np.zeros((nb, lane_work_rows(nz, E, ny, ny - E - 3), LANES))
-    lanes_batch(lanes["native"], code, lanes["dstate"], lanes["dparams"], lanes["PhiT"], lanes["GamT"], lanes["CrT"],
-                lanes["DrT"], np.ascontiguousarray(st["eidx"][0]), lanes["signs"], lanes["hk"], lanes["hf"], hfk,
-                lanes["hs"], np.zeros_like(lanes["hs"]), lanes["hmax"], lanes["htheta"], lanes["shr"], lanes["shw"],
-                lanes["shs"], lanes["shfrac"], lanes["isens"], lanes["elec"], lanes["phis"], lanes["gams"],
-                lanes["xs"], lanes["z"], lanes["u"], seeds_b, rec, evc, np.zeros((nb, el.N_EV, LANES)),
-                np.zeros((nb, el.N_EV, LANES)), w, np.zeros((nb, LANES, 5)),
-                np.zeros((nb, LANES, 4), dtype=np.uint64), np.zeros((nb, LANES, 2)), cols, stride)
-    return from_lanes(rec)[:B], from_lanes(evc)[:B]
+    scratch = Scratch(np.zeros((B, work_size(nz, E, ny))), np.zeros_like(st["hs"]), np.zeros((B, 4), dtype=np.uint64),
+                      np.zeros((B, 2)), seeds)
+    record = Record(rec, cols, int(stride), evc, np.zeros((B, el.N_EV)), np.zeros((B, el.N_EV)))
+    _batch_kernel(drive, st["native"], st["dstate"].copy(), st["dparams"], plant, state, scratch, record)
+    return rec, evc
 
 
 def _compile_members(members: Sequence[tuple[Twin, Drive]], ts) -> list[CompiledPlant]:
@@ -341,9 +302,5 @@ def _pack(twin: Twin, drive: Drive, ref: np.ndarray, reference_kind: str, cp: Co
     native = drive.reference_from_displacement(twin, ref, cp.ts) if reference_kind == "displacement" else ref
     dparams = drive.params(twin, cp.ts)
     st = cp.init_state()
-    return {"native": np.ascontiguousarray(native, dtype=float), "code": drive.code, "dparams": dparams,
-            "dstate": drive.init_state(dparams), "PhiT": cp.PhiT, "GamT": cp.GamT, "CrT": cp.CrT, "DrT": cp.DrT,
-            "CiT": cp.CiT, "DiT": cp.DiT, "eidx": cp.eidx, "signs": cp.signs, "hk": cp.hk, "hf": cp.hf,
-            "hs": st["hs"], "hmax": cp.hmax, "htheta": cp.htheta, "shr": cp.shr, "shw": cp.shw, "shs": st["shs"], "shfrac": cp.shfrac,
-            "isens": cp.isens, "elec": cp.elec, "phis": cp.phis, "gams": cp.gams, "xs": st["xs"], "z": st["z"],
-            "u": st["u"], "n_modes": len(cp.mode_names)}
+    return {"native": np.ascontiguousarray(native, dtype=float), "drive": drive.tag(), "dparams": dparams,
+            "dstate": drive.init_state(dparams), **cp.arrays._asdict(), **st._asdict(), "n_modes": len(cp.mode_names)}

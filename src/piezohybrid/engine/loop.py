@@ -20,22 +20,53 @@ controller sample n (time t_n = n Ts):
 Every clamp is counted in ``ev_count`` with the time of its first occurrence
 (``ev_first``) and the most extreme value it met (``ev_extreme``).
 """
+from typing import NamedTuple
+
+import numpy as np
 from numba import njit
 
-from ..drive.dispatch import drive_step
-from ..plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_ADC_NOISE,
-                                 EL_ADC_OFFSET, EL_ADC_RANGE, EL_AMP_NOISE, EL_AVG_ALPHA,
+from ..drive.registry import drive_step
+from ..plant.compiled import PlantArrays, PlantState
+from ..plant.electronics import (EL_ADC_BIAS, EL_ADC_DRIFT, EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB,
+                                 EL_ADC_NOISE, EL_ADC_OFFSET, EL_ADC_RANGE, EL_AMP_NOISE, EL_AVG_ALPHA,
                                  EL_CURRENT_MODE, EL_DAC_LSB, EL_DAC_RANGE, EL_GAIN, EL_IAVG,
                                  EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL, EL_NSUB,
                                  EL_RAIL_HI, EL_RAIL_LO, EL_RT, EL_SEN_NOISE,
                                  EL_SEN_RES, EL_SENSE_E, EL_TIMING, EL_TS, EV_ADC_CLIP,
                                  EV_AMP_INPUT, EV_CURRENT_AVG, EV_CURRENT_PEAK, EV_DAC_CLIP,
-                                 EV_DRIVE_SAT, EV_NEAR_RAIL, EV_RAIL, REC_AUX, REC_CURRENT, REC_DAC, REC_QCORE,
-                                 REC_QDEL, REC_REF, REC_VAMP, REC_VPIEZO, REC_VS, REC_VS_MEAS,
+                                 EV_DRIVE_SAT, EV_NEAR_RAIL, EV_RAIL, N_EV, REC_AUX, REC_CURRENT, REC_DAC,
+                                 REC_QCORE, REC_QDEL, REC_REF, REC_VAMP, REC_VPIEZO, REC_VS, REC_VS_MEAS,
                                  REC_VSENSE, REC_X, REC_XSENSOR, N_REC_BASE)
-from ..plant.rng import rng_normal, rng_seed
 from ..plant.kernels import (EI_Q, EI_UCMD, EI_UIINJ, EI_UVH, EI_VSRC_STATE, outputs, plant_commit,
-                             plant_substep, quantize, sensor_step)
+                             plant_substep, sensor_step)
+from ..plant.rng import rng_normal, rng_seed
+from ..plant.stages import (adc_input, adc_output, clip, current_average, current_limit, dac_output,
+                            near_rail_band, outside, sensor_reading, with_noise)
+
+
+class Scratch(NamedTuple):
+    """A run's scratch space and noise: ``work`` (``work_size`` floats), ``hs_next`` (shape of the
+    sliders), the generator state ``rng_s`` uint64 (4,), ``rng_c`` float64 (2,) (``plant.rng``), and
+    ``seed`` (< 0: every noise source off)."""
+
+    work: np.ndarray
+    hs_next: np.ndarray
+    rng_s: np.ndarray
+    rng_c: np.ndarray
+    seed: int
+
+
+class Record(NamedTuple):
+    """What a run writes: ``rec`` (rows, ncols), column k is signal ``rec_src[k]`` (``REC_*``, then the
+    modes), one row every ``stride`` samples; the events' counts, first times [s] and extreme values
+    (each (N_EV,), ``EV_*``)."""
+
+    rec: np.ndarray
+    rec_src: np.ndarray
+    stride: int
+    ev_count: np.ndarray
+    ev_first: np.ndarray
+    ev_extreme: np.ndarray
 
 
 def work_size(nz: int, n_electrodes: int, ny: int) -> int:
@@ -43,67 +74,84 @@ def work_size(nz: int, n_electrodes: int, ny: int) -> int:
     return nz + 8 * n_electrodes + 5 + 2 * ny + N_REC_BASE
 
 
-@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def _event(ev_count, ev_first, ev_extreme, kind, t, value):
-    if ev_count[kind] == 0:
-        ev_first[kind] = t
-    ev_count[kind] += 1
-    if abs(value) > abs(ev_extreme[kind]):
-        ev_extreme[kind] = value
+def scratch_for(plant: PlantArrays, seed: int) -> Scratch:
+    """Fresh scratch space for a run of ``plant`` with noise ``seed`` (< 0: none)."""
+    nz, ny = plant.CrT.shape
+    return Scratch(np.zeros(work_size(nz, plant.eidx.shape[0], ny)), np.zeros_like(plant.hk),
+                   np.zeros(4, dtype=np.uint64), np.zeros(2), int(seed))
+
+
+def record_for(rec: np.ndarray, rec_src: np.ndarray | None = None, stride: int = 1) -> Record:
+    """A record of ``rec`` (every column in order unless ``rec_src`` says otherwise) with cleared events."""
+    src = np.arange(rec.shape[1], dtype=np.int64) if rec_src is None else rec_src
+    return Record(rec, src, int(stride), np.zeros(N_EV, dtype=np.int64), np.zeros(N_EV), np.zeros(N_EV))
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def _clip(v, lo, hi, ev_count, ev_first, ev_extreme, kind, t):
-    if v > hi:
-        _event(ev_count, ev_first, ev_extreme, kind, t, v)
-        return hi
-    if v < lo:
-        _event(ev_count, ev_first, ev_extreme, kind, t, v)
-        return lo
-    return v
+def _event(record, kind, t, value):
+    """Count a limit event of ``kind`` at time ``t`` [s] with the value that crossed the limit."""
+    if record.ev_count[kind] == 0:
+        record.ev_first[kind] = t
+    record.ev_count[kind] += 1
+    if abs(value) > abs(record.ev_extreme[kind]):
+        record.ev_extreme[kind] = value
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def _adc(vs_true, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c):
-    v = vs_true * elec[EL_ADC_GAIN] + elec[EL_ADC_OFFSET]
-    if noisy and elec[EL_ADC_NOISE] > 0.0:
-        v += elec[EL_ADC_NOISE] * rng_normal(rng_s, rng_c)
+def _limit(v, lo, hi, record, kind, t):
+    """``v`` clipped to ``[lo, hi]``, recording an event of ``kind`` if it was outside."""
+    if outside(v, lo, hi):
+        _event(record, kind, t, v)
+    return clip(v, lo, hi)
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def _noise(sd, noisy, scratch):
+    """``sd`` times a standard normal deviate if noise is on and ``sd`` > 0 (no draw otherwise)."""
+    if noisy and sd > 0.0:
+        return sd * rng_normal(scratch.rng_s, scratch.rng_c)
+    return 0.0
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def _adc(vs_true, elec, t, noisy, scratch, record):
+    """The DSP's V_s reading [V] of the true sensing voltage ``vs_true`` [V] at time ``t`` [s] (``plant.stages``)."""
+    offset = elec[EL_ADC_OFFSET] + elec[EL_ADC_DRIFT] * t + elec[EL_ADC_BIAS]
+    v = adc_input(vs_true, elec[EL_ADC_GAIN], offset, _noise(elec[EL_ADC_NOISE], noisy, scratch))
     r = elec[EL_ADC_RANGE]
-    v = _clip(v, -r, r, ev_count, ev_first, ev_extreme, EV_ADC_CLIP, t)
-    return quantize(v, elec[EL_ADC_LSB]) * (1.0 / elec[EL_ADC_GAIN_NOM])
+    if outside(v, -r, r):
+        _event(record, EV_ADC_CLIP, t, v)
+    return adc_output(v, r, elec[EL_ADC_LSB], elec[EL_ADC_GAIN_NOM])
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx, signs, hk, hf, hfk, hs, hs_next, hmax,
-                htheta,
-                shr, shw, shs, shfrac, isens, elec, phis, gams, xs, z, u, seed, rec,
-                ev_count, ev_first, ev_extreme, work, rng_s, rng_c, rec_src, rec_stride=1):
-    """Run the closed loop over ``ref`` (one reference sample per controller sample).
+def closed_loop(drive, ref, dstate, dparams, plant, st, scratch, record):
+    """Run the closed loop of ``drive`` on ``plant`` over ``ref`` (one reference sample per controller sample).
 
-    Arrays are built by ``Twin.compile`` and the drive's params functions; the
-    state arrays (``dstate``, ``hs``, ``shs``, ``xs``, ``z``, ``u``) are updated in
-    place and hold the final state on return, so a run can be continued.
-    ``CrT``/``DrT`` are the transposed reduced output matrices (rows: the current
-    of each electrode, then terminal voltage, source voltage and delivered charge
-    of the sensing electrode, then each mode's displacement).
-    ``rec_src`` selects the recorded signals: column k of ``rec`` is internal signal
-    ``rec_src[k]`` (``REC_*``, then the modes); ``arange`` records everything.
-    ``rec_stride`` writes one row of ``rec`` every that many samples (row n // stride).
-    ``seed`` < 0 disables every noise source; otherwise the generator state
-    (``rng_s`` uint64[4], ``rng_c`` float64[2], see ``plant.rng``) is seeded with it. ``rec`` has one row per sample,
-    columns ``REC_*`` then the displacement of every mechanical mode.
-    ``CiT``/``DiT`` are the first E columns of ``CrT``/``DrT`` (the currents), contiguous.
-    ``work`` is a scratch array of at least ``work_size(nz, E, ny)`` floats (see
-    :func:`work_size`); the kernel runs without reference counting (``_nrt=False``),
-    so it allocates nothing and every array it uses is passed in.
+    ``drive`` is the drive's tag (``Drive.tag()``): the loop is compiled once per step function,
+    with the step inlined. ``dstate``/``dparams`` are the drive's flat arrays; ``plant`` a
+    :class:`~piezohybrid.plant.compiled.PlantArrays`; ``st`` its
+    :class:`~piezohybrid.plant.compiled.PlantState`, updated in place (it holds the final state on
+    return, so a run can be continued); ``scratch`` a :class:`Scratch` (its generator is seeded
+    with ``scratch.seed`` unless it is < 0, which switches every noise source off); ``record`` a
+    :class:`Record`. The kernel runs without reference counting (``_nrt=False``): it allocates
+    nothing, every array it uses is passed in.
     """
-    noisy = seed >= 0
+    p = plant
+    elec = p.elec
+    z = st.z
+    u = st.u
+    xs = st.xs
+    rec = record.rec
+    rec_src = record.rec_src
+    rec_stride = record.stride
+    noisy = scratch.seed >= 0
     if noisy:
-        rng_seed(rng_s, rng_c, seed)
+        rng_seed(scratch.rng_s, scratch.rng_c, scratch.seed)
     n_samples = ref.shape[0]
     ts = elec[EL_TS]
     nsub = int(elec[EL_NSUB])
-    E = eidx.shape[0]
+    E = p.eidx.shape[0]
     se = int(elec[EL_SENSE_E])
     y_vpz = E
     y_qint = E + 2
@@ -113,14 +161,13 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
     gain = elec[EL_GAIN]
     rail_lo = elec[EL_RAIL_LO]
     rail_hi = elec[EL_RAIL_HI]
-    near_hi = rail_hi - (1.0 - elec[EL_NEAR_RAIL]) * (rail_hi - rail_lo)
-    near_lo = rail_lo + (1.0 - elec[EL_NEAR_RAIL]) * (rail_hi - rail_lo)
-    n_modes = CrT.shape[1] - E - 3
+    near_lo, near_hi = near_rail_band(rail_lo, rail_hi, elec[EL_NEAR_RAIL])
+    n_modes = p.CrT.shape[1] - E - 3
     rt = elec[EL_RT]
-    amp_noise = elec[EL_AMP_NOISE] / gain if noisy else 0.0
-    sen_noise = elec[EL_SEN_NOISE] if noisy else 0.0
+    amp_noise = elec[EL_AMP_NOISE] / gain
     nz = z.shape[0]
-    ny = CrT.shape[1]
+    ny = p.CrT.shape[1]
+    work = scratch.work
     znew = work[0:nz]
     qsol = work[nz:nz + E]
     avg = work[nz + E:nz + 2 * E]
@@ -140,97 +187,88 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
     # the row of rec written next, and the samples until then (an integer division per sample costs more)
     row = 0
     rec_due = 0
-    iq_se = eidx[se, EI_Q]
-    iv_se = eidx[se, EI_VSRC_STATE]
-    icmd_se = eidx[se, EI_UCMD]
+    iq_se = p.eidx[se, EI_Q]
+    iv_se = p.eidx[se, EI_VSRC_STATE]
+    icmd_se = p.eidx[se, EI_UCMD]
+
     for n in range(n_samples):
         t = n * ts
-        outputs(CrT, DrT, z, u, y)
+        outputs(p.CrT, p.DrT, z, u, y)
         i_now = y[se]
         q_core_now = z[iq_se]
         v_amp = 0.0
-        vs_now = _adc(i_now * rt, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c)
-        disp = xs[0]
-        if sen_noise > 0.0:
-            disp += sen_noise * rng_normal(rng_s, rng_c)
-        disp = quantize(disp, elec[EL_SEN_RES])
+        vs_now = _adc(i_now * rt, elec, t, noisy, scratch, record)
+        disp = sensor_reading(xs[0], _noise(elec[EL_SEN_NOISE], noisy, scratch), elec[EL_SEN_RES])
         dout[4] = 0.0
-        drive_step(kind, dstate, dparams, ref[n], xs[2] if after_update else vs_now, disp, t, dout)
+        drive_step(drive, dstate, dparams, ref[n], xs[2] if after_update else vs_now, disp, t, dout)
         if dout[4] != 0.0:
-            _event(ev_count, ev_first, ev_extreme, EV_DRIVE_SAT, t, dout[0])
+            _event(record, EV_DRIVE_SAT, t, dout[0])
         # DAC, amplifier input range, output noise, rails (static amplifier)
         r = elec[EL_DAC_RANGE]
-        dac = quantize(_clip(dout[0], -r, r, ev_count, ev_first, ev_extreme, EV_DAC_CLIP, t), elec[EL_DAC_LSB])
-        amp_in = _clip(dac, elec[EL_IN_LO], elec[EL_IN_HI], ev_count, ev_first, ev_extreme, EV_AMP_INPUT, t)
+        if outside(dout[0], -r, r):
+            _event(record, EV_DAC_CLIP, t, dout[0])
+        dac = dac_output(dout[0], r, elec[EL_DAC_LSB])
+        amp_in = _limit(dac, elec[EL_IN_LO], elec[EL_IN_HI], record, EV_AMP_INPUT, t)
         for e in range(E):
-            cmd = signs[e] * amp_in
-            if amp_noise > 0.0:
-                cmd += amp_noise * rng_normal(rng_s, rng_c)
-            if eidx[e, EI_VSRC_STATE] < 0 and not current_mode:
-                cmd = _clip(cmd * gain, rail_lo, rail_hi, ev_count, ev_first, ev_extreme, EV_RAIL, t) * (1.0 / gain)
-            u[eidx[e, EI_UCMD]] = cmd
+            cmd = with_noise(p.signs[e] * amp_in, _noise(amp_noise, noisy, scratch))
+            if p.eidx[e, EI_VSRC_STATE] < 0 and not current_mode:
+                cmd = _limit(cmd * gain, rail_lo, rail_hi, record, EV_RAIL, t) * (1.0 / gain)
+            u[p.eidx[e, EI_UCMD]] = cmd
             if current_mode:
-                iinj = signs[e] * dout[1]
+                iinj = p.signs[e] * dout[1]
                 if abs(iinj) > lim[e]:
-                    _event(ev_count, ev_first, ev_extreme,
-                           EV_CURRENT_PEAK if avg[e] <= elec[EL_IAVG] else EV_CURRENT_AVG, t, iinj)
+                    _event(record, EV_CURRENT_PEAK if avg[e] <= elec[EL_IAVG] else EV_CURRENT_AVG, t, iinj)
                     iinj = lim[e] if iinj > 0 else -lim[e]
-                v_out = y[y_vpz] + signs[e] * dout[2] if e == se else signs[e] * dout[2]
+                v_out = y[y_vpz] + p.signs[e] * dout[2] if e == se else p.signs[e] * dout[2]
                 if (v_out >= rail_hi and iinj > 0.0) or (v_out <= rail_lo and iinj < 0.0):
-                    _event(ev_count, ev_first, ev_extreme, EV_RAIL, t, v_out)
+                    _event(record, EV_RAIL, t, v_out)
                     iinj = 0.0
-                u[eidx[e, EI_UIINJ]] = iinj
+                u[p.eidx[e, EI_UIINJ]] = iinj
         # plant sub-steps; a step whose current would exceed the limit is re-solved with a lower command
         for s in range(nsub):
-            plant_substep(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u, znew, qsol,
-                          hslope, vh_prev)
-            outputs(CiT, DiT, znew, u, yi)
+            plant_substep(p.PhiT, p.GamT, p.eidx, p.hk, p.hf, p.hfk, st.hs, scratch.hs_next, p.hmax, p.htheta, p.shr,
+                          p.shw, st.shs, p.shfrac, z, u, znew, qsol, hslope, vh_prev)
+            outputs(p.CiT, p.DiT, znew, u, yi)
             if not current_mode:
                 for _ in range(4):
                     over = False
                     for e in range(E):
                         if abs(yi[e]) > lim[e] * (1.0 + 1e-9):
                             over = True
-                            _event(ev_count, ev_first, ev_extreme,
-                                   EV_CURRENT_PEAK if avg[e] <= elec[EL_IAVG] else EV_CURRENT_AVG, t, yi[e])
+                            _event(record, EV_CURRENT_PEAK if avg[e] <= elec[EL_IAVG] else EV_CURRENT_AVG, t, yi[e])
                             target = lim[e] if yi[e] > 0 else -lim[e]
-                            u[eidx[e, EI_UCMD]] += (target - yi[e]) / isens[e]
+                            u[p.eidx[e, EI_UCMD]] += (target - yi[e]) / p.isens[e]
                     if not over:
                         break
-                    plant_substep(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u,
-                                  znew, qsol, hslope, vh_prev)
-                    outputs(CiT, DiT, znew, u, yi)
+                    plant_substep(p.PhiT, p.GamT, p.eidx, p.hk, p.hf, p.hfk, st.hs, scratch.hs_next, p.hmax,
+                                  p.htheta, p.shr, p.shw, st.shs, p.shfrac, z, u, znew, qsol, hslope, vh_prev)
+                    outputs(p.CiT, p.DiT, znew, u, yi)
             if s == 0 and after_update:
                 # V_s just after the DAC update: the state at t_n with the command finally applied
                 for e in range(E):
-                    yi0[e] = u[eidx[e, EI_UVH]]
-                    u[eidx[e, EI_UVH]] = vh_prev[e]
-                outputs(CiT, DiT, z, u, yi0_out)
+                    yi0[e] = u[p.eidx[e, EI_UVH]]
+                    u[p.eidx[e, EI_UVH]] = vh_prev[e]
+                outputs(p.CiT, p.DiT, z, u, yi0_out)
                 for e in range(E):
-                    u[eidx[e, EI_UVH]] = yi0[e]
-                xs[2] = _adc(yi0_out[se] * rt, elec, ev_count, ev_first, ev_extreme, t, noisy, rng_s, rng_c)
+                    u[p.eidx[e, EI_UVH]] = yi0[e]
+                xs[2] = _adc(yi0_out[se] * rt, elec, t, noisy, scratch, record)
             if s == 0:
                 # the amplifier output applied over the first sub-step (after any current limiting)
                 if current_mode:
-                    v_amp = y[y_vpz] + signs[se] * dout[2]
+                    v_amp = y[y_vpz] + p.signs[se] * dout[2]
                 elif iv_se >= 0:
                     v_amp = z[iv_se]
                 else:
                     v_amp = gain * u[icmd_se]
-            plant_commit(eidx, hs, hs_next, z, znew)
+            plant_commit(p.eidx, st.hs, scratch.hs_next, z, znew)
             for e in range(E):
-                iv = eidx[e, EI_VSRC_STATE]
+                iv = p.eidx[e, EI_VSRC_STATE]
                 if iv >= 0 and not current_mode:
-                    if z[iv] > rail_hi:
-                        _event(ev_count, ev_first, ev_extreme, EV_RAIL, t, z[iv])
-                        z[iv] = rail_hi
-                    elif z[iv] < rail_lo:
-                        _event(ev_count, ev_first, ev_extreme, EV_RAIL, t, z[iv])
-                        z[iv] = rail_lo
-                avg[e] += elec[EL_AVG_ALPHA] * (abs(yi[e]) - avg[e])
-                lim[e] = elec[EL_IPEAK] if avg[e] <= elec[EL_IAVG] else elec[EL_IAVG]
+                    z[iv] = _limit(z[iv], rail_lo, rail_hi, record, EV_RAIL, t)
+                avg[e] = current_average(avg[e], yi[e], elec[EL_AVG_ALPHA])
+                lim[e] = current_limit(avg[e], elec[EL_IPEAK], elec[EL_IAVG])
         if v_amp > near_hi or v_amp < near_lo:
-            _event(ev_count, ev_first, ev_extreme, EV_NEAR_RAIL, t, v_amp)
+            _event(record, EV_NEAR_RAIL, t, v_amp)
         # record the state at t_n and the command held over [t_n, t_n+1)
         if rec_due == 0:
             recv[REC_REF] = ref[n]
@@ -253,4 +291,4 @@ def closed_loop(ref, kind, dstate, dparams, PhiT, GamT, CrT, DrT, CiT, DiT, eidx
             row += 1
             rec_due = rec_stride
         rec_due -= 1
-        sensor_step(phis, gams, xs, y[y_x])
+        sensor_step(p.phis, p.gams, xs, y[y_x])

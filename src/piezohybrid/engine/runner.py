@@ -13,11 +13,12 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..drive.base import Drive
+from ..drive.registry import DriveTag
 from ..errors import LimitError, PiezoTypeError, PiezoValueError, require_choice, require_int, require_signal
 from ..plant import electronics as el
+from ..plant.compiled import PlantState
 from ..plant.twin import CompiledPlant, Twin
-from ..plant.kernels import slip_offsets
-from .loop import closed_loop, work_size
+from .loop import Record, closed_loop, scratch_for
 from .result import Event, SimulationResult
 
 _REFERENCE_KINDS = ("native", "displacement")
@@ -45,29 +46,35 @@ def _events(ev_count, ev_first, ev_extreme, cp: CompiledPlant) -> list[Event]:
     return out
 
 
-def loop_arguments(cp: CompiledPlant, st: dict, native: np.ndarray, code: int, dstate: np.ndarray,
+def _tag(drive) -> DriveTag:
+    if isinstance(drive, DriveTag):
+        return drive
+    if isinstance(drive, Drive) or (isinstance(drive, type) and issubclass(drive, Drive)):
+        if drive.step is None:
+            raise PiezoTypeError(f"drive: {type(drive).__name__} has no compiled step (set its class attribute 'step')")
+        return drive.tag()
+    raise PiezoTypeError(f"drive: expected a Drive or a drive tag, got {type(drive).__name__}")
+
+
+def loop_arguments(cp: CompiledPlant, st: PlantState, native: np.ndarray, drive, dstate: np.ndarray,
                    dparams: np.ndarray, seed: int, rec: np.ndarray, evc: np.ndarray, evf: np.ndarray,
                    eve: np.ndarray) -> tuple:
-    """The arguments of ``closed_loop`` for a compiled plant and its state, scratch arrays included.
+    """The arguments of ``closed_loop`` for a compiled plant and its state, scratch space included.
 
-    The state arrays are passed, not copied, so a call with these arguments updates ``st``,
-    ``dstate``, ``rec`` and the event arrays in place; the tuple can be reused for further calls.
+    ``drive`` is a Drive (or its tag). The state arrays are passed, not copied, so a call with
+    these arguments updates ``st``, ``dstate``, ``rec`` and the event arrays in place; the tuple
+    can be reused for further calls.
     """
-    nz = cp.PhiT.shape[0]
-    E = cp.eidx.shape[0]
-    work = np.zeros(work_size(nz, E, cp.CrT.shape[1]))
-    return (native, code, dstate, dparams, cp.PhiT, cp.GamT, cp.CrT, cp.DrT, cp.CiT, cp.DiT, cp.eidx,
-            cp.signs, cp.hk, cp.hf, slip_offsets(cp.hk, cp.hf), st["hs"], np.zeros_like(st["hs"]), cp.hmax,
-            cp.htheta, cp.shr, cp.shw, st["shs"], cp.shfrac, cp.isens, cp.elec, cp.phis, cp.gams, st["xs"],
-            st["z"], st["u"], seed, rec, evc, evf, eve, work, np.zeros(4, dtype=np.uint64), np.zeros(2),
-            np.arange(rec.shape[1], dtype=np.int64))
+    plant = cp.arrays
+    record = Record(rec, np.arange(rec.shape[1], dtype=np.int64), 1, evc, evf, eve)
+    return (_tag(drive), native, dstate, dparams, plant, st, scratch_for(plant, seed), record)
 
 
-def run_compiled(cp: CompiledPlant, st: dict, native: np.ndarray, code: int, dstate: np.ndarray,
+def run_compiled(cp: CompiledPlant, st: PlantState, native: np.ndarray, drive, dstate: np.ndarray,
                  dparams: np.ndarray, seed: int, rec: np.ndarray, evc: np.ndarray, evf: np.ndarray,
                  eve: np.ndarray) -> None:
     """Call the compiled loop with a compiled plant and its state (arrays updated in place)."""
-    closed_loop(*loop_arguments(cp, st, native, code, dstate, dparams, seed, rec, evc, evf, eve))
+    closed_loop(*loop_arguments(cp, st, native, drive, dstate, dparams, seed, rec, evc, evf, eve))
 
 
 def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "native", ts: float | None = None,
@@ -95,6 +102,7 @@ def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "nati
         raise PiezoTypeError(f"twin: expected a Twin, got {type(twin).__name__}")
     if not isinstance(drive, Drive):
         raise PiezoTypeError(f"drive: expected a Drive, got {type(drive).__name__}")
+    _tag(drive)
     ref = require_signal("reference", reference, min_length=2)
     if seed is not None:
         seed = require_int("seed", seed, minimum=0)
@@ -111,7 +119,7 @@ def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "nati
     evc = np.zeros(el.N_EV, dtype=np.int64)
     evf = np.zeros(el.N_EV)
     eve = np.zeros(el.N_EV)
-    run_compiled(cp, st, np.ascontiguousarray(native, dtype=np.float64), drive.code, dstate, dparams,
+    run_compiled(cp, st, np.ascontiguousarray(native, dtype=np.float64), drive, dstate, dparams,
                  -1 if seed is None else seed, rec, evc, evf, eve)
     events = _events(evc, evf, eve, cp)
     result = _result(rec, ts, twin, drive, cp, events, ref, reference_kind, seed, params)

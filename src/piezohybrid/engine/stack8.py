@@ -10,7 +10,7 @@ of ``loop.closed_loop``, in the same order, so each member's record and event co
 equal its single run bit for bit (``tests/engine/test_stack8.py`` checks it).
 
 What it covers (:func:`unsupported` says why a batch is refused): the DCA
-(``layout.DCA``), one electrode with a dynamic voltage amplifier (its state in the
+(``drive.dca``), one electrode with a dynamic voltage amplifier (its state in the
 network), one plant step per sample, V_s sampled before the DAC update, voltage
 source mode, at least one Maxwell-slip element, amplifier sign +1, at most
 ``NZ_MAX`` states, ``NU_MAX`` inputs, ``NH_MAX`` slip elements and ``NSH_MAX``
@@ -39,6 +39,7 @@ rec (rows, ncols, W); ev_count (N_EV, W); member-major: rng_s (W, 4), rng_c (W, 
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -48,17 +49,19 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
-from ..drive.dca import P_GAIN, P_K, P_OFFSET, P_RT, P_TS, S_Q
-from ..drive.layout import DCA
-from ..plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_ADC_NOISE, EL_ADC_OFFSET,
+from ..drive.dca import DCA, P_GAIN, P_K, P_OFFSET, P_RT, P_TS, S_Q, dca_command, dca_integrate
+from ..plant.electronics import (EL_ADC_BIAS, EL_ADC_DRIFT, EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_ADC_NOISE,
+                                 EL_ADC_OFFSET,
                                  EL_ADC_RANGE, EL_AMP_NOISE, EL_AVG_ALPHA, EL_CURRENT_MODE, EL_DAC_LSB,
                                  EL_DAC_RANGE, EL_GAIN, EL_IAVG, EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL,
-                                 EL_NSUB, EL_RAIL_HI, EL_RAIL_LO, EL_RT, EL_SEN_NOISE, EL_SEN_RES, EL_TIMING,
+                                 EL_NSUB, EL_RAIL_HI, EL_RAIL_LO, EL_RT, EL_SEN_NOISE, EL_SEN_RES, EL_TIMING, EL_TS,
                                  EV_ADC_CLIP, EV_AMP_INPUT, EV_CURRENT_PEAK, EV_DAC_CLIP, EV_NEAR_RAIL, EV_RAIL,
                                  N_EV, N_REC_BASE)
-from ..plant.kernels import (EI_NHYST, EI_NSH, EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, TINY,
-                             newton_finish)
+from ..plant.kernels import EI_NHYST, EI_NSH, EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, newton_finish
 from ..plant.rng import _ZX, _normal_slow, _rotl, rng_seed, zig_layer
+from ..plant.stages import (adc_input, adc_output, clip, current_average, current_limit, dac_output, flush, near_rail_band,
+                            outside, play, select, sensor_lowpass, sensor_reading, slip_converged, slip_element,
+                            slip_first_guess, theta_free_charge, theta_mean, with_noise)
 
 W = 8
 NZ_MAX = 8
@@ -98,25 +101,6 @@ def _local(typingctx, rows, dtype):
         return ary._getvalue()
 
     return arrty(rows, dtype), codegen
-
-
-@njit(inline="always", **OPTS)
-def _sel(c, a, b):
-    """``a if c else b`` with both arms already evaluated (a select, no branch)."""
-    return a if c else b
-
-
-@njit(inline="always", **OPTS)
-def _quant(v, lsb):
-    """``plant.kernels.quantize`` with both arms evaluated (a select): the same value."""
-    qv = np.floor(v * (1.0 / lsb) + 0.5) * lsb
-    return _sel(lsb <= 0.0, v, qv)
-
-
-@njit(inline="always", **OPTS)
-def _clip(v, lo, hi):
-    """``hi if v > hi else (lo if v < lo else v)`` as selects."""
-    return _sel(v > hi, hi, _sel(v < lo, lo, v))
 
 
 RB = 4  # rows per block of the network products
@@ -173,15 +157,15 @@ def _normal_lanes(rs, ur, nx, P, krow, nrm, d, rng_s):
         s0 = o0 ^ s3
         s2 = s2 ^ t
         s3 = _rotl(s3, 45)
-        rs[0, j] = _sel(on, s0, o0)
-        rs[1, j] = _sel(on, s1, o1)
-        rs[2, j] = _sel(on, s2, o2)
-        rs[3, j] = _sel(on, s3, o3)
+        rs[0, j] = select(on, s0, o0)
+        rs[1, j] = select(on, s1, o1)
+        rs[2, j] = select(on, s2, o2)
+        rs[3, j] = select(on, s3, o3)
         ur[0, j] = res
         i, neg, x = zig_layer(res)
         ok = x < _ZX[i + 1]
         old = nrm[d, j]
-        nx[0, j] = _sel(on, _sel(neg, -x, x), old)
+        nx[0, j] = select(on, select(neg, -x, x), old)
         nbad += on & (not ok)
     if nbad > 0:
         for j in range(W):
@@ -202,14 +186,60 @@ def _normal_lanes(rs, ur, nx, P, krow, nrm, d, rng_s):
 # rows of the per-lane parameter block
 (K_RT, K_ADC_GAIN, K_ADC_OFF, K_ADC_NOISE, K_ADC_R, K_ADC_LSB, K_ADC_NOM, K_SEN_NOISE, K_SEN_RES, K_DAC_R,
  K_DAC_LSB, K_IN_LO, K_IN_HI, K_AMP_NOISE, K_RAIL_LO, K_RAIL_HI, K_NEAR_HI, K_NEAR_LO, K_IPEAK, K_IAVG, K_ALPHA,
- K_TH, K_G, K_KD, K_GD, K_OFFD, K_TSD, K_RTD, K_HMAX, K_SHF, K_PH0, K_PH1, K_PH2, K_PH3, K_GS0, K_GS1) = range(36)
-N_K = 36
+ K_TH, K_G, K_KD, K_GD, K_OFFD, K_TSD, K_RTD, K_HMAX, K_SHF, K_PH0, K_PH1, K_PH2, K_PH3, K_GS0, K_GS1,
+ K_ADC_DRIFT, K_ADC_BIAS, K_TS) = range(39)
+N_K = 39
 
 
-def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, shs, shfrac,
-            elec, phis, gams, xs, z, u, seeds, rec, ev_count, rng_s, rng_c, net_ptr, net_ix, net_cf,
-            net_rows, out_ptr, out_ix, out_cf, out_rows, vh_ix, vh_cf, i0_ix, i0_cf, rec_src, stride):
-    """8 members of the stack under the DCA for ``ref.shape[0]`` samples (layouts: module docstring).
+class Block(NamedTuple):
+    """One block of ``W`` members (layouts: module docstring); with a leading block axis, all blocks."""
+
+    ref: np.ndarray
+    dstate: np.ndarray
+    dp: np.ndarray
+    gq: np.ndarray
+    hk: np.ndarray
+    hf: np.ndarray
+    hfk: np.ndarray
+    hs: np.ndarray
+    hmax: np.ndarray
+    htheta: np.ndarray
+    shr: np.ndarray
+    shw: np.ndarray
+    shs: np.ndarray
+    shfrac: np.ndarray
+    elec: np.ndarray
+    phis: np.ndarray
+    gams: np.ndarray
+    xs: np.ndarray
+    z: np.ndarray
+    u: np.ndarray
+    seeds: np.ndarray
+    rec: np.ndarray
+    ev_count: np.ndarray
+    rng_s: np.ndarray
+    rng_c: np.ndarray
+
+
+class Terms(NamedTuple):
+    """The network's term lists (:func:`term_lists`); the ``*_cf`` coefficients per block."""
+
+    net_ptr: np.ndarray
+    net_ix: np.ndarray
+    net_cf: np.ndarray
+    net_rows: np.ndarray
+    out_ptr: np.ndarray
+    out_ix: np.ndarray
+    out_cf: np.ndarray
+    out_rows: np.ndarray
+    vh_ix: np.ndarray
+    vh_cf: np.ndarray
+    i0_ix: np.ndarray
+    i0_cf: np.ndarray
+
+
+def _kernel(blk, terms, eidx, rec_src, stride):
+    """8 members of the stack under the DCA for ``blk.ref.shape[0]`` samples (a :class:`Block`).
 
     ``eidx`` (1, N_EI) is shared; ``seeds`` int64 (W,) (< 0: noise off for that member); ``rec`` row k
     holds sample k * ``stride``, column c signal ``rec_src[c]`` (a ``REC_*`` index); ``ev_count`` is
@@ -218,6 +248,14 @@ def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, 
     C z + D u; ``vh_*`` is the Gamma[:, v_h] column and ``i0_*`` the current row of [C D] (applied to
     the new state); ``gq`` (W,) is Gamma[q, v_h] [C/V], the charge's sensitivity to v_h over a step.
     """
+    ref, dstate, dp, gq = blk.ref, blk.dstate, blk.dp, blk.gq
+    hk, hf, hfk, hs, hmax, htheta = blk.hk, blk.hf, blk.hfk, blk.hs, blk.hmax, blk.htheta
+    shr, shw, shs, shfrac = blk.shr, blk.shw, blk.shs, blk.shfrac
+    elec, phis, gams, xs, z, u = blk.elec, blk.phis, blk.gams, blk.xs, blk.z, blk.u
+    seeds, rec, ev_count, rng_s, rng_c = blk.seeds, blk.rec, blk.ev_count, blk.rng_s, blk.rng_c
+    net_ptr, net_ix, net_cf, net_rows = terms.net_ptr, terms.net_ix, terms.net_cf, terms.net_rows
+    out_ptr, out_ix, out_cf, out_rows = terms.out_ptr, terms.out_ix, terms.out_cf, terms.out_rows
+    vh_ix, vh_cf, i0_ix, i0_cf = terms.vh_ix, terms.vh_cf, terms.i0_ix, terms.i0_cf
     nz = z.shape[0]
     nu = u.shape[0]
     nh = eidx[0, EI_NHYST]
@@ -282,8 +320,10 @@ def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, 
         rail_hi = elec[EL_RAIL_HI, j]
         P[K_RAIL_LO, j] = rail_lo
         P[K_RAIL_HI, j] = rail_hi
-        P[K_NEAR_HI, j] = rail_hi - (1.0 - elec[EL_NEAR_RAIL, j]) * (rail_hi - rail_lo)
-        P[K_NEAR_LO, j] = rail_lo + (1.0 - elec[EL_NEAR_RAIL, j]) * (rail_hi - rail_lo)
+        P[K_NEAR_LO, j], P[K_NEAR_HI, j] = near_rail_band(rail_lo, rail_hi, elec[EL_NEAR_RAIL, j])
+        P[K_ADC_DRIFT, j] = elec[EL_ADC_DRIFT, j]
+        P[K_ADC_BIAS, j] = elec[EL_ADC_BIAS, j]
+        P[K_TS, j] = elec[EL_TS, j]
         P[K_IPEAK, j] = elec[EL_IPEAK, j]
         P[K_IAVG, j] = elec[EL_IAVG, j]
         P[K_ALPHA, j] = elec[EL_AVG_ALPHA, j]
@@ -343,33 +383,23 @@ def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, 
         # ADC, sensor, DCA, DAC, amplifier input (selects only)
         for j in range(W):
             i_now = yl[0, j]
-            vs = i_now * P[K_RT, j] * P[K_ADC_GAIN, j] + P[K_ADC_OFF, j]
-            an = P[K_ADC_NOISE, j]
-            vsn = vs + an * nrm[0, j]
-            vs = _sel(an > 0.0, vsn, vs)
+            offset = P[K_ADC_OFF, j] + P[K_ADC_DRIFT, j] * (n * P[K_TS, j]) + P[K_ADC_BIAS, j]
+            vs = adc_input(i_now * P[K_RT, j], P[K_ADC_GAIN, j], offset, P[K_ADC_NOISE, j] * nrm[0, j])
             ar = P[K_ADC_R, j]
-            cnt[EV_ADC_CLIP, j] += (vs > ar) | (vs < -ar)
-            vs = _clip(vs, -ar, ar)
-            vs = _quant(vs, P[K_ADC_LSB, j]) * (1.0 / P[K_ADC_NOM, j])
-            disp = st[S_XS0, j]
-            sn = P[K_SEN_NOISE, j]
-            dispn = disp + sn * nrm[1, j]
-            disp = _sel(sn > 0.0, dispn, disp)
-            disp = _quant(disp, P[K_SEN_RES, j])
-            q_est = st[S_QEST, j] + P[K_TSD, j] * (vs - P[K_OFFD, j]) * (1.0 / P[K_RTD, j])
+            cnt[EV_ADC_CLIP, j] += outside(vs, -ar, ar)
+            vs = adc_output(vs, ar, P[K_ADC_LSB, j], P[K_ADC_NOM, j])
+            disp = sensor_reading(st[S_XS0, j], P[K_SEN_NOISE, j] * nrm[1, j], P[K_SEN_RES, j])
+            q_est = dca_integrate(st[S_QEST, j], vs, P[K_OFFD, j], P[K_TSD, j], P[K_RTD, j])
             st[S_QEST, j] = q_est
-            dac = P[K_KD, j] * (ref[n, j] - q_est) * (1.0 / P[K_GD, j])
+            dac = dca_command(P[K_KD, j], ref[n, j], q_est, P[K_GD, j])
             dr = P[K_DAC_R, j]
-            cnt[EV_DAC_CLIP, j] += (dac > dr) | (dac < -dr)
-            dac = _clip(dac, -dr, dr)
-            dac = _quant(dac, P[K_DAC_LSB, j])
+            cnt[EV_DAC_CLIP, j] += outside(dac, -dr, dr)
+            dac = dac_output(dac, dr, P[K_DAC_LSB, j])
             hi_ = P[K_IN_HI, j]
             lo_ = P[K_IN_LO, j]
-            cnt[EV_AMP_INPUT, j] += (dac > hi_) | (dac < lo_)
-            amp_in = _clip(dac, lo_, hi_)
-            am = P[K_AMP_NOISE, j]
-            cmdn = amp_in + am * nrm[2, j]
-            cmd = _sel(am > 0.0, cmdn, amp_in)
+            cnt[EV_AMP_INPUT, j] += outside(dac, lo_, hi_)
+            amp_in = clip(dac, lo_, hi_)
+            cmd = with_noise(amp_in, P[K_AMP_NOISE, j] * nrm[2, j])
             nrm[0, j] = cmd  # the deviates are consumed: row 0 carries the command to the next loop
             sig[0, j] = ref[n, j]
             sig[1, j] = dac
@@ -398,9 +428,7 @@ def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, 
                 nrm[0, j] = 0.0  # reused as the play sum (the deviate is consumed)
             for i in range(nsh):
                 for j in range(W):
-                    q0 = st[S_Q0, j]
-                    rr = srl[i, j]
-                    zz = min(max(ssl[i, j], q0 - rr), q0 + rr)
+                    zz = play(st[S_Q0, j], srl[i, j], ssl[i, j])
                     ssl[i, j] = zz
                     nrm[0, j] += swl[i, j] * zz
             for j in range(W):
@@ -410,37 +438,24 @@ def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, 
         _block_products(net_ptr, net_ix, net_cf, net_rows, xl, zn, acc)
         # implicit slip solve: first guess and first trial in vector form
         for j in range(W):
-            th = P[K_TH, j]
-            g = P[K_G, j]
             vh0 = st[S_VH0, j]
-            q_free = zn[iq, j] + (1.0 - th) * g * vh0
-            gg = th * g
-            slope = st[S_SLOPE, j]
+            q_free, gg = theta_free_charge(zn[iq, j], P[K_TH, j], P[K_G, j], vh0)
             hm = P[K_HMAX, j]
             st[S_QF, j] = q_free
             st[S_GG, j] = gg
-            st[S_Q0, j] = (q_free + gg * (vh0 - slope * zl[iq, j])) / (1.0 - gg * slope)  # the guess
+            st[S_Q0, j] = slip_first_guess(q_free, gg, vh0, st[S_SLOPE, j], zl[iq, j])
             st[S_LO, j] = q_free + gg * hm
             st[S_HI, j] = q_free - gg * hm
             vacc[0, j] = 0.0  # v
             vacc[1, j] = 0.0  # dv
         for i in range(nh):
             for j in range(W):
-                q = st[S_Q0, j]
-                ki = hkl[i, j]
-                si = hsb[co + i, j]
-                fi = hfl[i, j]
-                fki = hfkl[i, j]
-                e = ki * (q - si)
-                up = e >= fi
-                dn = e <= -fi
-                # v += f | v -= f | v += e: one add of the selected term (a - b == a + (-b) exactly)
-                vacc[0, j] = vacc[0, j] + _sel(up, fi, _sel(dn, -fi, e))
+                # v += f | v -= f | v += e: one add of the selected term (a - b == a + (-b) exactly);
                 # dv += k if elastic: dv >= +0.0 and never -0.0, so dv + 0.0 == dv exactly
-                vacc[1, j] = vacc[1, j] + _sel(up | dn, 0.0, ki)
-                sup = q - fki
-                sdn = q + fki
-                hsb[no + i, j] = _sel(up, sup, _sel(dn, sdn, si))
+                v_i, dv_i, s_i = slip_element(st[S_Q0, j], hkl[i, j], hsb[co + i, j], hfl[i, j], hfkl[i, j])
+                vacc[0, j] = vacc[0, j] + v_i
+                vacc[1, j] = vacc[1, j] + dv_i
+                hsb[no + i, j] = s_i
         for j in range(W):
             nrm[0, j] = vacc[0, j]
             nrm[1, j] = vacc[1, j]
@@ -449,8 +464,7 @@ def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, 
             q = st[S_Q0, j]
             q_free = st[S_QF, j]
             rres = q - q_free - st[S_GG, j] * nrm[0, j]
-            ok = abs(rres) <= 1e-13 * (abs(q) + abs(q_free) + 1e-18)
-            nfail += not ok
+            nfail += not slip_converged(rres, q, q_free)
         # the rare lanes that need more iterations read and write an exchange array only, so the
         # per-lane state arrays keep constant indices (registers) on the common path
         for j in range(W):
@@ -466,7 +480,7 @@ def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, 
                 q = fx[0, j]
                 q_free = fx[3, j]
                 rres = q - q_free - fx[4, j] * fx[1, j]
-                if not abs(rres) <= 1e-13 * (abs(q) + abs(q_free) + 1e-18):
+                if not slip_converged(rres, q, q_free):
                     q, v, dv = newton_finish(q, q_free, fx[4, j], fx[5, j], fx[6, j], rres, fx[1, j],
                                              fx[2, j], hkl[:nh, j], hfl[:nh, j], hfkl[:nh, j], hsb[co:co + nh, j],
                                              hsb[no:no + nh, j])
@@ -478,11 +492,9 @@ def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, 
             nrm[0, j] = fx[1, j]
             nrm[1, j] = fx[2, j]
         for j in range(W):
-            th = P[K_TH, j]
             vh = nrm[0, j]
             st[S_SLOPE, j] = nrm[1, j]
-            vh0 = st[S_VH0, j]
-            nrm[2, j] = (1.0 - th) * vh0 + th * vh  # vmean
+            nrm[2, j] = theta_mean(P[K_TH, j], st[S_VH0, j], vh)
             ul[ivh, j] = vh
         for k in range(vh_ix.shape[0]):
             r = vh_ix[k]
@@ -504,29 +516,19 @@ def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, 
         co = no  # accept the trial's sliders
         for r in range(nz):
             for j in range(W):
-                v = zn[r, j]
-                zl[r, j] = _sel(abs(v) > TINY, v, 0.0)
+                zl[r, j] = flush(zn[r, j])
         for j in range(W):
             zv = zl[iv, j]
             rh = P[K_RAIL_HI, j]
             rl = P[K_RAIL_LO, j]
-            cnt[EV_RAIL, j] += (zv > rh) | (zv < rl)
-            zl[iv, j] = _clip(zv, rl, rh)
-            i_new = nrm[1, j]
-            avg = st[S_AVG, j] + P[K_ALPHA, j] * (abs(i_new) - st[S_AVG, j])
+            cnt[EV_RAIL, j] += outside(zv, rl, rh)
+            zl[iv, j] = clip(zv, rl, rh)
+            avg = current_average(st[S_AVG, j], nrm[1, j], P[K_ALPHA, j])
             st[S_AVG, j] = avg
-            ip = P[K_IPEAK, j]
-            ia = P[K_IAVG, j]
-            st[S_LIM, j] = _sel(avg <= ia, ip, ia)
-            v_amp = st[S_VH0, j]
-            cnt[EV_NEAR_RAIL, j] += (v_amp > P[K_NEAR_HI, j]) | (v_amp < P[K_NEAR_LO, j])
-            x0 = st[S_XS0, j]
-            x1 = st[S_XS1, j]
-            y4 = yl[4, j]
-            a0 = P[K_PH0, j] * x0 + P[K_PH1, j] * x1 + P[K_GS0, j] * y4
-            a1 = P[K_PH2, j] * x0 + P[K_PH3, j] * x1 + P[K_GS1, j] * y4
-            st[S_XS0, j] = _sel(abs(a0) > TINY, a0, 0.0)
-            st[S_XS1, j] = _sel(abs(a1) > TINY, a1, 0.0)
+            st[S_LIM, j] = current_limit(avg, P[K_IPEAK, j], P[K_IAVG, j])
+            cnt[EV_NEAR_RAIL, j] += outside(st[S_VH0, j], P[K_NEAR_LO, j], P[K_NEAR_HI, j])
+            st[S_XS0, j], st[S_XS1, j] = sensor_lowpass(st[S_XS0, j], st[S_XS1, j], yl[4, j], P[K_PH0, j], P[K_PH1, j],
+                                                        P[K_PH2, j], P[K_PH3, j], P[K_GS0, j], P[K_GS1, j])
         if rec_due == 0:
             for c in range(rec_src.shape[0]):
                 s = rec_src[c]
@@ -557,21 +559,31 @@ def _kernel(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, 
 stack8_kernel = njit(cache=True, **OPTS)(_kernel)
 
 
-@njit(cache=True, parallel=True)
-def stack8_blocks(ref, dstate, dp, gq, eidx, hk, hf, hfk, hs, hmax, htheta, shr, shw, shs, shfrac,
-                  elec, phis, gams, xs, z, u, seeds, rec, ev_count, rng_s, rng_c, net_ptr, net_ix, net_cf, net_rows,
-                  out_ptr, out_ix, out_cf, out_rows, vh_ix, vh_cf, i0_ix, i0_cf, rec_src, stride):
-    """:func:`stack8_kernel` over every block of ``W`` members (the leading axis), blocks across threads.
+@njit(inline="always", **OPTS)
+def _block(a, b):
+    """Block ``b`` of the all-blocks :class:`Block` ``a`` (views)."""
+    return Block(a.ref[b], a.dstate[b], a.dp[b], a.gq[b], a.hk[b], a.hf[b], a.hfk[b], a.hs[b], a.hmax[b], a.htheta[b],
+                 a.shr[b], a.shw[b], a.shs[b], a.shfrac[b], a.elec[b], a.phis[b], a.gams[b], a.xs[b], a.z[b], a.u[b],
+                 a.seeds[b], a.rec[b], a.ev_count[b], a.rng_s[b], a.rng_c[b])
 
-    Arguments as the kernel's with one more leading axis (the block), except the shared ``eidx``,
-    the term lists' ``*_ptr``, ``*_ix``, ``*_rows`` (one sparsity pattern for the batch), ``rec_src``
-    and ``stride``.
+
+@njit(inline="always", **OPTS)
+def _block_terms(t, b):
+    """The term lists of block ``b`` (the sparsity pattern is shared, the coefficients are the block's)."""
+    return Terms(t.net_ptr, t.net_ix, t.net_cf[b], t.net_rows, t.out_ptr, t.out_ix, t.out_cf[b], t.out_rows,
+                 t.vh_ix, t.vh_cf[b], t.i0_ix, t.i0_cf[b])
+
+
+@njit(cache=True, parallel=True)
+def stack8_blocks(blocks, terms, eidx, rec_src, stride):
+    """:func:`stack8_kernel` over every block of ``W`` members (the leading axis of ``blocks``), blocks across threads.
+
+    ``blocks`` is a :class:`Block` and ``terms`` a :class:`Terms` with a leading block axis on each
+    field, except the shared ``eidx``, the term lists' ``*_ptr``, ``*_ix``, ``*_rows`` (one sparsity
+    pattern for the batch), ``rec_src`` and ``stride``.
     """
-    for b in prange(ref.shape[0]):
-        stack8_kernel(ref[b], dstate[b], dp[b], gq[b], eidx, hk[b], hf[b], hfk[b], hs[b],
-                      hmax[b], htheta[b], shr[b], shw[b], shs[b], shfrac[b], elec[b], phis[b], gams[b], xs[b], z[b],
-                      u[b], seeds[b], rec[b], ev_count[b], rng_s[b], rng_c[b], net_ptr, net_ix, net_cf[b], net_rows,
-                      out_ptr, out_ix, out_cf[b], out_rows, vh_ix, vh_cf[b], i0_ix, i0_cf[b], rec_src, stride)
+    for b in prange(blocks.ref.shape[0]):
+        stack8_kernel(_block(blocks, b), _block_terms(terms, b), eidx, rec_src, stride)
 
 
 def _sig_blocks():
@@ -579,9 +591,10 @@ def _sig_blocks():
     f = [None] + [types.Array(types.float64, d, "C") for d in (1, 2, 3, 4, 5)]
     i = [None] + [types.Array(types.int64, d, "C") for d in (1, 2, 3)]
     u8 = types.Array(types.uint64, 3, "C")
-    return types.void(f[3], f[3], f[3], f[2], i[2], f[3], f[3], f[3], f[3], f[2], f[2], f[3], f[3],
-                      f[3], f[2], f[3], f[3], f[3], f[3], f[3], f[3], i[2], f[4], i[3], u8, f[3],
-                      i[1], i[1], f[4], i[2], i[1], i[1], f[4], i[2], i[1], f[3], i[1], f[3], i[1], types.int64)
+    blk = types.NamedTuple((f[3], f[3], f[3], f[2], f[3], f[3], f[3], f[3], f[2], f[2], f[3], f[3], f[3], f[2], f[3],
+                            f[3], f[3], f[3], f[3], f[3], i[2], f[4], i[3], u8, f[3]), Block)
+    terms = types.NamedTuple((i[1], i[1], f[4], i[2], i[1], i[1], f[4], i[2], i[1], f[3], i[1], f[3]), Terms)
+    return types.void(blk, terms, i[2], i[1], types.int64)
 
 
 @functools.lru_cache(maxsize=None)
@@ -647,11 +660,11 @@ def term_lists(PhiT, GamT, CrT, DrT, ivh: int, y_rows=(0, 1, 3, 4)) -> tuple:
                         np.ascontiguousarray(i0[:, i0_ix]))
 
 
-def unsupported(eidx: np.ndarray, elec: np.ndarray, signs: np.ndarray, code: int, nz: int, nu: int,
+def unsupported(eidx: np.ndarray, elec: np.ndarray, signs: np.ndarray, drive, nz: int, nu: int,
                 rec_src: np.ndarray) -> str | None:
     """None if a uniform batch (member 0's ``eidx`` (E, N_EI), every member's ``elec`` (B, N_EL) and
     ``signs`` (B, E)) fits this kernel, else what keeps it out."""
-    if code != DCA:
+    if getattr(drive, "key", None) != DCA.tag().key:
         return "the drive is not the DCA"
     if eidx.shape[0] != 1:
         return f"the plant has {eidx.shape[0]} electrodes (the kernel drives one)"
@@ -674,3 +687,15 @@ def unsupported(eidx: np.ndarray, elec: np.ndarray, signs: np.ndarray, code: int
     if np.any(rec_src >= N_REC_BASE):  # a guard for callers of the kernel: simulate_batch records REC_NAMES only
         return "a recorded signal is a mechanical mode"
     return None
+
+
+def to_blocks(a: np.ndarray) -> np.ndarray:
+    """Stacked per-member array (B, ...) with B a multiple of ``W`` -> blocks (B/W, ..., W), member innermost."""
+    B = a.shape[0]
+    return np.ascontiguousarray(np.moveaxis(a.reshape((B // W, W) + a.shape[1:]), 1, -1))
+
+
+def from_blocks(a: np.ndarray) -> np.ndarray:
+    """Blocks (nb, ..., W) -> per-member (nb * W, ...)."""
+    m = np.moveaxis(a, -1, 1)
+    return np.ascontiguousarray(m.reshape((m.shape[0] * m.shape[1],) + m.shape[2:]))

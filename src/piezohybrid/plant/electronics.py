@@ -2,13 +2,16 @@
 
 ``elec`` is a flat float64 array indexed by the ``EL_*`` constants below, built
 by :func:`piezohybrid.plant.twin.Twin.compile`. Units: volts, amperes, seconds.
+The ADC's offset at time t is ``EL_ADC_OFFSET + EL_ADC_DRIFT * t + EL_ADC_BIAS`` [V] at its input:
+the preset's constant offset, its slow drift [V/s] and the input bias current times the
+resistance it flows through (ch5 eq 11: whatever the DCA integrates besides R_T i drifts it).
 Events recorded by the loop are indexed by the ``EV_*`` constants.
 """
 (EL_TS, EL_NSUB, EL_GAIN, EL_RAIL_LO, EL_RAIL_HI, EL_IN_LO, EL_IN_HI, EL_IPEAK, EL_IAVG,
  EL_AVG_ALPHA, EL_AMP_NOISE, EL_RT, EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_RANGE, EL_ADC_LSB,
  EL_ADC_NOISE, EL_ADC_OFFSET, EL_DAC_RANGE, EL_DAC_LSB, EL_SEN_NOISE, EL_SEN_RES, EL_TIMING,
- EL_SENSE_E, EL_ROW_X, EL_CURRENT_MODE, EL_NEAR_RAIL) = range(27)
-N_EL = 27
+ EL_SENSE_E, EL_ROW_X, EL_CURRENT_MODE, EL_NEAR_RAIL, EL_ADC_DRIFT, EL_ADC_BIAS) = range(29)
+N_EL = 29
 
 #: ADC sample timing: at the end of the previous interval (before the DAC update) or just after it.
 TIMING_BEFORE_UPDATE = 0

@@ -38,6 +38,7 @@ import numpy as np
 from numba import njit
 from scipy.optimize import nnls
 
+from piezohybrid.plant.stages import play, slip_element
 from piezohybrid.errors import (
     PiezoTypeError,
     PiezoValueError,
@@ -90,13 +91,7 @@ def play_step(x, r, y_prev):
     -------
     float  New output [input unit].
     """
-    lo = x - r
-    if y_prev < lo:
-        return lo
-    hi = x + r
-    if y_prev > hi:
-        return hi
-    return y_prev
+    return play(x, r, y_prev)
 
 
 @njit(cache=True)
@@ -146,8 +141,7 @@ def pi_step(u, thresholds, weights, state):
     """
     y = 0.0
     for i in range(thresholds.shape[0]):
-        r = thresholds[i]
-        z = min(max(state[i], u - r), u + r)  # branch-free play
+        z = play(u, thresholds[i], state[i])
         state[i] = z
         y += weights[i] * z
     return y
@@ -192,15 +186,9 @@ def maxwell_slip_trial(q, k, f, s):
     v = 0.0
     dv = 0.0
     for i in range(k.shape[0]):
-        e = k[i] * (q - s[i])
-        fi = f[i]
-        if e >= fi:
-            v += fi
-        elif e <= -fi:
-            v -= fi
-        else:
-            v += e
-            dv += k[i]
+        vi, dvi, _ = slip_element(q, k[i], s[i], f[i], f[i] / k[i])
+        v += vi
+        dv += dvi
     return v, dv
 
 
@@ -220,20 +208,9 @@ def maxwell_slip_trial_next(q, k, f, fk, s, s_next):
     v = 0.0
     dv = 0.0
     for i in range(k.shape[0]):
-        ki = k[i]
-        si = s[i]
-        fi = f[i]
-        e = ki * (q - si)
-        if e >= fi:
-            v += fi
-            s_next[i] = q - fk[i]
-        elif e <= -fi:
-            v -= fi
-            s_next[i] = q + fk[i]
-        else:
-            v += e
-            dv += ki
-            s_next[i] = si
+        vi, dvi, s_next[i] = slip_element(q, k[i], s[i], f[i], fk[i])
+        v += vi
+        dv += dvi
     return v, dv
 
 
@@ -257,16 +234,8 @@ def maxwell_slip_commit(q, k, f, s):
     """
     v = 0.0
     for i in range(k.shape[0]):
-        e = k[i] * (q - s[i])
-        fi = f[i]
-        if e >= fi:
-            s[i] = q - fi / k[i]
-            v += fi
-        elif e <= -fi:
-            s[i] = q + fi / k[i]
-            v -= fi
-        else:
-            v += e
+        vi, _, s[i] = slip_element(q, k[i], s[i], f[i], f[i] / k[i])
+        v += vi
     return v
 
 

@@ -22,9 +22,11 @@ import numpy as np
 from numba import njit
 
 from .hysteresis import maxwell_slip_trial_next, pi_step
+from .stages import (TINY, flush, quantize, sensor_lowpass, slip_converged, slip_first_guess, theta_free_charge,
+                     theta_mean)
 
-#: Magnitude below which states are flushed to zero (avoids subnormal arithmetic).
-TINY = 1e-200
+__all__ = ["TINY", "quantize", "outputs", "plant_substep", "plant_commit", "sensor_step", "newton_finish",
+           "slip_offsets"]
 
 # columns of eidx
 EI_Q, EI_UCMD, EI_UVH, EI_UH2, EI_UIINJ, EI_ROW_I, EI_ROW_VPZ, EI_ROW_VSRC, EI_ROW_Q, EI_ROW_QINT, \
@@ -68,18 +70,12 @@ def _solve_hysteresis(q_free, g, k, f, fk, s, s_next, hmax, q_prev, v_prev, slop
     if g == 0.0:  # the charge does not depend on v_h (current source without a leakage path)
         v, dv = maxwell_slip_trial_next(q_free, k, f, fk, s, s_next)
         return q_free, v, dv
-    q = (q_free + g * (v_prev - slope_prev * q_prev)) / (1.0 - g * slope_prev)
+    q = slip_first_guess(q_free, g, v_prev, slope_prev, q_prev)
     v, dv = maxwell_slip_trial_next(q, k, f, fk, s, s_next)
     r = q - q_free - g * v
-    if _converged(r, q, q_free):
+    if slip_converged(r, q, q_free):
         return q, v, dv
     return newton_finish(q, q_free, g, q_free + g * hmax, q_free - g * hmax, r, v, dv, k, f, fk, s, s_next)
-
-
-@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def _converged(r, q, q_free):
-    """The residual test of the slip solve: |r| within 1e-13 of the charges' scale."""
-    return abs(r) <= 1e-13 * (abs(q) + abs(q_free) + 1e-18)
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
@@ -94,7 +90,7 @@ def newton_finish(q, q_free, g, lo, hi, r, v, dv, k, f, fk, s, s_next):
         q, lo, hi = _newton_step(q, r, g, dv, lo, hi)
         v, dv = maxwell_slip_trial_next(q, k, f, fk, s, s_next)
         r = q - q_free - g * v
-        if _converged(r, q, q_free):
+        if slip_converged(r, q, q_free):
             return q, v, dv
     q, lo, hi = _newton_step(q, r, g, dv, lo, hi)
     return q, v, dv
@@ -153,12 +149,12 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr,
         ivh = eidx[e, EI_UVH]
         # theta method in v_h: the network sees (1 - theta) v_h0 + theta v_h1 over the step
         th = htheta[e]
-        g = GamT[ivh, iq]
         vh0 = vh_prev[e]
-        q, vh, slope = _solve_hysteresis(znew[iq] + (1.0 - th) * g * vh0, th * g, hk[e, :nh], hf[e, :nh],
-                                         hfk[e, :nh], hs[e, :nh], hs_next[e, :nh], hmax[e], z[iq], vh0, hslope[e])
+        q_free, gg = theta_free_charge(znew[iq], th, GamT[ivh, iq], vh0)
+        q, vh, slope = _solve_hysteresis(q_free, gg, hk[e, :nh], hf[e, :nh], hfk[e, :nh], hs[e, :nh],
+                                         hs_next[e, :nh], hmax[e], z[iq], vh0, hslope[e])
         hslope[e] = slope
-        vmean = (1.0 - th) * vh0 + th * vh
+        vmean = theta_mean(th, vh0, vh)
         for r in range(nz):
             znew[r] = znew[r] + GamT[ivh, r] * vmean
         u[ivh] = vh
@@ -172,29 +168,11 @@ def plant_commit(eidx, hs, hs_next, z, znew):
         for i in range(eidx[e, EI_NHYST]):
             hs[e, i] = hs_next[e, i]
     for r in range(z.shape[0]):
-        v = znew[r]
-        # flush values far below any physical scale to zero: decaying modes would
-        # otherwise reach subnormal numbers, which are ~100x slower to compute with
-        z[r] = v if abs(v) > TINY else 0.0
+        z[r] = flush(znew[r])
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def sensor_step(phis, gams, xs, x_true):
     """Advance the displacement sensor's second-order low-pass (exact ZOH) and return its output [m]."""
-    a0 = phis[0] * xs[0] + phis[1] * xs[1] + gams[0] * x_true
-    a1 = phis[2] * xs[0] + phis[3] * xs[1] + gams[1] * x_true
-    xs[0] = a0 if abs(a0) > TINY else 0.0
-    xs[1] = a1 if abs(a1) > TINY else 0.0
-    return a0
-
-
-@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def quantize(v, lsb):
-    """Round ``v`` to the nearest multiple of ``lsb`` (no quantisation if lsb <= 0).
-
-    The reciprocal is a multiplication off the loop's serial chain (a division on it
-    costs about 15 cycles); the result differs from ``v / lsb`` only within one ulp of a tie.
-    """
-    if lsb <= 0.0:
-        return v
-    return np.floor(v * (1.0 / lsb) + 0.5) * lsb
+    xs[0], xs[1] = sensor_lowpass(xs[0], xs[1], x_true, phis[0], phis[1], phis[2], phis[3], gams[0], gams[1])
+    return xs[0]

@@ -31,7 +31,8 @@ from ..presets import Preset, load_preset
 from . import electronics as el
 from .kernels import (EI_NHYST, EI_NSH, EI_Q, EI_ROW_I, EI_ROW_Q, EI_ROW_QINT, EI_ROW_VCSER,
                       EI_ROW_VPZ, EI_ROW_VSRC, EI_UCMD, EI_UH2, EI_UIINJ, EI_UVH, EI_VSRC_STATE,
-                      N_EI)
+                      N_EI, slip_offsets)
+from .compiled import PlantArrays, PlantState
 from .hysteresis import maxwell_slip_virgin_series
 from .network import ElectrodeSpec, ModeSpec, Network, build_network, discretize_zoh
 
@@ -71,43 +72,30 @@ class PlantConfig:  # validated on construction
 class CompiledPlant:
     """Everything the compiled loop needs for one (twin, drive, Ts) combination.
 
-    PhiT, GamT: transposed ZOH matrices; CrT, DrT: transposed reduced output
-    matrices (rows: current of each electrode, then v_pz, v_src, q_int of the
-    sensing electrode, then each mode's displacement).
+    ``arrays``: the named arrays the loops read (``plant.compiled.PlantArrays``: the transposed
+    ZOH and output matrices, the index table, the slip elements, the electronics, ...), each
+    also readable as an attribute (``cp.PhiT``, ``cp.elec``); ``network``: the linear network
+    they came from; ``ts``: the controller period [s]; ``mode_names``: the mechanical modes.
     """
 
-    PhiT: np.ndarray
-    GamT: np.ndarray
-    CrT: np.ndarray
-    DrT: np.ndarray
-    CiT: np.ndarray
-    DiT: np.ndarray
-    eidx: np.ndarray
-    signs: np.ndarray
-    hk: np.ndarray
-    hf: np.ndarray
-    hmax: np.ndarray
-    htheta: np.ndarray
-    shr: np.ndarray
-    shw: np.ndarray
-    shfrac: np.ndarray
-    isens: np.ndarray
-    elec: np.ndarray
-    phis: np.ndarray
-    gams: np.ndarray
+    arrays: PlantArrays
     network: Network
     ts: float
     mode_names: tuple
 
-    def init_state(self) -> dict[str, np.ndarray]:
+    def __getattr__(self, name: str):
+        if name in PlantArrays._fields:
+            return getattr(self.__dict__["arrays"], name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def init_state(self) -> PlantState:
         """Fresh plant state at rest: zero charge, virgin hysteresis, sensor at 0.
 
         ``xs`` holds the sensor filter's two states and the held V_s sample of the
         after-update ADC timing.
         """
         nu, nz = self.GamT.shape
-        return {"z": np.zeros(nz), "u": np.zeros(nu), "hs": np.zeros_like(self.hk),
-                "shs": np.zeros_like(self.shr), "xs": np.zeros(3)}
+        return PlantState(np.zeros(nz), np.zeros(nu), np.zeros_like(self.hk), np.zeros_like(self.shr), np.zeros(3))
 
 
 class Twin:
@@ -213,8 +201,13 @@ class Twin:
         d["r_total"] = rs * r_in / (rs + r_in)
         if s["topology"] == "low_side":
             d["adc_gain"] = s["adc_input_resistance"] / r_in * s["channel_gain"]
+            # the ADC input's bias current flows through R_p + R_s in parallel with R_in (R_s small)
+            r_src = s["protection_resistor"] + rs
+            d["r_adc_source"] = r_src * s["adc_input_resistance"] / (r_src + s["adc_input_resistance"])
         else:
             d["adc_gain"] = s["channel_gain"]
+            # behind an isolation amplifier the bias current sees its input resistance
+            d["r_adc_source"] = s["adc_input_resistance"]
         amp = self.preset.values["amplifier"]
         d["r_series"] = d["r_total"] + amp["output_resistance"]
         d["charge_per_metre"] = self.charge_per_metre_from(d)
@@ -337,6 +330,8 @@ class Twin:
         e[el.EL_ADC_LSB] = 2 * adc["range"] / 2 ** adc["bits"] if (m["quantization"] and adc["bits"] > 0) else 0.0
         e[el.EL_ADC_NOISE] = adc["noise"] if m["noise"] else 0.0
         e[el.EL_ADC_OFFSET] = adc["offset"] if m["offset"] else 0.0
+        e[el.EL_ADC_DRIFT] = adc.get("offset_drift", 0.0) if m["offset"] else 0.0
+        e[el.EL_ADC_BIAS] = adc.get("bias_current", 0.0) * d["r_adc_source"] if m["offset"] else 0.0
         e[el.EL_DAC_RANGE] = dac["range"]
         e[el.EL_DAC_LSB] = 2 * dac["range"] / 2 ** dac["bits"] if (m["quantization"] and dac["bits"] > 0) else 0.0
         e[el.EL_SEN_NOISE] = sen["noise"] if m["noise"] else 0.0
@@ -495,8 +490,9 @@ def _compile_group(twins: list, parts: list, config: PlantConfig) -> list[Compil
         CiT = np.ascontiguousarray(CrT[:, :E])
         DiT = np.ascontiguousarray(DrT[:, :E])
         htheta = np.array([hysteresis_theta(Gam[b][ei[e, EI_Q], ei[e, EI_UVH]], hk[e].sum()) for e in range(E)])
-        out.append(CompiledPlant(PhiT_all[b], GamT_all[b], CrT, DrT, CiT, DiT, ei, signs, hk, hf, hmax, htheta, shr,
-                                 shw, shfrac, isens, elec, phis, gams, net_b, ts, tuple(mode_names)))
+        arrays = PlantArrays(PhiT_all[b], GamT_all[b], CrT, DrT, CiT, DiT, ei, signs, hk, hf, slip_offsets(hk, hf),
+                             hmax, htheta, shr, shw, shfrac, isens, elec, phis, gams)
+        out.append(CompiledPlant(arrays, net_b, ts, tuple(mode_names)))
     return out
 
 

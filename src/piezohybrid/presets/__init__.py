@@ -31,7 +31,7 @@ UNIT_SCALE: dict[str, float] = {
     "Ohm": 1.0, "kOhm": 1e3, "MOhm": 1e6, "GOhm": 1e9,
     "m": 1.0, "mm": 1e-3, "um": 1e-6, "nm": 1e-9,
     "s": 1.0, "ms": 1e-3, "us": 1e-6,
-    "Hz": 1.0, "kHz": 1e3, "N": 1.0, "N/m": 1.0,
+    "Hz": 1.0, "kHz": 1e3, "N": 1.0, "N/m": 1.0, "V/s": 1.0, "uV/s": 1e-6,
 }
 
 #: Physical dimension of each unit; a value may only be given in a unit of its field's dimension.
@@ -41,6 +41,7 @@ UNIT_DIMENSION: dict[str, str] = {
     "F": "F", "uF": "F", "nF": "F", "pF": "F", "1/uF": "1/F",
     "Ohm": "Ohm", "kOhm": "Ohm", "MOhm": "Ohm", "GOhm": "Ohm", "m": "m", "mm": "m", "um": "m", "nm": "m",
     "s": "s", "ms": "s", "us": "s", "Hz": "Hz", "kHz": "Hz", "N": "N", "N/m": "N/m",
+    "V/s": "V/s", "uV/s": "V/s",
 }
 
 #: Fields whose values are text, not numbers.
@@ -50,12 +51,14 @@ _INT_FIELDS = {("actuator", "hysteresis_elements"), ("adc", "bits"), ("dac", "bi
                ("controller", "substeps")}
 #: Fields that may be zero (all other numeric fields must be > 0 unless listed as signed).
 _ZERO_OK = {("sensing", "protection_resistor"), ("adc", "offset"), ("adc", "noise"),
+            ("adc", "offset_drift"), ("adc", "bias_current"),
             ("amplifier", "output_noise"), ("amplifier", "output_resistance"),
             ("sensor", "noise"), ("sensor", "resolution"), ("actuator", "hysteresis_max_breakaway"),
             ("actuator", "hysteresis_elastance_fraction"), ("actuator", "strain_hysteresis_fraction"),
             ("actuator", "damping_ratio"), ("adc", "bits"), ("dac", "bits"),
             ("actuator", "hysteresis_elements")}
-_SIGNED = {("amplifier", "rail_low"), ("amplifier", "input_low"), ("adc", "offset")}
+_SIGNED = {("amplifier", "rail_low"), ("amplifier", "input_low"), ("adc", "offset"), ("adc", "offset_drift"),
+           ("adc", "bias_current")}
 _TOPOLOGIES = {"low_side", "high_side"}
 _SENSOR_KINDS = {"strain_gauge", "capacitive", "optical", "ideal"}
 

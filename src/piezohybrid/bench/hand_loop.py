@@ -17,18 +17,18 @@ engine does: the bench's run never reaches the limit); it is not a public drive.
 import numpy as np
 from numba import njit
 
-from .drive.base import DCA
-from .drive.dca import P_GAIN, P_K, P_OFFSET, P_RT, P_TS, S_Q
-from .plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_ADC_NOISE, EL_ADC_OFFSET,
+from ..drive.dca import DCA
+from ..drive.dca import P_GAIN, P_K, P_OFFSET, P_RT, P_TS, S_Q
+from ..plant.electronics import (EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB, EL_ADC_NOISE, EL_ADC_OFFSET,
                                 EL_ADC_RANGE, EL_AMP_NOISE, EL_AVG_ALPHA, EL_DAC_LSB, EL_DAC_RANGE, EL_GAIN,
                                 EL_CURRENT_MODE, EL_IAVG, EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL, EL_NSUB,
                                 EL_RAIL_HI, EL_RAIL_LO,
                                 EL_RT, EL_SEN_NOISE, EL_SEN_RES, EV_ADC_CLIP, EV_AMP_INPUT,
                                 EV_CURRENT_PEAK, EV_DAC_CLIP, EV_NEAR_RAIL, EV_RAIL, N_REC_BASE)
-from .plant.hysteresis import pi_step
-from .plant.kernels import (EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, TINY, _solve_hysteresis, outputs,
+from ..plant.hysteresis import pi_step
+from ..plant.kernels import (EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, TINY, _solve_hysteresis, outputs,
                             quantize, slip_offsets)
-from .plant.rng import rng_normal, rng_seed
+from ..plant.rng import rng_normal, rng_seed
 
 
 def supported(cp, drive) -> bool:

@@ -2,7 +2,7 @@
 
 - compiled: the full stack twin under the DCA at 40 kHz (every mechanism on), the
   kernel alone and ``simulate`` end to end, and beside them the hand-written loop of
-  ``bench_loop`` (the same arithmetic for this one rig, equal to the engine bit for
+  ``bench.hand_loop`` (the same arithmetic for this one rig, equal to the engine bit for
   bit): the speed a hand-written numba loop of this model reaches on this machine;
 - plain Python: the same step functions with numba switched off
   (``NUMBA_DISABLE_JIT=1`` in a child process), a short run;
@@ -18,7 +18,7 @@
   ``simulate`` calls, per member-step, over 0.2 s (8000 samples: two periods of
   the 10 Hz reference): a plant sweep (256 sensing resistors, every member
   compiles its own plant) with each batch kernel ("stack8", the default for this
-  rig, "lanes", "members") on one core and on all, end to end and for the
+  rig, "members") on one core and on all, end to end and for the
   simulation alone (``run_prepared`` on a prepared batch against ``run_compiled``
   on plants compiled beforehand, one recorded signal each: the per-member set-up,
   mostly ``Twin.compile``, left out; it is reported as ``batch_setup_ms_per_member``),
@@ -45,7 +45,7 @@ ROUNDS = 3
 TARGETS = {"compiled_vs_python": 150.0, "compiled_vs_control_per_step": 500.0, "real_time_factor": 500.0,
            "batch_vs_single_per_member_step": 3.0, "batch_all_cores_vs_one_core": 1.0, "cold_start_s": 2.0}
 #: Batch kernels the bench times (``engine.batch``); "auto" takes the first that covers the batch.
-BATCH_KERNELS = ("stack8", "lanes", "members")
+BATCH_KERNELS = ("stack8", "members")
 
 _CHILD = r"""
 import json, sys, time
@@ -75,12 +75,12 @@ def _stack_case(duration: float):
 def bench_compiled(duration: float) -> dict[str, float]:
     """Kernel-only and end-to-end time per step of the full stack twin under the DCA [s].
 
-    The engine's kernel and the hand-written loop of ``bench_loop`` (the same arithmetic,
+    The engine's kernel and the hand-written loop of ``bench.hand_loop`` (the same arithmetic,
     specialised to this rig) run in turns, three times each, and the best of each is kept.
     """
-    from .bench_loop import run_stack_dca, supported
-    from .engine.runner import run_compiled, simulate
-    from .plant import electronics as el
+    from .hand_loop import run_stack_dca, supported
+    from ..engine.runner import run_compiled, simulate
+    from ..plant import electronics as el
     twin, drive, ref, ts = _stack_case(duration)
     simulate(twin, drive, ref[:100], reference_kind="displacement")  # compile or load the cache
     cp = twin.compile(ts, drive.plant_config())
@@ -94,7 +94,7 @@ def bench_compiled(duration: float) -> dict[str, float]:
         st = cp.init_state()
         dp = drive.params(twin, ts)
         t0 = time.perf_counter()
-        run_compiled(cp, st, native, drive.code, drive.init_state(dp), dp, 0, rec, np.zeros(el.N_EV, np.int64),
+        run_compiled(cp, st, native, drive, drive.init_state(dp), dp, 0, rec, np.zeros(el.N_EV, np.int64),
                      np.zeros(el.N_EV), np.zeros(el.N_EV))  # records every signal, as simulate does
         best = min(best, time.perf_counter() - t0)
         st = cp.init_state()
@@ -136,9 +136,9 @@ def control_system(steps: int):
     Noise is off (a one-sample call would reseed the generator every step).
     """
     import control
-    from .engine.loop import closed_loop
-    from .engine.runner import loop_arguments
-    from .plant import electronics as el
+    from ..engine.loop import closed_loop
+    from ..engine.runner import loop_arguments
+    from ..plant import electronics as el
     twin, drive, ref, ts = _stack_case(steps * 2.5e-5)
     cp = twin.compile(ts, drive.plant_config())
     st = cp.init_state()
@@ -147,7 +147,7 @@ def control_system(steps: int):
     parts = [st["z"], st["u"], st["hs"], st["shs"], st["xs"], ds]
     sizes = np.cumsum([0] + [p.size for p in parts])
     sample = np.zeros(1)
-    args = loop_arguments(cp, st, sample, drive.code, ds, dp, -1, np.zeros((1, el.N_REC_BASE + 1), order="F"),
+    args = loop_arguments(cp, st, sample, drive, ds, dp, -1, np.zeros((1, el.N_REC_BASE + 1), order="F"),
                           np.zeros(el.N_EV, np.int64), np.zeros(el.N_EV), np.zeros(el.N_EV))
 
     def updfcn(t, x, u, params):
@@ -206,9 +206,9 @@ def bench_batch(members: int, steps: int) -> dict[str, float]:
     import numba
 
     import piezohybrid as ph
-    from .engine.batch import prepare_batch, run_prepared, simulate_batch
-    from .engine.runner import run_compiled
-    from .plant import electronics as el
+    from ..engine.batch import prepare_batch, run_prepared, simulate_batch
+    from ..engine.runner import run_compiled
+    from ..plant import electronics as el
     twin, drive, _, ts = _stack_case(steps * 2.5e-5)
     ref = 1e-5 * (1 - np.cos(2 * np.pi * 10.0 * np.arange(steps) * ts)) / 2
     pairs = [(twin.with_overrides({"sensing.sensing_resistor": 45.0 + 20.0 * i / members}), drive)
@@ -227,7 +227,7 @@ def bench_batch(members: int, steps: int) -> dict[str, float]:
 
     def singles_sim():
         for cp, dr, dp, native in cases:
-            run_compiled(cp, cp.init_state(), native, dr.code, dr.init_state(dp), dp, 0, rec,
+            run_compiled(cp, cp.init_state(), native, dr, dr.init_state(dp), dp, 0, rec,
                          np.zeros(el.N_EV, np.int64), np.zeros(el.N_EV), np.zeros(el.N_EV))
 
     def on_threads(threads, fn):

@@ -1,0 +1,116 @@
+"""The drive registry: how the compiled loops call a drive's step function.
+
+A drive is a compiled step function ``step(state, params, ref, vs, disp, t, out)``
+(``layout.py`` says what each argument and output slot holds) plus a thin class
+(``base.Drive``) that validates settings and packs ``params``. The loops take a
+*drive tag*: a small value whose numba type names the step function. The loop is
+compiled once per step function and inlines it (no call through a pointer, no
+integer dispatch), and numba caches that compilation like any other, because the
+tag's type is a plain name that is the same in every process.
+
+The tag's name carries a fingerprint of the source file that defines the step, so
+editing a drive's module compiles its loops afresh instead of loading a stale cache
+entry (numba's own cache tracks only the loop's file).
+
+Every ``Drive`` subclass that sets ``step`` is registered when the class is created;
+``drive_tag(step)`` returns its tag. A user's drive written outside the package works the
+same way: subclass ``Drive``, set ``step`` to an ``@njit`` function of the signature above.
+"""
+from __future__ import annotations
+
+import hashlib
+import inspect
+
+from numba import types
+from numba.core.extending import (NativeValue, models, overload, register_model, typeof_impl, unbox)
+from numba.core.registry import CPUDispatcher
+
+from ..errors import PiezoTypeError
+
+#: step functions by tag name
+_STEPS: dict[str, CPUDispatcher] = {}
+
+
+class DriveTagType(types.Type):
+    """The numba type of a drive tag: one type per step function (its name is the key)."""
+
+    def __init__(self, key: str):
+        self.key_name = key
+        super().__init__(name=f"DriveTag({key})")
+
+
+@register_model(DriveTagType)
+class _DriveTagModel(models.OpaqueModel):
+    pass
+
+
+class DriveTag:
+    """A value the loops take to know which step function to inline (see the module docstring)."""
+
+    __slots__ = ("key",)
+
+    def __init__(self, key: str):
+        self.key = key
+
+    def __repr__(self) -> str:
+        return f"DriveTag({self.key!r})"
+
+
+@typeof_impl.register(DriveTag)
+def _typeof_tag(val, c):
+    return DriveTagType(val.key)
+
+
+@unbox(DriveTagType)
+def _unbox_tag(typ, obj, c):
+    return NativeValue(c.context.get_dummy_value())
+
+
+def _fingerprint(fn) -> str:
+    """A short hash of the source file that defines ``fn`` (of its code object where there is no file)."""
+    try:
+        src = inspect.getsourcefile(fn)
+        data = open(src, "rb").read() if src else None
+    except (OSError, TypeError):
+        data = None
+    if data is None:
+        code = fn.__code__
+        data = code.co_code + repr(code.co_consts).encode()
+    return hashlib.sha1(data).hexdigest()[:12]
+
+
+def drive_tag(step) -> DriveTag:
+    """The tag of a compiled step function (registering it on first use).
+
+    ``step`` must be a numba ``@njit`` function ``step(state, params, ref, vs, disp, t, out)``.
+    """
+    if not isinstance(step, CPUDispatcher):
+        raise PiezoTypeError(f"step: expected a numba @njit function step(state, params, ref, vs, disp, t, out), "
+                             f"got {type(step).__name__}")
+    fn = step.py_func
+    key = f"{fn.__module__}.{fn.__qualname__}:{_fingerprint(fn)}"
+    known = _STEPS.get(key)
+    if known is not None and known is not step:
+        raise PiezoTypeError(f"step: two different functions share the name {key!r}")
+    _STEPS[key] = step
+    return DriveTag(key)
+
+
+def drive_step(tag, state, params, ref, vs, disp, t, out):
+    """Call the step function named by ``tag``: inlined in compiled loops, its Python form in plain Python.
+
+    The Python form lets a loop's ``py_func`` run as an independent check of the compiled loop.
+    """
+    _STEPS[tag.key].py_func(state, params, ref, vs, disp, t, out)
+
+
+@overload(drive_step, inline="always")
+def _drive_step_impl(tag, state, params, ref, vs, disp, t, out):
+    if not isinstance(tag, DriveTagType):
+        return None
+    step = _STEPS[tag.key_name]
+
+    def impl(tag, state, params, ref, vs, disp, t, out):
+        step(state, params, ref, vs, disp, t, out)
+
+    return impl
