@@ -146,6 +146,11 @@ def test_csv_file_content_and_exact_values(tmp_path, trace):
     path = tmp_path / "t.csv"
     T.write_csv(trace, path)
     lines = path.read_text(encoding="utf-8").splitlines()
+    # the one CSV layout of every trace type: '# key: JSON' header lines, then the header row
+    head = [ln for ln in lines if ln.startswith("# ")]
+    meta = {ln[2:].partition(": ")[0]: json.loads(ln[2:].partition(": ")[2]) for ln in head}
+    assert meta["format"] == "piezohybrid.Trace" and meta["dt"] == DT and meta["metadata"] == trace.metadata
+    lines = lines[len(head):]
     assert lines[0] == "time [s],Vp [mV],Model Root/Plant/d [\u00b5m],q"
     assert len(lines) == N + 1
     assert float(lines[1].split(",")[0]) == 0.5
@@ -295,11 +300,18 @@ def test_csv_units_from_options_delimiters_comments_and_dt(tmp_path):
     assert read_csv(tab).dt == pytest.approx(0.1)
 
 
-def test_csv_dt_and_time_column_must_agree(tmp_path):
+def test_csv_dt_given_with_a_time_column_is_used_and_said(tmp_path):
+    # issue 16: a given dt is used instead of the file's time column (it was an error when they disagreed)
     path = write_text(tmp_path / "a.csv", "time,u\n0,1\n0.001,2\n0.002,3\n")
-    assert read_csv(path, dt=1e-3).dt == pytest.approx(1e-3)
-    with pytest.raises(PiezoValueError, match=r"a\.csv: dt: expected the time column's step"):
-        read_csv(path, dt=2e-3)
+    assert read_csv(path).notices == ()
+    same = read_csv(path, dt=1e-3)
+    assert same.dt == 1e-3 and same.names == ["u"] and len(same.notices) == 1
+    other = read_csv(path, dt=2e-3)
+    assert other.dt == 2e-3 and other.t0 == 0.0
+    np.testing.assert_array_equal(other["u"], [1.0, 2.0, 3.0])
+    (note,) = other.notices
+    assert note.startswith("a.csv: dt = 0.002 s given: used instead of the time column 'time'")
+    assert "median step 0.001 s" in note and "-0.5 relative to dt" in note
 
 
 # ----------------------------------------------------------------------------- bad input
@@ -337,18 +349,19 @@ def test_non_uniform_time_names_file_column_and_first_bad_index(tmp_path):
 
 
 def test_time_uniformity_tolerance_is_relative_to_the_step(tmp_path):
-    # TIME_RTOL (1e-6) is relative to the median step, so the verdict does not depend on dt:
-    # a 1e-4 relative step error is rejected at 1 MHz sampling ...
+    # the time tolerance (here 1e-6; the default is 1e-2, issue 16) is relative to the median step, so the
+    # verdict does not depend on dt: a 1e-4 relative step error is rejected at 1 MHz sampling ...
     path = write_text(tmp_path / "fast.csv", "t [s],u\n0,0\n1e-6,0\n2e-6,0\n3.0001e-6,0\n4e-6,0\n")
     with pytest.raises(PiezoValueError, match=r"fast\.csv: time column 't'.*first bad index 3"):
-        read_csv(path)
+        read_csv(path, time_tolerance=1e-6)
+    assert read_csv(path).dt == pytest.approx(1e-6, rel=1e-12)  # within the default 1 %
     # ... and the same column written in microseconds is rejected too
     path = write_text(tmp_path / "fast_us.csv", "t [us],u\n0,0\n1,0\n2,0\n3.0001,0\n4,0\n")
     with pytest.raises(PiezoValueError, match=r"fast_us\.csv: time column 't'.*first bad index 3"):
-        read_csv(path)
+        read_csv(path, time_tolerance=1e-6)
     # while a 5e-7 relative error at dt = 1000 s is within the tolerance
     path = write_text(tmp_path / "slow.csv", "t [s],u\n0,0\n1000,1\n2000,2\n3000.0005,3\n4000,4\n")
-    tr = read_csv(path)
+    tr = read_csv(path, time_tolerance=1e-6)
     assert tr.dt == pytest.approx(1000.0, rel=1e-12)
     np.testing.assert_array_equal(tr["u"], [0.0, 1.0, 2.0, 3.0, 4.0])
 
@@ -467,12 +480,15 @@ def test_generic_hdf5_file(tmp_path):
     np.testing.assert_allclose(tr["vs"], np.linspace(0.0, 1.0, 12) * 1e-3)
 
 
-def test_hdf5_dt_check(tmp_path, trace):
+def test_hdf5_dt_given_is_used_and_said(tmp_path, trace):
     path = tmp_path / "t.h5"
     T.write_hdf5(trace, path)
+    assert read_hdf5(path).dt == DT and read_hdf5(path).notices == ()
     assert read_hdf5(path, dt=DT).dt == DT
-    with pytest.raises(PiezoValueError, match=r"t\.h5: dt: expected the file's sampling interval"):
-        read_hdf5(path, dt=2 * DT)
+    # issue 16: a given dt is used instead of the file's time (it was an error when they disagreed)
+    other = read_hdf5(path, dt=2 * DT)
+    assert other.dt == 2 * DT and other.t0 == trace.t0
+    assert other.notices[0].startswith("t.h5: dt = 0.002 s given: used instead of the time column")
 
 
 # ----------------------------------------------------------------------------- writers

@@ -40,6 +40,7 @@ from ..plant.twin import CompiledPlant, Twin, compile_many
 from ..plant.kernels import EI_Q, EI_UVH, slip_offsets
 from . import stack8
 from .lanes import LANES, from_lanes, lane_work_rows, lanes_batch, to_lanes
+from .result import BatchResult
 from .loop import closed_loop, work_size
 
 _KERNELS = ("auto", "stack8", "lanes", "members")
@@ -47,23 +48,6 @@ _KERNELS = ("auto", "stack8", "lanes", "members")
 _LANE_INNER = ("PhiT", "GamT", "CrT", "DrT", "signs", "hmax", "htheta", "shfrac", "isens", "elec", "phis", "gams",
                "xs", "z", "u", "native")
 _STRUCTURAL = (el.EL_NSUB, el.EL_TIMING, el.EL_CURRENT_MODE, el.EL_SENSE_E)
-
-
-@dataclass
-class BatchResult:
-    """Recorded signals of every member: ``signals[name]`` has shape (members, rows)."""
-
-    time: np.ndarray
-    signals: dict[str, np.ndarray]
-    event_counts: np.ndarray  # (members, n_event_kinds)
-    event_kinds: tuple
-    kernel: str = "members"  # the kernel that ran: "stack8", "lanes" or "members"
-    kernel_note: str = ""  # why auto did not take a faster kernel ("" if it took the fastest)
-    rerun: tuple = ()  # members the stack8 kernel handed to closed_loop (current limit reached)
-
-    def events(self, member: int) -> dict[str, int]:
-        """Event counts of one member by kind (kinds with no event left out)."""
-        return {k: int(c) for k, c in zip(self.event_kinds, self.event_counts[member]) if c}
 
 
 @njit(cache=True, parallel=True)

@@ -1,100 +1,52 @@
-"""The one result type of every piezohybrid simulation.
+"""The results of piezohybrid simulations, on the one trace type (:class:`piezohybrid.io.trace.Trace`).
 
-A :class:`SimulationResult` holds a uniform time base, named signals with their
-units, the parameters of the run and the :class:`Event` records of every limit that
-was hit (voltage rails, current limits, ADC and DAC clipping, drift warnings), in the
-spirit of python-control's ``TimeResponseData``. It plots itself (one axis per unit)
-and round-trips exactly through CSV and HDF5; every file is written atomically
-(:mod:`piezohybrid.io.atomic`). No pickle.
+* :class:`SimulationResult`: one run. A trace (a uniform time base, named signals with units)
+  plus the parameters of the run and the :class:`Event` records of every limit that was hit
+  (voltage rails, current limits, ADC and DAC clipping, drift warnings).
+* :class:`BatchResult`: many runs on one time base (``engine.batch.simulate_batch``). A trace
+  with a leading member axis (``signals[name]`` has shape ``(members, rows)``) plus each
+  member's event counts and which kernel ran.
+
+Both plot themselves (one axis per unit; a simulation result marks its events) and round-trip
+exactly through CSV, HDF5 and MATLAB .mat, by the one reader and writer of each format in
+:mod:`piezohybrid.io` (layouts in :mod:`piezohybrid.io.trace`); every file is written atomically.
+Files of format version 1 (written before the types were merged) load. No pickle.
 
 Conventions
 -----------
-* ``time`` [s] is 1-D, finite, strictly increasing and uniform: every sample
-  interval equals ``dt`` within ``1e-9 * dt`` (plus four ulps of the largest time
-  value, the resolution of the stored times themselves). ``dt`` is derived from the
-  time base, ``(t[-1] - t[0]) / (n - 1)``, unless it is passed explicitly, in which
-  case it is checked against the time base and kept exactly.
-* ``duration = n * dt``: the span that ``n`` zero-order-held samples cover, as for
-  the generators of :mod:`piezohybrid.engine.signals`.
-* Signals are stored as read-only float64 arrays. They may hold NaN or inf (a
-  diverged run is still worth looking at); :meth:`SimulationResult.summary` counts
-  them and :meth:`SimulationResult.to_dict` writes them as ``null``.
-* ``params`` must be JSON-serialisable; numpy scalars and arrays are converted to
-  Python numbers and lists, tuples to lists; NaN and inf are refused (use ``None``).
+* ``time`` [s] is 1-D, finite, strictly increasing and uniform: every sample interval equals
+  ``dt`` within ``1e-9 * dt`` (plus four ulps of the largest time value, the resolution of the
+  stored times themselves). ``dt`` is derived from the time base, ``(t[-1] - t[0]) / (n - 1)``,
+  unless it is passed explicitly, in which case it is checked against the time base and kept
+  exactly.
+* ``duration = n * dt``: the span that ``n`` zero-order-held samples cover, as for the
+  generators of :mod:`piezohybrid.engine.signals`.
+* Signals are stored as read-only float64 arrays. They may hold NaN or inf (a diverged run is
+  still worth looking at); :meth:`SimulationResult.summary` counts them and
+  :meth:`SimulationResult.to_dict` writes them as ``null``.
+* ``params`` must be JSON-serialisable; numpy scalars and arrays are converted to Python
+  numbers and lists, tuples to lists; NaN and inf are refused (use ``None``).
 """
 from __future__ import annotations
 
 import copy as _copy
-import json
 import math
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
 
 import numpy as np
 
-from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int, require_signal
-from piezohybrid.io.atomic import atomic_path
+from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int
+from piezohybrid.io.trace import DISPLAY_SCALE, FORMAT_PREFIX, FORMAT_VERSION, Trace, jsonable
+from piezohybrid.io.trace import _UNIFORM_RTOL as UNIFORM_RTOL
+from piezohybrid.plant import electronics as _el
 
-__all__ = ["DISPLAY_SCALE", "EVENT_KINDS", "Event", "SimulationResult"]
+__all__ = ["DISPLAY_SCALE", "EVENT_KINDS", "BatchResult", "Event", "SimulationResult"]
 
-FORMAT = "piezohybrid.SimulationResult"
-FORMAT_VERSION = 1
+FORMAT = FORMAT_PREFIX + "SimulationResult"
 
 #: Event kinds the package emits; other non-empty strings are accepted too.
 EVENT_KINDS = ("rail", "current_limit", "adc_clip", "dac_clip", "drift_warning")
-
-#: A ``scale`` for :meth:`SimulationResult.plot` that shows metres in um, charge in uC
-#: and current in mA (micrometres only at the edges, DESIGN.md).
-DISPLAY_SCALE = {"m": (1e6, "um"), "C": (1e6, "uC"), "A": (1e3, "mA")}
-
-_UNIFORM_RTOL = 1e-9
-_FORBIDDEN_NAME_CHARS = frozenset(',[]/"\n\r\t')
-_FORBIDDEN_UNIT_CHARS = frozenset(',[]"\n\r\t')
-_HEADER_COLUMN = re.compile(r"^(?P<name>.+?) \[(?P<unit>[^\[\]]*)\]$")
-
-
-# --------------------------------------------------------------------------- JSON helpers
-
-def _path_str(path: tuple) -> str:
-    return "".join(f"[{p!r}]" for p in path)
-
-
-def _jsonable(value: Any, field: str, path: tuple = ()) -> Any:
-    """Return ``value`` as plain JSON types; raise naming the offending entry."""
-    where = f"{field}{_path_str(path)}"
-    if value is None or isinstance(value, (bool, str)):
-        return value
-    if isinstance(value, np.bool_):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        v = float(value)
-        if not math.isfinite(v):
-            raise PiezoValueError(f"{where}: expected a finite number (JSON has no NaN or inf; use None), got {v!r}")
-        return v
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist(), field, path)
-    if isinstance(value, Mapping):
-        out = {}
-        for key, item in value.items():
-            if not isinstance(key, str):
-                raise PiezoTypeError(f"{where}: expected str keys, got the key {key!r}")
-            out[key] = _jsonable(item, field, path + (key,))
-        return out
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(item, field, path + (i,)) for i, item in enumerate(value)]
-    raise PiezoTypeError(
-        f"{where}: expected a JSON-serialisable value (None, bool, number, str, list, dict), "
-        f"got {type(value).__name__}"
-    )
-
-
-def _dumps(value: Any) -> str:
-    """Compact, one-line, strict JSON (floats by repr, so they round-trip exactly)."""
-    return json.dumps(value, allow_nan=False, separators=(",", ":"))
 
 
 def _finite_or_none(arr: np.ndarray) -> list:
@@ -103,6 +55,19 @@ def _finite_or_none(arr: np.ndarray) -> list:
     if not np.isfinite(arr).all():
         out = [v if math.isfinite(v) else None for v in out]
     return out
+
+
+def _check_format(fmt, version, where: str) -> None:
+    if fmt != FORMAT:
+        raise PiezoValueError(f"{where}: expected a {FORMAT} file (format {FORMAT!r}), got format {fmt!r}")
+    try:
+        v = int(version)
+    except (TypeError, ValueError):
+        raise PiezoValueError(f"{where}: expected an integer format version, got {version!r}") from None
+    if v > FORMAT_VERSION:
+        raise PiezoValueError(
+            f"{where}: expected format version <= {FORMAT_VERSION} (this piezohybrid), got {v}; upgrade piezohybrid"
+        )
 
 
 # --------------------------------------------------------------------------- Event
@@ -176,103 +141,8 @@ class Event:
         return f"{text} ({self.message})" if self.message else text
 
 
+
 # --------------------------------------------------------------------------- validation
-
-def _validate_time(time, dt) -> tuple[np.ndarray, float]:
-    """Return (time, dt) after checking that ``time`` [s] is uniform."""
-    t = require_signal("time", time, min_length=2)
-    n = t.size
-    steps = np.diff(t)
-    if (steps <= 0).any():
-        i = int(np.argmax(steps <= 0))
-        raise PiezoValueError(
-            f"time: expected strictly increasing samples, got time[{i + 1}] = {t[i + 1]!r} "
-            f"<= time[{i}] = {t[i]!r}"
-        )
-    dt_fit = (t[-1] - t[0]) / (n - 1)
-    if dt is None:
-        dt = dt_fit
-    else:
-        dt = require_finite("dt", dt)
-        if abs(dt - dt_fit) > _UNIFORM_RTOL * abs(dt):
-            raise PiezoValueError(
-                f"dt: expected the sampling interval of time, {dt_fit!r} s (within {_UNIFORM_RTOL:g} relative), "
-                f"got {dt!r}"
-            )
-    tol = _UNIFORM_RTOL * dt + 4.0 * np.finfo(np.float64).eps * max(abs(t[0]), abs(t[-1]))
-    deviation = np.abs(steps - dt)
-    i = int(np.argmax(deviation))
-    if deviation[i] > tol:
-        raise PiezoValueError(
-            f"time: expected uniform sampling (every interval within {_UNIFORM_RTOL:g} relative of "
-            f"dt = {dt!r} s), got the interval time[{i + 1}] - time[{i}] = {steps[i]!r} s"
-        )
-    return t, float(dt)
-
-
-def _validate_name(name) -> str:
-    if not isinstance(name, str):
-        raise PiezoTypeError(f"signals: expected str signal names, got {name!r}")
-    bad = sorted(set(name) & _FORBIDDEN_NAME_CHARS)
-    if not name or name != name.strip() or bad or name in (".", ".."):
-        raise PiezoValueError(
-            f"signals: expected a non-empty name without surrounding spaces and without any of "
-            f"{''.join(sorted(_FORBIDDEN_NAME_CHARS))!r}, got {name!r}"
-        )
-    if name == "time":
-        raise PiezoValueError("signals: expected names other than 'time' (the time base is separate), got 'time'")
-    return name
-
-
-def _validate_signals(signals, n: int, copy: bool) -> dict[str, np.ndarray]:
-    if not isinstance(signals, Mapping):
-        raise PiezoTypeError(f"signals: expected a dict name -> 1-D array, got {type(signals).__name__}")
-    if not signals:
-        raise PiezoValueError("signals: expected at least one signal, got an empty dict")
-    out: dict[str, np.ndarray] = {}
-    for name, value in signals.items():
-        _validate_name(name)
-        try:
-            arr = np.array(value, dtype=np.float64, copy=True if copy else None)
-        except (TypeError, ValueError):
-            raise PiezoTypeError(
-                f"signals[{name!r}]: expected a 1-D array of numbers, got {type(value).__name__}"
-            ) from None
-        if arr.ndim != 1:
-            raise PiezoTypeError(f"signals[{name!r}]: expected a 1-D array, got shape {arr.shape}")
-        if arr.size != n:
-            raise PiezoValueError(
-                f"signals[{name!r}]: expected {n} samples (the length of time), got {arr.size}"
-            )
-        arr = arr.view()
-        arr.flags.writeable = False
-        out[name] = arr
-    return out
-
-
-def _validate_unit(field: str, unit) -> str:
-    if not isinstance(unit, str):
-        raise PiezoTypeError(f"{field}: expected a unit string such as 'V' or 'm' ('' if dimensionless), got {unit!r}")
-    bad = sorted(set(unit) & _FORBIDDEN_UNIT_CHARS)
-    if bad or unit != unit.strip():
-        raise PiezoValueError(
-            f"{field}: expected a unit without surrounding spaces and without any of "
-            f"{''.join(sorted(_FORBIDDEN_UNIT_CHARS))!r}, got {unit!r}"
-        )
-    return unit
-
-
-def _validate_units(units, names) -> dict[str, str]:
-    if not isinstance(units, Mapping):
-        raise PiezoTypeError(f"units: expected a dict name -> unit string, got {type(units).__name__}")
-    missing = [name for name in names if name not in units]
-    if missing:
-        raise PiezoValueError(f"units: expected a unit for every signal, got none for {missing}")
-    extra = sorted(str(k) for k in units if k not in names and not (k == "time" and units[k] == "s"))
-    if extra:
-        raise PiezoValueError(f"units: expected only the signal names {list(names)}, got units for {extra}")
-    return {name: _validate_unit(f"units[{name!r}]", units[name]) for name in names}
-
 
 def _validate_events(events) -> tuple[Event, ...]:
     if events is None:
@@ -285,29 +155,10 @@ def _validate_events(events) -> tuple[Event, ...]:
     return tuple(events)
 
 
-def _validate_scale(scale) -> dict[str, tuple[float, str]]:
-    if scale is None:
-        return {}
-    if isinstance(scale, str):
-        if scale != "display":
-            raise PiezoValueError(f"scale: expected None, 'display' or a dict unit -> (factor, label), got {scale!r}")
-        scale = DISPLAY_SCALE
-    if not isinstance(scale, Mapping):
-        raise PiezoTypeError(f"scale: expected a dict unit -> (factor, label), got {type(scale).__name__}")
-    out = {}
-    for unit, entry in scale.items():
-        if not (isinstance(entry, (tuple, list)) and len(entry) == 2 and isinstance(entry[1], str)):
-            raise PiezoTypeError(f"scale[{unit!r}]: expected a pair (factor, label), got {entry!r}")
-        factor = require_finite(f"scale[{unit!r}] factor", entry[0])
-        if factor == 0.0:
-            raise PiezoValueError(f"scale[{unit!r}] factor: expected a non-zero number, got 0.0")
-        out[unit] = (factor, entry[1])
-    return out
 
+# --------------------------------------------------------------------------- SimulationResult
 
-# --------------------------------------------------------------------------- the result
-
-class SimulationResult:
+class SimulationResult(Trace):
     """Time, named signals with units, parameters and events of one run.
 
     Parameters
@@ -333,57 +184,25 @@ class SimulationResult:
         read-only views, without copying; the caller must then not modify them.
     """
 
-    __slots__ = ("_time", "_dt", "_signals", "_units", "_params", "_events")
+    kind = "SimulationResult"
+    _container = "signals"
+    _strict_names = True
+    _read_only = True
+    _allow_nonfinite = True
+    _units_required = True
+    _min_samples = 2
 
     def __init__(self, time, signals, units, params=None, events=None, *, dt=None, copy: bool = True):
-        t, self._dt = _validate_time(time, dt)
-        if copy and isinstance(time, np.ndarray) and np.shares_memory(t, time):
-            t = t.copy()
-        t = t.view()
-        t.flags.writeable = False
-        self._time = t
-        self._signals = _validate_signals(signals, t.size, copy)
-        self._units = _validate_units(units, tuple(self._signals))
+        super().__init__(signals, units, dt, time=time, copy=copy)
         if params is not None and not isinstance(params, Mapping):
             raise PiezoTypeError(f"params: expected a dict, got {type(params).__name__}")
-        self._params = _jsonable(dict(params or {}), "params")
+        self._params = jsonable(dict(params or {}), "params")
         self._events = _validate_events(events)
-
-    # ----------------------------------------------------------------- access
-    @property
-    def time(self) -> np.ndarray:
-        """Sample times [s] (read-only)."""
-        return self._time
 
     @property
     def names(self) -> tuple[str, ...]:
         """Signal names in insertion order (the time base is not included)."""
         return tuple(self._signals)
-
-    @property
-    def signals(self) -> dict[str, np.ndarray]:
-        """Name -> read-only signal array (a new dict; the arrays are shared)."""
-        return dict(self._signals)
-
-    @property
-    def dt(self) -> float:
-        """Sampling interval [s]."""
-        return self._dt
-
-    @property
-    def n_samples(self) -> int:
-        """Number of samples."""
-        return int(self._time.size)
-
-    @property
-    def duration(self) -> float:
-        """``n_samples * dt`` [s]: the span the zero-order-held samples cover."""
-        return self.n_samples * self._dt
-
-    @property
-    def units(self) -> dict[str, str]:
-        """Name -> unit string (a copy)."""
-        return dict(self._units)
 
     @property
     def params(self) -> dict:
@@ -400,22 +219,6 @@ class SimulationResult:
         if kind is None:
             return bool(self._events)
         return any(ev.kind == kind for ev in self._events)
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        """The signal ``name`` (``"time"`` gives the time base)."""
-        if name == "time":
-            return self._time
-        try:
-            return self._signals[name]
-        except (KeyError, TypeError):
-            available = ", ".join(("time",) + self.names)
-            raise KeyError(f"signal {name!r} is not in this result; available: {available}") from None
-
-    def __contains__(self, name) -> bool:
-        return name == "time" or name in self._signals
-
-    def __len__(self) -> int:
-        return self.n_samples
 
     def __repr__(self) -> str:
         return (f"SimulationResult(n_samples={self.n_samples}, dt={self._dt!r}, "
@@ -435,7 +238,7 @@ class SimulationResult:
         hi = math.inf if t1 is None else require_finite("t1", t1)
         if hi <= lo:
             raise PiezoValueError(f"t1: expected a time after t0 = {lo!r} s, got {hi!r}")
-        tol = _UNIFORM_RTOL * self._dt
+        tol = UNIFORM_RTOL * self._dt
         mask = (t >= lo - tol) & (t < hi - tol)
         count = int(mask.sum())
         if count < 2:
@@ -487,23 +290,8 @@ class SimulationResult:
                    data.get("params"), [Event.from_dict(e) for e in data.get("events", [])],
                    dt=data.get("dt"), copy=False)
 
-    def summary(self) -> str:
-        """A few lines: time base, each signal's range and unit, the events."""
-        lines = [
-            f"SimulationResult: {self.n_samples} samples, dt = {self._dt:.6g} s, "
-            f"t = {self._time[0]:.6g} .. {self._time[-1]:.6g} s (duration {self.duration:.6g} s)",
-        ]
-        for name, arr in self._signals.items():
-            finite = np.isfinite(arr)
-            unit = self._units[name]
-            if finite.any():
-                text = f"  {name} [{unit}]: min {arr[finite].min():.6g}, max {arr[finite].max():.6g}"
-            else:
-                text = f"  {name} [{unit}]: no finite samples"
-            bad = int(arr.size - finite.sum())
-            if bad:
-                text += f", {bad} non-finite samples"
-            lines.append(text)
+    def _summary_extra(self) -> list[str]:
+        lines = []
         if self._events:
             lines.append(f"  events ({len(self._events)}):")
             lines.extend(f"    {ev}" for ev in self._events)
@@ -511,85 +299,9 @@ class SimulationResult:
             lines.append("  events: none")
         if self._params:
             lines.append(f"  params: {', '.join(self._params)}")
-        return "\n".join(lines)
+        return lines
 
-    # ----------------------------------------------------------------- plotting
-    def plot(self, names=None, ax=None, scale=None):
-        """Plot signals against time, one axis per unit, events marked.
-
-        Uses the object API (``matplotlib.figure.Figure``), never pyplot's global
-        state, so it is safe in scripts, servers and tests with any backend.
-
-        Parameters
-        ----------
-        names : str or sequence of str, optional
-            Signals to plot; default all, grouped by unit in order of appearance.
-        ax : matplotlib.axes.Axes or sequence of Axes, optional
-            Axes to draw on, one per unit group; default a new Figure.
-        scale : dict or "display", optional
-            Unit -> ``(factor, label)`` applied for display, e.g.
-            ``{"m": (1e6, "um")}``; ``"display"`` uses :data:`DISPLAY_SCALE`.
-
-        Returns
-        -------
-        matplotlib.figure.Figure
-            The figure holding the axes. Each event is a dashed vertical line at its
-            first time (on its signal's axis if plotted, else on every axis), with
-            its limit as a dotted horizontal line on its signal's axis.
-        """
-        from matplotlib.axes import Axes
-        from matplotlib.figure import Figure
-
-        selected = self._select(names)
-        factors = _validate_scale(scale)
-        groups: dict[str, list[str]] = {}
-        for name in selected:
-            groups.setdefault(self._units[name], []).append(name)
-
-        if ax is None:
-            fig = Figure(figsize=(8.0, 0.6 + 2.2 * len(groups)), layout="constrained")
-            axes = list(fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0])
-        else:
-            if isinstance(ax, Axes):
-                axes = [ax]
-            elif isinstance(ax, (Sequence, np.ndarray)):
-                axes = list(np.ravel(np.asarray(ax, dtype=object)))
-            else:
-                axes = None
-            if not axes or not all(isinstance(a, Axes) for a in axes):
-                raise PiezoTypeError(f"ax: expected a matplotlib Axes or a sequence of Axes, got {type(ax).__name__}")
-            if len(axes) != len(groups):
-                raise PiezoValueError(
-                    f"ax: expected {len(groups)} axes (one per unit group {list(groups)}), got {len(axes)}"
-                )
-            fig = axes[0].figure
-
-        signal_axis = {}
-        for axis, (unit, members) in zip(axes, groups.items()):
-            factor, label = factors.get(unit, (1.0, unit))
-            for name in members:
-                axis.plot(self._time, self._signals[name] * factor, label=name, linewidth=1.0)
-                signal_axis[name] = (axis, factor)
-            axis.set_ylabel(f"[{label}]" if label else "(dimensionless)")
-            axis.grid(True, alpha=0.3)
-            axis.legend(loc="upper right", fontsize="small")
-        axes[-1].set_xlabel("time [s]")
-        self._mark_events(axes, signal_axis)
-        return fig
-
-    def _select(self, names) -> list[str]:
-        if names is None:
-            return list(self.names)
-        if isinstance(names, str):
-            names = [names]
-        if not isinstance(names, Sequence) or not names:
-            raise PiezoValueError(f"names: expected a signal name or a non-empty list of them, got {names!r}")
-        for name in names:
-            if name not in self._signals:
-                raise PiezoValueError(f"names: expected signals among {list(self.names)}, got {name!r}")
-        return list(dict.fromkeys(names))
-
-    def _mark_events(self, axes, signal_axis) -> None:
+    def _mark(self, axes, signal_axis) -> None:
         t_lo, t_hi = self._time[0], self._time[-1]
         for ev in self._events:
             if not (t_lo <= ev.time_first <= t_hi):
@@ -604,162 +316,135 @@ class SimulationResult:
                 axis.axhline(ev.limit * factor, color="tab:red", linestyle=":", linewidth=0.8)
 
     # ----------------------------------------------------------------- files
-    def _metadata(self) -> dict:
-        return {
-            "format": FORMAT,
-            "version": FORMAT_VERSION,
-            "dt": self._dt,
-            "params": self._params,
-            "events": [ev.to_dict() for ev in self._events],
-        }
+    def _file_entries(self) -> dict:
+        return {"params": self._params, "events": [ev.to_dict() for ev in self._events]}
+
+    @classmethod
+    def _from_parts(cls, header, time, signals, units, member_axis, source, file_metadata):
+        if time is None:
+            raise PiezoValueError(f"path: expected a header row starting with 'time [s]' (the time of every "
+                                  f"sample) in {source!r}, got a file without it")
+        events = header.get("events") or []
+        if not isinstance(events, list):
+            raise PiezoValueError(f"path {source!r}: events: expected a list of event dicts, got {events!r}")
+        return cls(time, signals, units, header.get("params"), [Event.from_dict(e) for e in events],
+                   dt=header.get("dt"), copy=False)
 
     def to_csv(self, path) -> None:
         """Write a CSV file atomically.
 
-        Leading ``# key: <JSON>`` lines hold the format, ``dt``, ``params`` and
-        ``events``; then a header row ``time [s],name [unit],...``; then one row per
-        sample, every number as ``%.17g`` so that :meth:`from_csv` restores the
-        float64 values exactly.
+        Leading ``# key: <JSON>`` lines hold the format, ``version``, ``dt``, ``t0``, ``params``
+        and ``events``; then a header row ``time [s],name [unit],...``; then one row per
+        sample, every number as ``%.17g`` so that :meth:`from_csv` restores the float64
+        values exactly (layout in :mod:`piezohybrid.io.trace`).
 
         Parameters
         ----------
         path : str or os.PathLike
             Target file; parent directories are created.
         """
-        header = ",".join(["time [s]"] + [f"{name} [{self._units[name]}]" for name in self.names])
-        data = np.column_stack([self._time] + [self._signals[name] for name in self.names])
-        with atomic_path(path) as tmp:
-            with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-                for key, value in self._metadata().items():
-                    fh.write(f"# {key}: {_dumps(value)}\n")
-                fh.write(header + "\n")
-                np.savetxt(fh, data, fmt="%.17g", delimiter=",")
-
-    @classmethod
-    def from_csv(cls, path) -> "SimulationResult":
-        """Read a file written by :meth:`to_csv`.
-
-        Parameters
-        ----------
-        path : str or os.PathLike
-            The CSV file.
-        """
-        meta: dict[str, Any] = {}
-        with open(path, encoding="utf-8", newline="") as fh:
-            line = fh.readline()
-            number = 1
-            while line.startswith("#"):
-                key, sep, value = line[1:].strip().partition(": ")
-                if sep:
-                    try:
-                        meta[key] = json.loads(value)
-                    except json.JSONDecodeError as exc:
-                        raise PiezoValueError(
-                            f"path: expected JSON after '# {key}: ' on line {number} of {str(path)!r}, got {exc}"
-                        ) from None
-                line = fh.readline()
-                number += 1
-            _check_format(meta.get("format"), meta.get("version"), f"path {str(path)!r}")
-            names, units = _parse_header(line.rstrip("\r\n"), path)
-            data = np.loadtxt(fh, delimiter=",", dtype=np.float64, ndmin=2)
-        if data.size and data.shape[1] != len(names) + 1:
-            raise PiezoValueError(
-                f"path: expected {len(names) + 1} columns as in the header of {str(path)!r}, got {data.shape[1]}"
-            )
-        if data.shape[0] < 2:
-            raise PiezoValueError(f"path: expected at least 2 data rows in {str(path)!r}, got {data.shape[0]}")
-        signals = {name: data[:, i + 1] for i, name in enumerate(names)}
-        events = [Event.from_dict(e) for e in meta.get("events", [])]
-        return cls(data[:, 0], signals, units, meta.get("params"), events, dt=meta.get("dt"))
+        super().to_csv(path)
 
     def to_hdf5(self, path) -> None:
         """Write an HDF5 file atomically (h5py).
 
         Layout: dataset ``/time`` and one dataset per signal under ``/signals``, each
-        with a ``unit`` attribute; root attributes ``format``, ``version``, ``dt``
-        and JSON strings ``names`` (the signal order), ``params`` and ``events``.
+        with ``name`` and ``unit`` attributes; root attributes ``format``, ``version``, ``dt``,
+        ``t0`` and JSON strings ``names`` (the signal order), ``params`` and ``events``.
 
         Parameters
         ----------
         path : str or os.PathLike
             Target file; parent directories are created.
         """
-        import h5py
+        super().to_hdf5(path)
 
-        with atomic_path(path) as tmp:
-            with h5py.File(tmp, "w") as f:
-                f.attrs["format"] = FORMAT
-                f.attrs["version"] = FORMAT_VERSION
-                f.attrs["dt"] = np.float64(self._dt)
-                f.attrs["names"] = _dumps(list(self.names))
-                f.attrs["params"] = _dumps(self._params)
-                f.attrs["events"] = _dumps([ev.to_dict() for ev in self._events])
-                f.create_dataset("time", data=self._time).attrs["unit"] = "s"
-                group = f.create_group("signals")
-                for name in self.names:
-                    group.create_dataset(name, data=self._signals[name]).attrs["unit"] = self._units[name]
+
+# --------------------------------------------------------------------------- BatchResult
+
+#: Units of the signals a batch records (``plant.electronics.REC_NAMES``); "" where the unit is the drive's.
+BATCH_UNITS = dict(zip(_el.REC_NAMES, _el.REC_UNITS))
+
+
+class BatchResult(Trace):
+    """Recorded signals of every member of a batch: ``signals[name]`` has shape (members, rows).
+
+    Parameters
+    ----------
+    time : array_like
+        Times of the recorded rows [s] (uniform; one row is allowed).
+    signals : dict of str to array_like
+        Signal name -> ``(members, rows)`` array [unit in ``units``].
+    event_counts : array_like of int
+        ``(members, len(event_kinds))``: samples at which each kind of limit was active.
+    event_kinds : sequence of str
+        Names of the event count columns (``plant.electronics.EVENT_KINDS``).
+    kernel : str
+        The kernel that ran: "stack8", "lanes" or "members".
+    kernel_note : str
+        Why auto did not take a faster kernel ("" if it took the fastest).
+    rerun : tuple of int
+        Members the stack8 kernel handed to ``closed_loop`` (current limit reached).
+    units : dict of str to str, optional
+        Signal name -> unit; default the unit of each recorded quantity (:data:`BATCH_UNITS`:
+        "" for ``reference`` and ``drive_aux``, whose unit is the drive's).
+    dt : float, optional
+        Interval of the rows [s] (needed only if there is a single row).
+    copy : bool
+        Copy the arrays (default False: the batch's arrays are kept as read-only views).
+    """
+
+    kind = "BatchResult"
+    _container = "signals"
+    _strict_names = True
+    _read_only = True
+    _allow_nonfinite = True
+    _units_required = True
+    _min_samples = 1
+
+    def __init__(self, time, signals, event_counts, event_kinds, kernel: str = "members", kernel_note: str = "",
+                 rerun: tuple = (), *, units=None, dt=None, copy: bool = False):
+        if units is None and isinstance(signals, Mapping):
+            units = {name: BATCH_UNITS.get(name, "") for name in signals}
+        super().__init__(signals, units, dt, time=time, member_axis=True, copy=copy)
+        kinds = tuple(event_kinds)
+        if not all(isinstance(k, str) and k for k in kinds):
+            raise PiezoTypeError(f"event_kinds: expected non-empty str kinds, got {kinds!r}")
+        counts = np.asarray(event_counts)
+        if counts.dtype.kind not in "iu" or counts.shape != (self.n_members, len(kinds)):
+            raise PiezoValueError(f"event_counts: expected integers of shape ({self.n_members}, {len(kinds)}) "
+                                  f"(members, event kinds), got {counts.dtype} of shape {counts.shape}")
+        self.event_counts = counts
+        self.event_kinds = kinds
+        self.kernel = str(kernel)
+        self.kernel_note = str(kernel_note)
+        self.rerun = tuple(int(b) for b in rerun)
+
+    def events(self, member: int) -> dict[str, int]:
+        """Event counts of one member by kind (kinds with no event left out)."""
+        return {k: int(c) for k, c in zip(self.event_kinds, self.event_counts[member]) if c}
+
+    def __repr__(self) -> str:
+        return (f"BatchResult(members={self.n_members}, n_samples={self.n_samples}, dt={self._dt!r}, "
+                f"names={self.names!r}, kernel={self.kernel!r})")
+
+    def _summary_extra(self) -> list[str]:
+        totals = {k: int(c) for k, c in zip(self.event_kinds, self.event_counts.sum(axis=0)) if c}
+        lines = [f"  kernel: {self.kernel}" + (f" ({self.kernel_note})" if self.kernel_note else "")]
+        lines.append(f"  event counts over all members: {totals or 'none'}")
+        return lines
+
+    def _file_entries(self) -> dict:
+        return {"event_kinds": list(self.event_kinds), "event_counts": self.event_counts.tolist(),
+                "kernel": self.kernel, "kernel_note": self.kernel_note, "rerun": list(self.rerun)}
 
     @classmethod
-    def from_hdf5(cls, path) -> "SimulationResult":
-        """Read a file written by :meth:`to_hdf5`.
-
-        Parameters
-        ----------
-        path : str or os.PathLike
-            The HDF5 file.
-        """
-        import h5py
-
-        with h5py.File(path, "r") as f:
-            attrs = f.attrs
-            _check_format(_attr_str(attrs.get("format")), attrs.get("version"), f"path {str(path)!r}")
-            for key in ("time", "signals"):
-                if key not in f:
-                    raise PiezoValueError(f"path: expected the dataset or group /{key} in {str(path)!r}")
-            group = f["signals"]
-            names = json.loads(_attr_str(attrs["names"])) if "names" in attrs else sorted(group)
-            signals = {name: np.asarray(group[name][()], dtype=np.float64) for name in names}
-            units = {name: _attr_str(group[name].attrs.get("unit", "")) for name in names}
-            time = np.asarray(f["time"][()], dtype=np.float64)
-            params = json.loads(_attr_str(attrs["params"])) if "params" in attrs else {}
-            events = json.loads(_attr_str(attrs["events"])) if "events" in attrs else []
-            dt = float(attrs["dt"]) if "dt" in attrs else None
-        return cls(time, signals, units, params, [Event.from_dict(e) for e in events], dt=dt, copy=False)
-
-
-# --------------------------------------------------------------------------- file helpers
-
-def _attr_str(value) -> str:
-    """An HDF5 string attribute as str (h5py may return bytes for fixed-length strings)."""
-    if isinstance(value, bytes):
-        return value.decode("utf-8")
-    return value if isinstance(value, str) else str(value)
-
-
-def _check_format(fmt, version, where: str) -> None:
-    if fmt != FORMAT:
-        raise PiezoValueError(f"{where}: expected a {FORMAT} file (format {FORMAT!r}), got format {fmt!r}")
-    try:
-        v = int(version)
-    except (TypeError, ValueError):
-        raise PiezoValueError(f"{where}: expected an integer format version, got {version!r}") from None
-    if v > FORMAT_VERSION:
-        raise PiezoValueError(
-            f"{where}: expected format version <= {FORMAT_VERSION} (this piezohybrid), got {v}; upgrade piezohybrid"
-        )
-
-
-def _parse_header(line: str, path) -> tuple[list[str], dict[str, str]]:
-    columns = line.split(",")
-    if not columns or columns[0] != "time [s]":
-        raise PiezoValueError(
-            f"path: expected a header row starting with 'time [s]' in {str(path)!r}, got {line[:80]!r}"
-        )
-    names, units = [], {}
-    for column in columns[1:]:
-        match = _HEADER_COLUMN.match(column)
-        if match is None:
-            raise PiezoValueError(f"path: expected header columns 'name [unit]' in {str(path)!r}, got {column!r}")
-        names.append(match["name"])
-        units[match["name"]] = match["unit"]
-    return names, units
+    def _from_parts(cls, header, time, signals, units, member_axis, source, file_metadata):
+        if time is None:
+            raise PiezoValueError(f"path: expected a header row starting with 'time [s]' in {source!r}")
+        if not member_axis:
+            raise PiezoValueError(f"path {source!r}: members: expected the number of members in the header, got none")
+        counts = np.asarray(header.get("event_counts", []), dtype=np.int64).reshape(-1, len(header.get("event_kinds", [])))
+        return cls(time, signals, counts, header.get("event_kinds", ()), header.get("kernel", "members"),
+                   header.get("kernel_note", ""), tuple(header.get("rerun", ())), units=units, dt=header.get("dt"),
+                   copy=False)

@@ -21,27 +21,14 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import PiezoTypeError, PiezoValueError
+from ..io import units as _units
 
-#: Multipliers from the units used in preset files to SI.
-UNIT_SCALE: dict[str, float] = {
-    "": 1.0, "1": 1.0, "V": 1.0, "mV": 1e-3, "uV": 1e-6, "kV": 1e3, "V/V": 1.0,
-    "A": 1.0, "mA": 1e-3, "uA": 1e-6, "nA": 1e-9,
-    "C": 1.0, "mC": 1e-3, "uC": 1e-6, "nC": 1e-9, "pC": 1e-12,
-    "F": 1.0, "uF": 1e-6, "nF": 1e-9, "pF": 1e-12, "1/uF": 1e6,
-    "Ohm": 1.0, "kOhm": 1e3, "MOhm": 1e6, "GOhm": 1e9,
-    "m": 1.0, "mm": 1e-3, "um": 1e-6, "nm": 1e-9,
-    "s": 1.0, "ms": 1e-3, "us": 1e-6,
-    "Hz": 1.0, "kHz": 1e3, "N": 1.0, "N/m": 1.0,
-}
+#: Multipliers from a unit to SI, for every unit of the one unit table (:mod:`piezohybrid.io.units`).
+UNIT_SCALE: dict[str, float] = {unit: factor for unit, (factor, _) in _units.UNITS.items()}
 
-#: Physical dimension of each unit; a value may only be given in a unit of its field's dimension.
-UNIT_DIMENSION: dict[str, str] = {
-    "": "1", "1": "1", "V/V": "1", "V": "V", "mV": "V", "uV": "V", "kV": "V",
-    "A": "A", "mA": "A", "uA": "A", "nA": "A", "C": "C", "mC": "C", "uC": "C", "nC": "C", "pC": "C",
-    "F": "F", "uF": "F", "nF": "F", "pF": "F", "1/uF": "1/F",
-    "Ohm": "Ohm", "kOhm": "Ohm", "MOhm": "Ohm", "GOhm": "Ohm", "m": "m", "mm": "m", "um": "m", "nm": "m",
-    "s": "s", "ms": "s", "us": "s", "Hz": "Hz", "kHz": "Hz", "N": "N", "N/m": "N/m",
-}
+#: Physical dimension of each unit ("1" if dimensionless); a value may only be given in a unit of its
+#: field's dimension.
+UNIT_DIMENSION: dict[str, str] = {unit: si or "1" for unit, (_, si) in _units.UNITS.items()}
 
 #: Fields whose values are text, not numbers.
 _TEXT_FIELDS = {("sensing", "topology"), ("sensor", "kind")}
@@ -123,7 +110,7 @@ def _parse_override(key: str, raw: Any, file_unit: str) -> Any:
             raise PiezoValueError(f"{key}: expected a number with an optional unit such as '55 Ohm', got {raw!r}")
         number, unit = m.groups()
         if unit and unit not in UNIT_SCALE:
-            raise PiezoValueError(f"{key}: unknown unit {unit!r}; expected one of {sorted(UNIT_SCALE)}")
+            raise PiezoValueError(f"{key}: unknown unit {unit!r}; expected a known unit ({_units.describe()})")
         if unit:
             _check_dimension(key, unit, file_unit)
         try:
@@ -234,8 +221,8 @@ def _from_json(data: Mapping[str, Any], origin: str) -> Preset:
                                       f"got {entry!r}")
             unit = entry["unit"]
             if unit not in UNIT_SCALE:
-                raise PiezoValueError(f"preset {origin}: {section}.{name} unknown unit {unit!r}; expected one of "
-                                      f"{sorted(UNIT_SCALE)}")
+                raise PiezoValueError(f"preset {origin}: {section}.{name} unknown unit {unit!r}; expected a known "
+                                      f"unit ({_units.describe()})")
             if (section, name) not in _TEXT_FIELDS:
                 _check_dimension(f"preset {origin}: {section}.{name}", unit, template_units[section][name])
             if not entry.get("source"):
