@@ -175,7 +175,7 @@ def cmd_identify(args) -> int:
     from .ident.modelfile import save_model
     from .ident.workflow import IdentifyOptions, identify_trace
     from .io.traces import read_trace
-    tr = _read_io_trace(read_trace, args.data, [args.input, args.output], args.time_column, args.dt)
+    tr = _read_io_trace(read_trace, args.data, [args.input, args.output], args)
     opts = IdentifyOptions(model=args.model, input_lags=args.input_lags, output_lags=args.output_lags,
                            delay=args.delay, extrema=args.extrema, threshold=args.threshold, holdout=args.holdout,
                            radius=args.radius, accept=args.accept, reject=args.reject, epochs=args.epochs,
@@ -216,9 +216,10 @@ def cmd_predict(args) -> int:
     if not in_name:
         raise PiezoValueError("--input: expected the input column (the model file names none)")
     cols = [in_name] + ([out_name] if out_name else [])
-    tr = _read_io_trace(read_trace, args.data, cols, args.time_column, args.dt)
+    tr = _read_io_trace(read_trace, args.data, cols, args)
     if model.dt is not None and abs(tr.dt / model.dt - 1.0) > 1e-6:
-        raise PiezoValueError(f"--data: sampling interval {tr.dt:g} s differs from the model's dt = {model.dt:g} s")
+        raise PiezoValueError(f"--data: sampling interval {tr.dt:g} s differs from the model's dt = {model.dt:g} s "
+                              "(give --dt to set the data's interval if its time column is off)")
     if args.mode == "one-step" and not out_name:
         raise PiezoValueError("--mode one-step: expected the measured output column (--output)")
     y = tr[out_name] if out_name and out_name in tr.names else None
@@ -238,13 +239,29 @@ def cmd_predict(args) -> int:
     return 0
 
 
-def _read_io_trace(read_trace, path, columns, time_column, dt):
-    options = {"columns": columns}
-    if time_column:
-        options["time_column"] = time_column
-    if dt is not None:
-        options["dt"] = dt
-    return read_trace(path, **options)
+def _read_io_trace(read_trace, path, columns, args):
+    """The trace of ``--data`` with the time options; what the reader notices (a --dt used instead of the
+    file's time column) is printed on stderr."""
+    options = {"columns": columns, "time_tolerance": args.time_tolerance}
+    if args.time_column:
+        options["time_column"] = args.time_column
+    if args.dt is not None:
+        options["dt"] = args.dt
+    tr = read_trace(path, **options)
+    for note in tr.notices:
+        print(f"piezohybrid: note: {note}", file=sys.stderr)
+    return tr
+
+
+def _add_time_options(parser) -> None:
+    """--time-column, --dt and --time-tolerance of the commands that read a recorded trace."""
+    parser.add_argument("--time-column", help="time column (default: a column named 'time' or 't', or the "
+                        "file's own time)")
+    parser.add_argument("--dt", type=float, help="sampling interval [s]: needed when the file has no time; "
+                        "with a time column it is used instead of it (and says so)")
+    parser.add_argument("--time-tolerance", type=float, default=0.01, metavar="FRACTION",
+                        help="jitter a time column may have, max |step - median step| / median step "
+                        "(default 0.01: 1 %%); gaps (missing samples) are errors")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -281,8 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--data", required=True, help="trace file")
     i.add_argument("--input", required=True, help="input column")
     i.add_argument("--output", required=True, help="output column")
-    i.add_argument("--time-column", help="time column (else --dt)")
-    i.add_argument("--dt", type=float, help="sampling interval [s] when there is no time column")
+    _add_time_options(i)
     i.add_argument("--model", choices=("anfis", "fuzzy", "semilinear", "arx"), default="anfis")
     i.add_argument("--input-lags", type=int, default=2, help="r_u: u(k-d) ... u(k-d-r_u)")
     i.add_argument("--output-lags", type=int, default=3, help="r_y: y(k-1) ... y(k-r_y)")
@@ -308,8 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     pd.add_argument("--mode", choices=("free-run", "one-step"), default="free-run")
     pd.add_argument("--input", help="input column (default: the one the model was fitted on)")
     pd.add_argument("--output", help="measured output column (initial conditions; needed for one-step)")
-    pd.add_argument("--time-column")
-    pd.add_argument("--dt", type=float)
+    _add_time_options(pd)
     pd.add_argument("--out", required=True, help="output trace file (.csv, .mat, .h5)")
     pd.set_defaults(func=cmd_predict)
     b = sub.add_parser("bench", help="speed of the compiled loop against plain Python and python-control")
