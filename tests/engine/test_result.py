@@ -419,3 +419,99 @@ def test_simulated_signals_carry_their_si_units():
                 "q_core": "C", "q_delivered": "C", "x": "m", "x_sensor": "m", "v_sense_element": "V",
                 "drive_aux": "C", "native_reference": "C"}
     assert {name: res.units[name] for name in expected} == expected
+
+
+# --------------------------------------------------------------------------- one trace type
+
+def test_simulation_result_is_a_trace_and_round_trips_through_mat(tmp_path, result):
+    from piezohybrid.io.trace import Trace
+    assert isinstance(result, Trace)
+    for version in ("5", "7.3"):
+        path = tmp_path / f"run{version}.mat"
+        result.to_mat(path, version=version)
+        _assert_same(SimulationResult.from_mat(path), result)
+        _assert_same(SimulationResult.load(path), result)
+    awkward = _awkward_result()
+    awkward.to_mat(tmp_path / "awkward.mat")
+    _assert_same(SimulationResult.from_mat(tmp_path / "awkward.mat"), awkward)
+
+
+def test_a_file_of_another_type_is_refused_naming_the_format(tmp_path, result):
+    from piezohybrid.io.trace import Trace
+    Trace({"v": [1.0, 2.0, 3.0]}, {"v": "V"}, 0.1).to_csv(tmp_path / "trace.csv")
+    with pytest.raises(PiezoValueError, match="expected a piezohybrid.SimulationResult file.*piezohybrid.Trace"):
+        SimulationResult.from_csv(tmp_path / "trace.csv")
+    # while a plain trace reads a simulation result's file (as identification does)
+    result.to_hdf5(tmp_path / "run.h5")
+    tr = Trace.load(tmp_path / "run.h5")
+    assert type(tr) is Trace and tr.names == list(result.names) and tr.dt == result.dt
+    np.testing.assert_array_equal(tr["x"], result["x"])
+
+
+def _batch(members=3, rows=40, dt=2.5e-4):
+    from piezohybrid.engine.result import BatchResult
+    from piezohybrid.plant import electronics as el
+    rng = np.random.default_rng(11)
+    x = rng.standard_normal((members, rows)) * 1e-6
+    x[1, 5] = np.nan
+    v = rng.standard_normal((members, rows)) * 10.0
+    counts = np.arange(members * el.N_EV, dtype=np.int64).reshape(members, el.N_EV) % 3
+    return BatchResult(np.arange(rows) * dt, {"x_sensor": x, "v_amp": v, "reference": v / 7.0}, counts,
+                       el.EVENT_KINDS, kernel="lanes", kernel_note="stack8: not the DCA", rerun=(2,))
+
+
+def _assert_same_batch(a, b):
+    assert type(a) is type(b)
+    assert a.names == b.names and a.units == b.units and a.dt == b.dt and a.n_members == b.n_members
+    np.testing.assert_array_equal(a.time, b.time)
+    for name in a.names:
+        assert a[name].tobytes() == b[name].tobytes(), name
+    np.testing.assert_array_equal(a.event_counts, b.event_counts)
+    assert (a.event_kinds, a.kernel, a.kernel_note, a.rerun) == (b.event_kinds, b.kernel, b.kernel_note, b.rerun)
+
+
+def test_batch_result_keeps_its_fields_and_gains_units():
+    b = _batch()
+    assert b.signals["x_sensor"].shape == (3, 40) and b.n_members == 3 and b.n_samples == 40
+    # the unit of each recorded quantity (plant.electronics.REC_UNITS); the reference's is the drive's
+    assert b.units == {"x_sensor": "m", "v_amp": "V", "reference": ""}
+    assert b.dt == pytest.approx(2.5e-4, rel=1e-12)
+    # member 1's counts are (8 .. 15) % 3 = 2 0 1 2 0 1 2 0 over the kinds; the zero ones are left out
+    assert b.events(1) == {"rail": 2, "dac_clip": 1, "adc_clip": 2, "current_average_limit": 1,
+                           "near_rail": 2}
+    assert b.member(2)["v_amp"].tobytes() == b["v_amp"][2].tobytes()
+    with pytest.raises(ValueError):
+        b["x_sensor"][0, 0] = 1.0  # read-only, as a simulation result's signals
+    with pytest.raises(PiezoValueError, match="event_counts"):
+        type(b)(b.time, b.signals, b.event_counts[:2], b.event_kinds)
+
+
+def test_batch_result_of_a_single_row_has_no_derived_dt():
+    from piezohybrid.engine.result import BatchResult
+    b = BatchResult(np.zeros(1), {"x": np.ones((2, 1))}, np.zeros((2, 1), dtype=np.int64), ("rail",))
+    assert b.n_samples == 1 and b.dt is None and b.units == {"x": "m"}
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".h5", ".mat"])
+def test_batch_result_round_trips_through_every_format(tmp_path, suffix):
+    from piezohybrid.engine.result import BatchResult
+    b = _batch()
+    path = tmp_path / f"batch{suffix}"
+    b.write(path)
+    _assert_same_batch(BatchResult.load(path), b)
+    if suffix == ".csv":
+        header = [ln for ln in path.read_text().splitlines() if not ln.startswith("#")][0]
+        assert header.startswith("time [s],x_sensor@0 [m],x_sensor@1 [m],x_sensor@2 [m],v_amp@0 [V]")
+
+
+def test_batch_result_plot_draws_every_member_per_unit():
+    b = _batch()
+    fig = b.plot()
+    assert [ax.get_ylabel() for ax in fig.axes] == ["[m]", "[V]", "(dimensionless)"]
+    assert [len(ax.get_lines()) for ax in fig.axes] == [3, 3, 3]
+    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert legend == ["x_sensor (3 members)"]
+    one = b.plot(names="v_amp", members=[1], scale={"V": (1e3, "mV")})
+    np.testing.assert_array_equal(one.axes[0].get_lines()[0].get_ydata(), b["v_amp"][1] * 1e3)
+    with pytest.raises(PiezoValueError, match="members"):
+        b.plot(members=[3])
