@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from piezohybrid.cli import main
-from piezohybrid.io.traces import Trace, read_trace, write_trace
+from piezohybrid.io.trace import Trace
+from piezohybrid.io.traces import read_trace, write_trace
 
 DT = 5e-4  # 2 kHz, not the twin's rate
 

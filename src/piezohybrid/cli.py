@@ -111,7 +111,7 @@ def cmd_simulate(args) -> int:
 
 
 def _quantity(flag: str, text: str) -> float:
-    from .presets import UNIT_SCALE
+    from .io.units import scale
     parts = text.replace("um", " um").replace("nm", " nm").replace("mm", " mm").split()
     try:
         value = float(parts[0])
@@ -122,7 +122,7 @@ def _quantity(flag: str, text: str) -> float:
     unit = parts[1]
     if unit not in ("m", "mm", "um", "nm"):
         raise PiezoValueError(f"{flag}: expected a unit m, mm, um or nm, got {unit!r}")
-    return value * UNIT_SCALE[unit]
+    return value * scale(unit)
 
 
 def _signal(sg, kind, duration, ts, freq, amp, offset):
@@ -208,7 +208,8 @@ def cmd_predict(args) -> int:
     import numpy as np
 
     from .ident.modelfile import load_model
-    from .io.traces import Trace, read_trace, write_trace
+    from .io.trace import Trace
+    from .io.traces import read_trace
     model = load_model(args.model)
     meta = getattr(model, "training_", {}) or {}
     in_name = args.input or meta.get("input_name")
@@ -234,7 +235,7 @@ def cmd_predict(args) -> int:
     if bad.any():
         raise PiezoValueError(f"--model: the {args.mode} prediction diverged at sample {int(np.argmax(bad))}; "
                               f"nothing written")
-    path = write_trace(Trace(columns, units, tr.dt, source=str(args.data)), args.out)
+    path = Trace(columns, units, tr.dt, source=str(args.data)).write(args.out)
     print(f"{args.mode} prediction of {len(pred)} samples written to {path}")
     return 0
 

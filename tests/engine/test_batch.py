@@ -10,7 +10,8 @@ import pytest
 
 from piezohybrid import Twin, signals, simulate
 from piezohybrid.drive import DCA, VoltageDrive
-from piezohybrid.engine.batch import BatchResult, simulate_batch
+from piezohybrid.engine.batch import simulate_batch
+from piezohybrid.engine.result import BatchResult
 from piezohybrid.errors import PiezoValueError
 from piezohybrid.plant import electronics as el
 

@@ -249,6 +249,10 @@ def test_to_dict_is_json_safe_and_round_trips(result):
     json.dumps(meta, allow_nan=False)
     full = json.loads(json.dumps(result.to_dict(include_signals=True), allow_nan=False))
     _assert_same(SimulationResult.from_dict(full), result)
+    with pytest.raises(PiezoValueError, match=r"data: expected a piezohybrid.SimulationResult file .*'piezohybrid.Trace'"):
+        SimulationResult.from_dict({**full, "format": "piezohybrid.Trace"})
+    with pytest.raises(PiezoValueError, match="data: expected format version <= 2 .* got 3; upgrade"):
+        SimulationResult.from_dict({**full, "version": 3})
 
 
 def test_to_dict_writes_nonfinite_samples_as_null():

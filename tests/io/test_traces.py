@@ -9,7 +9,9 @@ import scipy.io
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
 from piezohybrid.io import traces as T
-from piezohybrid.io.traces import Trace, read_csv, read_hdf5, read_mat, to_si, si_unit
+from piezohybrid.io.trace import Trace
+from piezohybrid.io.traces import read_csv, read_hdf5, read_mat
+from piezohybrid.io.units import known_units, si_unit, to_si
 
 
 N = 64
@@ -66,7 +68,7 @@ def test_to_si_rejects_unknown_units():
         to_si(1.0, "furlong")
     with pytest.raises(PiezoTypeError, match="unit"):
         to_si(1.0, 3)
-    assert "mV" in T.known_units() and "um" in T.known_units()
+    assert "mV" in known_units() and "um" in known_units()
 
 
 def test_trace_to_si_converts_on_load_when_asked(tmp_path, trace):

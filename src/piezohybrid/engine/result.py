@@ -37,6 +37,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int
+from piezohybrid.io.raw import check_format
 from piezohybrid.io.trace import DISPLAY_SCALE, FORMAT_PREFIX, FORMAT_VERSION, Trace, jsonable
 from piezohybrid.io.trace import _UNIFORM_RTOL as UNIFORM_RTOL
 from piezohybrid.plant import electronics as _el
@@ -55,19 +56,6 @@ def _finite_or_none(arr: np.ndarray) -> list:
     if not np.isfinite(arr).all():
         out = [v if math.isfinite(v) else None for v in out]
     return out
-
-
-def _check_format(fmt, version, where: str) -> None:
-    if fmt != FORMAT:
-        raise PiezoValueError(f"{where}: expected a {FORMAT} file (format {FORMAT!r}), got format {fmt!r}")
-    try:
-        v = int(version)
-    except (TypeError, ValueError):
-        raise PiezoValueError(f"{where}: expected an integer format version, got {version!r}") from None
-    if v > FORMAT_VERSION:
-        raise PiezoValueError(
-            f"{where}: expected format version <= {FORMAT_VERSION} (this piezohybrid), got {v}; upgrade piezohybrid"
-        )
 
 
 # --------------------------------------------------------------------------- Event
@@ -279,7 +267,7 @@ class SimulationResult(Trace):
         """Inverse of ``to_dict(include_signals=True)``."""
         if not isinstance(data, Mapping):
             raise PiezoTypeError(f"data: expected a dict, got {type(data).__name__}")
-        _check_format(data.get("format"), data.get("version"), "data")
+        check_format(data.get("format"), data.get("version"), FORMAT, FORMAT_VERSION, "data")
         for key in ("time", "signals", "units"):
             if key not in data:
                 raise PiezoValueError(f"data: expected the key {key!r} (written by to_dict(include_signals=True))")
@@ -368,6 +356,13 @@ BATCH_UNITS = dict(zip(_el.REC_NAMES, _el.REC_UNITS))
 
 class BatchResult(Trace):
     """Recorded signals of every member of a batch: ``signals[name]`` has shape (members, rows).
+
+    Files (``write``/``load``, ``to_csv``/``from_csv``, ``to_hdf5``/``from_hdf5``, ``to_mat``/``from_mat``)
+    keep the member axis. CSV is wide: one row per recorded time, ``time [s]`` first, then one column
+    per signal and member, ``name@b [unit]`` for member ``b`` (``x_sensor@0 [m],x_sensor@1 [m],...``),
+    the header lines holding ``members``, ``event_kinds``, ``event_counts``, ``kernel``, ``kernel_note``
+    and ``rerun``. HDF5 stores each signal as one ``(members, rows)`` dataset; MAT has a signal
+    ``name@b`` per member (layouts in :mod:`piezohybrid.io.trace`).
 
     Parameters
     ----------

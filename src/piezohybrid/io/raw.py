@@ -16,7 +16,7 @@ import numpy as np
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
 
-__all__ = ["RawFile", "check_file"]
+__all__ = ["RawFile", "check_file", "check_format"]
 
 
 def check_file(path) -> Path:
@@ -29,6 +29,33 @@ def check_file(path) -> Path:
     if p.stat().st_size == 0:
         raise PiezoValueError(f"{p}: expected data, got an empty file")
     return p
+
+
+def check_format(got, version, fmt: str, version_max: int, where: str) -> int:
+    """``version`` as an int; an error unless ``got`` is the format ``fmt`` and ``version <= version_max``.
+
+    Parameters
+    ----------
+    got, version
+        The ``format`` and ``version`` entries of a file's header (or of a result's dict).
+    fmt : str
+        The format expected (``"piezohybrid.SimulationResult"``).
+    version_max : int
+        The newest format version this piezohybrid reads.
+    where : str
+        What is read, for the message (``"path 'run.csv'"``, ``"data"``).
+    """
+    if got != fmt:
+        raise PiezoValueError(f"{where}: expected a {fmt} file (format {fmt!r}), got format {got!r}")
+    try:
+        v = int(version)
+    except (TypeError, ValueError):
+        raise PiezoValueError(f"{where}: expected an integer format version, got {version!r}") from None
+    if v > version_max:
+        raise PiezoValueError(
+            f"{where}: expected format version <= {version_max} (this piezohybrid), got {v}; upgrade piezohybrid"
+        )
+    return v
 
 
 @dataclass
@@ -73,19 +100,7 @@ class RawFile:
 
     def require_format(self, fmt: str, version_max: int, where: str) -> int:
         """The file's format version; an error unless the file is of format ``fmt``, version <= ``version_max``."""
-        got = self.header.get("format")
-        if got != fmt:
-            raise PiezoValueError(f"{where}: expected a {fmt} file (format {fmt!r}), got format {got!r}")
-        version = self.header.get("version")
-        try:
-            v = int(version)
-        except (TypeError, ValueError):
-            raise PiezoValueError(f"{where}: expected an integer format version, got {version!r}") from None
-        if v > version_max:
-            raise PiezoValueError(
-                f"{where}: expected format version <= {version_max} (this piezohybrid), got {v}; upgrade piezohybrid"
-            )
-        return v
+        return check_format(self.header.get("format"), self.header.get("version"), fmt, version_max, where)
 
     def own_parts(self, where: str, separator: str):
         """``(time or None, signals, units, member_axis)`` of a piezohybrid file: the time column taken out,

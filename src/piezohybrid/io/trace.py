@@ -801,38 +801,19 @@ class Trace:
 
     @classmethod
     def from_csv(cls, path) -> "Trace":
-        """Read a CSV file written by :meth:`to_csv` (a plain trace reads any CSV recording).
-
-        Parameters
-        ----------
-        path : str or os.PathLike
-            The CSV file.
-        """
+        """Read the CSV file ``path`` written by :meth:`to_csv` (a plain trace reads any CSV recording)."""
         from piezohybrid.io import csvfile
         return cls._from_any(csvfile.read(path))
 
     @classmethod
     def from_hdf5(cls, path) -> "Trace":
-        """Read an HDF5 file written by :meth:`to_hdf5` (a plain trace reads any HDF5 recording).
-
-        Parameters
-        ----------
-        path : str or os.PathLike
-            The HDF5 file.
-        """
+        """Read the HDF5 file ``path`` written by :meth:`to_hdf5` (a plain trace reads any HDF5 recording)."""
         from piezohybrid.io import hdf5file
         return cls._from_any(hdf5file.read(path))
 
     @classmethod
     def from_mat(cls, path, variable: str | None = None) -> "Trace":
-        """Read a .mat file written by :meth:`to_mat` (a plain trace reads any MATLAB recording).
-
-        Parameters
-        ----------
-        path : str or os.PathLike
-            The .mat file.
-        variable : str, optional
-            The MATLAB variable (needed when the file holds several struct exports).
-        """
+        """Read the .mat file ``path`` written by :meth:`to_mat` (a plain trace reads any MATLAB recording);
+        ``variable`` names the MATLAB variable when the file holds several struct exports."""
         from piezohybrid.io import matfile
         return cls._from_any(matfile.read(path, variable))

@@ -40,20 +40,16 @@ from piezohybrid.io import csvfile, hdf5file, matfile
 from piezohybrid.io.raw import RawFile
 from piezohybrid.io.timebase import DEFAULT_TIME_TOLERANCE, analyse_time, check_tolerance, uniform_time_base
 from piezohybrid.io.trace import Trace, resolve, resolve_many
-from piezohybrid.io.units import known_units, lookup, si_unit, to_si
+from piezohybrid.io.units import lookup
 
 __all__ = [
     "DEFAULT_TIME_TOLERANCE",
-    "Trace",
     "assemble",
-    "known_units",
     "read_csv",
     "read_hdf5",
     "read_mat",
     "read_raw",
     "read_trace",
-    "si_unit",
-    "to_si",
     "write_csv",
     "write_hdf5",
     "write_mat",
@@ -281,48 +277,17 @@ def read_trace(path, **options) -> Trace:
 
 
 def write_csv(trace: Trace, path, *, time_column: str | None = "time") -> Path:
-    """Write ``trace`` as CSV (:func:`piezohybrid.io.csvfile.write`): a ``time [s]`` column first
-    (unless ``time_column=None``), then the columns.
-
-    Parameters
-    ----------
-    trace : Trace
-        The trace to write.
-    path : str or os.PathLike
-        Destination (written atomically).
-    time_column : str or None
-        Name of the time column written first.
-    """
+    """Write ``trace`` as CSV at ``path``: :func:`piezohybrid.io.csvfile.write` (its parameters)."""
     return csvfile.write(path, trace, time_column=time_column)
 
 
 def write_mat(trace: Trace, path, version: str = "5", *, variable: str = "trace") -> Path:
-    """Write ``trace`` as a MATLAB .mat file in the ControlDesk layout (:func:`piezohybrid.io.matfile.write`).
-
-    Parameters
-    ----------
-    trace : Trace
-        The trace to write.
-    path : str or os.PathLike
-        Destination (written atomically).
-    version : {"5", "7.3"}
-        MAT-file version.
-    variable : str
-        MATLAB variable name of the struct.
-    """
+    """Write ``trace`` as a MATLAB .mat file at ``path``: :func:`piezohybrid.io.matfile.write` (its parameters)."""
     return matfile.write(path, trace, version, variable=variable)
 
 
 def write_hdf5(trace: Trace, path) -> Path:
-    """Write ``trace`` to an HDF5 file (:func:`piezohybrid.io.hdf5file.write`).
-
-    Parameters
-    ----------
-    trace : Trace
-        The trace to write.
-    path : str or os.PathLike
-        Destination (written atomically).
-    """
+    """Write ``trace`` as HDF5 at ``path``: :func:`piezohybrid.io.hdf5file.write` (its parameters)."""
     return hdf5file.write(path, trace)
 
 
