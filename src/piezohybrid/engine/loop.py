@@ -226,8 +226,7 @@ def closed_loop(drive, ref, dstate, dparams, plant, st, scratch, record):
                 u[p.eidx[e, EI_UIINJ]] = iinj
         # plant sub-steps; a step whose current would exceed the limit is re-solved with a lower command
         for s in range(nsub):
-            plant_substep(p.PhiT, p.GamT, p.eidx, p.hk, p.hf, p.hfk, st.hs, scratch.hs_next, p.hmax, p.htheta, p.shr,
-                          p.shw, st.shs, p.shfrac, z, u, znew, qsol, hslope, vh_prev)
+            plant_substep(p, st, scratch.hs_next, znew, qsol, hslope, vh_prev)
             outputs(p.CiT, p.DiT, znew, u, yi)
             if not current_mode:
                 for _ in range(4):
@@ -240,8 +239,7 @@ def closed_loop(drive, ref, dstate, dparams, plant, st, scratch, record):
                             u[p.eidx[e, EI_UCMD]] += (target - yi[e]) / p.isens[e]
                     if not over:
                         break
-                    plant_substep(p.PhiT, p.GamT, p.eidx, p.hk, p.hf, p.hfk, st.hs, scratch.hs_next, p.hmax,
-                                  p.htheta, p.shr, p.shw, st.shs, p.shfrac, z, u, znew, qsol, hslope, vh_prev)
+                    plant_substep(p, st, scratch.hs_next, znew, qsol, hslope, vh_prev)
                     outputs(p.CiT, p.DiT, znew, u, yi)
             if s == 0 and after_update:
                 # V_s just after the DAC update: the state at t_n with the command finally applied

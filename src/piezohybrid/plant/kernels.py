@@ -110,11 +110,11 @@ def _newton_step(q, r, g, dv, lo, hi):
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def plant_substep(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr, shw, shs, shfrac, z, u, znew, qsol,
-                  hslope, vh_prev):
-    """Trial step: advance the plant state ``z`` by one sub-step into ``znew``.
+def plant_substep(p, st, hs_next, znew, qsol, hslope, vh_prev):
+    """Trial step: advance the plant state ``st.z`` by one sub-step into ``znew``.
 
-    ``u`` holds the inputs (commands, injected currents, external forces); the
+    ``p``: the plant's arrays (``plant.compiled.PlantArrays``); ``st``: its state
+    (``PlantState``: z, u, hs, shs). ``u`` holds the inputs (commands, injected currents, external forces); the
     v_h and h2 entries are written here. The hysteresis sliders are not moved
     (``hs`` untouched) and ``z`` is not changed: call :func:`plant_commit` to
     accept the step. The strain-hysteresis plays are advanced (idempotent for a
@@ -123,6 +123,8 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr,
     ``vh_prev`` is scratch (the v_h of the previous step); ``hs_next`` (shape of ``hs``)
     receives the slider positions of the trial; ``hfk`` is ``hf / hk`` (see :func:`slip_offsets`).
     """
+    PhiT, GamT, eidx, htheta = p.PhiT, p.GamT, p.eidx, p.htheta
+    z, u, hs, shs = st.z, st.u, st.hs, st.shs
     nz = z.shape[0]
     nu = u.shape[0]
     E = eidx.shape[0]
@@ -132,7 +134,7 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr,
         nsh = eidx[e, EI_NSH]
         if nsh > 0:
             q0 = z[eidx[e, EI_Q]]
-            u[eidx[e, EI_UH2]] = shfrac[e] * (pi_step(q0, shr[e, :nsh], shw[e, :nsh], shs[e, :nsh]) - q0)
+            u[eidx[e, EI_UH2]] = p.shfrac[e] * (pi_step(q0, p.shr[e, :nsh], p.shw[e, :nsh], shs[e, :nsh]) - q0)
     for r in range(nz):
         acc = 0.0  # a register accumulator: znew may alias the other arrays, so no += into memory
         for c in range(nz):
@@ -151,8 +153,8 @@ def plant_substep(PhiT, GamT, eidx, hk, hf, hfk, hs, hs_next, hmax, htheta, shr,
         th = htheta[e]
         vh0 = vh_prev[e]
         q_free, gg = theta_free_charge(znew[iq], th, GamT[ivh, iq], vh0)
-        q, vh, slope = _solve_hysteresis(q_free, gg, hk[e, :nh], hf[e, :nh], hfk[e, :nh], hs[e, :nh],
-                                         hs_next[e, :nh], hmax[e], z[iq], vh0, hslope[e])
+        q, vh, slope = _solve_hysteresis(q_free, gg, p.hk[e, :nh], p.hf[e, :nh], p.hfk[e, :nh], hs[e, :nh],
+                                         hs_next[e, :nh], p.hmax[e], z[iq], vh0, hslope[e])
         hslope[e] = slope
         vmean = theta_mean(th, vh0, vh)
         for r in range(nz):
