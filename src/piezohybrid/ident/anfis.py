@@ -23,22 +23,26 @@ Each epoch:
 
 Because the step length is absolute, ``initial_step`` is in the units of the
 FIS inputs: 0.01 (MATLAB's default) suits inputs normalised to about [-1, 1],
-which :func:`fit_sugeno_narx` does by default.
+which :class:`SugenoEstimator` inside a :class:`~piezohybrid.ident.narx.NarxModel`
+does by default (min-max normalisation).
+
+:class:`SugenoEstimator` is the Sugeno map's estimator for a NARX model: the
+initial FIS of subtractive clustering (genfis2), optionally trained by ANFIS.
 """
 from __future__ import annotations
 
+import copy
+import math
 import sys
 from typing import Mapping, Sequence
 
 import numpy as np
 from numba import njit, prange
 
-from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_choice, require_finite, require_int, \
-    require_positive, require_signal
-from piezohybrid.ident.regressors import NarxSpec, Normaliser, build_regressors
+from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int, require_positive, \
+    require_signal
 from piezohybrid.ident.sugeno import (
     SugenoFIS,
-    SugenoNarx,
     _finite_matrix,
     _solve_lstsq,
     check_rcond,
@@ -47,7 +51,11 @@ from piezohybrid.ident.sugeno import (
     sugeno_from_subclust,
 )
 
-__all__ = ["Anfis", "premise_gradient", "fit_sugeno_narx", "step_size_update"]
+__all__ = ["Anfis", "SugenoEstimator", "SUGENO_KIND", "premise_gradient", "step_size_update"]
+
+#: Code in element 0 of the Sugeno map's flat parameters: ``[3.0, *SugenoFIS.to_array()]``.
+SUGENO_KIND = 3.0
+_SUGENO_FORMAT_VERSION = 1
 
 
 @njit(cache=True, parallel=True)
@@ -307,96 +315,192 @@ class Anfis:
 
 
 # ---------------------------------------------------------------------------
-# NARX pipeline
+# The Sugeno map estimator (subtractive clustering + optional ANFIS)
 # ---------------------------------------------------------------------------
-def _segments(name, value) -> list:
-    """A signal or a list of signals (records) as a list of arrays (validated later)."""
-    if isinstance(value, (list, tuple)) and value and all(np.ndim(v) == 1 for v in value):
-        return list(value)
-    if np.ndim(value) != 1:
-        raise PiezoTypeError(
-            f"{name}: expected a 1-D array or a list of 1-D arrays (records), got shape {np.shape(value)}")
-    return [value]
+class SugenoEstimator:
+    """First-order Sugeno map from subtractive clustering, optionally ANFIS-trained (ch4.2).
 
-
-def _stack_regressors(spec, u, y, exog, label):
-    us, ys = _segments(f"{label}u", u), _segments(f"{label}y", y)
-    if len(us) != len(ys):
-        raise PiezoValueError(f"{label}y: expected {len(us)} segments (as {label}u), got {len(ys)}")
-    if exog is None or isinstance(exog, Mapping):
-        exs = [exog] * len(us) if len(us) == 1 or exog is None else None
-        if exs is None:
-            raise PiezoValueError(f"{label}exog: expected one mapping per segment ({len(us)}), got one mapping")
-    else:
-        exs = list(exog)
-        if len(exs) != len(us):
-            raise PiezoValueError(f"{label}exog: expected {len(us)} mappings (one per segment), got {len(exs)}")
-    Xs, ts = [], []
-    for i, (uu, yy, ee) in enumerate(zip(us, ys, exs)):
-        try:
-            X, tt, _ = build_regressors(spec, uu, yy, ee)
-        except (PiezoValueError, PiezoTypeError) as exc:
-            raise type(exc)(f"{label}segment {i}: {exc}") from None
-        Xs.append(X)
-        ts.append(tt)
-    return np.vstack(Xs), np.concatenate(ts)
-
-
-def fit_sugeno_narx(spec: NarxSpec, u, y, exog=None, *, radii=0.5, squash: float = 1.25, accept: float = 0.5,
-                    reject: float = 0.15, anfis: Anfis | None = None, normalise: str | None = "minmax",
-                    check: tuple | None = None, dt: float | None = None) -> tuple[SugenoNarx, Anfis | None]:
-    """Fit a fuzzy NARX model: regressors, normalisation, subtractive clustering, ANFIS.
+    The initial FIS is genfis2's (one rule per cluster of the joint data
+    [X y], consequents by least squares); with ``anfis`` it is then trained
+    by ANFIS hybrid learning, keeping the best epoch (lowest checking error
+    when validation data are given).
 
     Parameters
     ----------
-    spec : NarxSpec
-        Regressor definition.
-    u, y : array_like or list of array_like
-        Training input and output [signal units]; a list gives separate
-        records (regressors never span two records).
-    exog : mapping or list of mappings, optional
-        Exogenous signals per record [their units].
-    radii, squash, accept, reject :
-        Subtractive clustering of the normalised [X y] (ch4.2 eqs 10-13).
+    radii : float or sequence of float
+        Range of influence per dimension of [X y] [fraction of the hyperbox
+        side, > 0] (ch4.2 eq 10).
+    squash : float
+        r_b = squash * r_a [dimensionless, > 0] (ch4.2 eqs 12-13).
+    accept, reject : float
+        Accept and reject ratios [dimensionless, 0 <= reject <= accept <= 1].
     anfis : Anfis, optional
-        Trainer; without it the clustering model (genfis2) is returned.
-    normalise : {"minmax", "zscore", None}
-        Scaling of regressors and output kept with the model.
-    check : tuple (u, y[, exog]), optional
-        Checking records for the ANFIS best-epoch choice (one-step error).
-    dt : float, optional
-        Sampling interval [s], stored with the model.
+        ANFIS trainer settings; ``None`` keeps the clustering model.
+    rcond : float, optional
+        Singular-value cutoff of the consequent least squares [relative, in
+        (0, 1)], for the clustering model and every ANFIS epoch (it overrides
+        the trainer's own); None is plain least squares.
 
-    Returns
-    -------
-    (SugenoNarx, Anfis or None)
-        The model and the fitted trainer (for its error curves).
+    Attributes (after fit)
+    ----------------------
+    model_ : SugenoFIS
+        The fitted FIS [normalised units when the NARX model normalises].
+    anfis_ : Anfis or None
+        The fitted trainer (error curves ``train_error_``, ``check_error_``).
+    n_features_in_ : int
+        Inputs seen at fit.
+    train_rmse_ : float
+        One-step RMSE on the training rows [target units].
     """
-    if not isinstance(spec, NarxSpec):
-        raise PiezoTypeError(f"spec: expected a NarxSpec, got {type(spec).__name__}")
-    if normalise is not None:
-        require_choice("normalise", normalise, ("minmax", "zscore"))
-    if dt is not None:
-        dt = require_positive("dt", dt)
-    X, t = _stack_regressors(spec, u, y, exog, "")
-    if normalise is None:
-        xn = Normaliser(scale_=np.ones(X.shape[1]), offset_=np.zeros(X.shape[1]))
-        yn = Normaliser(scale_=np.ones(1), offset_=np.zeros(1))
-    else:
-        xn = Normaliser(normalise).fit(X)
-        yn = Normaliser(normalise).fit(t)
-    Xn, tn = xn.transform(X), yn.transform(t)
-    names = spec.feature_names()
-    fis = sugeno_from_subclust(Xn, tn, radii, squash, accept, reject, input_names=names)
-    if anfis is not None:
-        if not isinstance(anfis, Anfis):
-            raise PiezoTypeError(f"anfis: expected an Anfis, got {type(anfis).__name__}")
-        if check is not None:
-            if not isinstance(check, (tuple, list)) or len(check) not in (2, 3):
-                raise PiezoTypeError("check: expected a tuple (u, y) or (u, y, exog)")
-            Xc, tc = _stack_regressors(spec, check[0], check[1], check[2] if len(check) == 3 else None, "check ")
-            anfis.fit(Xn, tn, xn.transform(Xc), yn.transform(tc), init=fis)
-        else:
-            anfis.fit(Xn, tn, init=fis)
-        fis = anfis.model_
-    return SugenoNarx(spec, fis, xn, yn, dt), anfis
+
+    def __init__(self, radii=0.5, squash: float = 1.25, accept: float = 0.5, reject: float = 0.15,
+                 anfis: Anfis | None = None, rcond: float | None = None) -> None:
+        self.radii = radii
+        self.rcond = rcond
+        self.squash = squash
+        self.accept = accept
+        self.reject = reject
+        self.anfis = anfis
+
+    def _check_hyper(self):
+        r = np.asarray(self.radii, dtype=np.float64)
+        if r.ndim > 1 or r.size < 1 or not np.all(np.isfinite(r)) or np.any(r <= 0):
+            raise PiezoValueError(f"radii: expected a number > 0 or a vector of numbers > 0, got {self.radii!r}")
+        require_positive("squash", self.squash)
+        require_finite("accept", self.accept)
+        require_finite("reject", self.reject)
+        if self.anfis is not None and not isinstance(self.anfis, Anfis):
+            raise PiezoTypeError(f"anfis: expected an Anfis or None, got {type(self.anfis).__name__}")
+        check_rcond(self.rcond)
+
+    def fit(self, X, y, X_val=None, y_val=None, input_names=None) -> "SugenoEstimator":
+        """Cluster, build and (optionally) train the FIS on rows X (N, n) and targets y (N,).
+
+        Parameters
+        ----------
+        X, y : array_like
+            Training inputs [input units] and targets [output units].
+        X_val, y_val : array_like, optional
+            Checking data for the ANFIS best-epoch choice (both or neither).
+        input_names : sequence of str, optional
+            Names of the inputs, for inspection (``NarxSpec.feature_names()``).
+        """
+        self._check_hyper()
+        if (X_val is None) != (y_val is None):
+            raise PiezoValueError("X_val, y_val: expected both or neither")
+        radii = self.radii if np.ndim(self.radii) == 0 else np.asarray(self.radii, dtype=np.float64)
+        fis = sugeno_from_subclust(X, y, radii, self.squash, self.accept, self.reject, input_names=input_names,
+                                   rcond=self.rcond)
+        trainer = None
+        if self.anfis is not None:
+            trainer = copy.deepcopy(self.anfis)
+            trainer.rcond = self.rcond
+            trainer.fit(X, y, X_val, y_val, init=fis)
+            fis = trainer.model_
+        self.model_ = fis
+        self.anfis_ = trainer
+        self.n_features_in_ = fis.n_inputs
+        e = fis.predict(X) - np.asarray(y, dtype=np.float64)
+        self.train_rmse_ = float(math.sqrt(float(e @ e) / e.size))
+        return self
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "model_"):
+            raise PiezoValueError("SugenoEstimator: expected a fitted model (call fit first), got an unfitted one")
+
+    def predict(self, X) -> np.ndarray:
+        """FIS output at the rows of X [output units]."""
+        self._check_fitted()
+        return self.model_.predict(X)
+
+    def to_flat(self) -> np.ndarray:
+        """Flat parameters ``[3.0, *SugenoFIS.to_array()]`` for :func:`~piezohybrid.ident.kernel.map_eval`."""
+        self._check_fitted()
+        return np.concatenate(([SUGENO_KIND], self.model_.to_array()))
+
+    def refinable_indices(self) -> np.ndarray:
+        """Indices into :meth:`to_flat` of the consequents (:func:`~piezohybrid.ident.sugeno.sugeno_gradient`'s
+        ``dfdq``); the premises are kept, so the rule partition of clustering and ANFIS is unchanged."""
+        flat = self.to_flat()
+        return np.arange(flat.size - self.model_.consequents.size, flat.size)
+
+    def with_flat(self, flat) -> "SugenoEstimator":
+        """A fitted copy whose FIS is the flat parameters ``flat`` (``[3.0, *SugenoFIS.to_array()]``)."""
+        self._check_fitted()
+        out = copy.deepcopy(self)
+        out.model_ = SugenoFIS.from_array(np.asarray(flat)[1:], self.model_.input_names, self.model_.output_name)
+        return out
+
+    def hyperparameters(self) -> dict:
+        """JSON-safe hyperparameters (the ANFIS settings as a dict or None)."""
+        self._check_hyper()
+        radii = float(self.radii) if np.ndim(self.radii) == 0 else [float(v) for v in np.ravel(self.radii)]
+        a = self.anfis
+        anfis = None if a is None else {
+            "n_epochs": a.n_epochs, "initial_step": a.initial_step, "step_increase": a.step_increase,
+            "step_decrease": a.step_decrease, "tol": a.tol, "verbose": bool(a.verbose),
+            "report_every": a.report_every, "min_sigma_ratio": a.min_sigma_ratio,
+        }
+        rcond = None if self.rcond is None else float(self.rcond)
+        return {"radii": radii, "squash": float(self.squash), "accept": float(self.accept),
+                "reject": float(self.reject), "anfis": anfis, "rcond": rcond}
+
+    def to_dict(self) -> dict:
+        """JSON-safe description: hyperparameters, the FIS and the ANFIS history."""
+        self._check_fitted()
+        t = self.anfis_
+        history = None if t is None else {
+            "train_error": [float(v) for v in t.train_error_],
+            "check_error": [float(v) for v in t.check_error_],
+            "step_size": [float(v) for v in t.step_size_],
+            "best_epoch": int(t.best_epoch_),
+            "n_epochs_run": int(t.n_epochs_run_),
+        }
+        return {
+            "model": "SugenoEstimator",
+            "format_version": _SUGENO_FORMAT_VERSION,
+            "hyperparameters": self.hyperparameters(),
+            "fis": self.model_.to_dict(),
+            "anfis_history": history,
+            "train_rmse": float(self.train_rmse_),
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> "SugenoEstimator":
+        """Rebuild a fitted estimator from :meth:`to_dict` output."""
+        if not isinstance(d, Mapping):
+            raise PiezoTypeError(f"d: expected a dict from SugenoEstimator.to_dict(), got {type(d).__name__}")
+        if d.get("model") != "SugenoEstimator":
+            raise PiezoValueError(f"d['model']: expected 'SugenoEstimator', got {d.get('model')!r}")
+        if d.get("format_version") != _SUGENO_FORMAT_VERSION:
+            raise PiezoValueError(
+                f"d['format_version']: expected {_SUGENO_FORMAT_VERSION}, got {d.get('format_version')!r}")
+        try:
+            h = d["hyperparameters"]
+            anfis = None if h["anfis"] is None else Anfis(**h["anfis"])
+            est = cls(h["radii"], h["squash"], h["accept"], h["reject"], anfis, h.get("rcond"))
+            est._check_hyper()
+            fis = SugenoFIS.from_dict(d["fis"])
+            hist = d.get("anfis_history")
+            train_rmse = math.nan if d.get("train_rmse") is None else float(d["train_rmse"])
+        except (KeyError, TypeError) as exc:
+            raise PiezoValueError(
+                f"d: expected a complete SugenoEstimator description, got an error reading it: {exc!r}") from None
+        est.model_ = fis
+        est.n_features_in_ = fis.n_inputs
+        est.train_rmse_ = train_rmse
+        est.anfis_ = None
+        if hist is not None and anfis is not None:
+            t = copy.deepcopy(anfis)
+            t.model_ = fis
+            t.train_error_ = np.asarray(hist["train_error"], dtype=np.float64)
+            t.check_error_ = np.asarray(hist["check_error"], dtype=np.float64)
+            t.step_size_ = np.asarray(hist["step_size"], dtype=np.float64)
+            t.best_epoch_ = int(hist["best_epoch"])
+            t.n_epochs_run_ = int(hist["n_epochs_run"])
+            est.anfis_ = t
+        return est
+
+    def __repr__(self) -> str:
+        return (f"SugenoEstimator(radii={self.radii!r}, squash={self.squash!r}, accept={self.accept!r}, "
+                f"reject={self.reject!r}, anfis={self.anfis!r}, rcond={self.rcond!r})")

@@ -27,6 +27,7 @@ Flat parameter layout for :func:`arx_eval` (``ARX.to_flat()``), float64:
 """
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -34,7 +35,7 @@ from numba import njit
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_positive
 
-__all__ = ["ARX", "ARX_KIND", "arx_eval", "arx_eval_rows"]
+__all__ = ["ARX", "ARX_KIND", "arx_eval", "arx_gradient", "arx_eval_rows", "arx_refinable"]
 
 #: Code in ``params_flat[0]`` that marks an ARX flat parameter array.
 ARX_KIND = 1.0
@@ -42,7 +43,7 @@ _FORMAT_VERSION = 1
 _HEADER = 3
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def arx_eval(params_flat, phi):
     """One ARX output ``c + w . phi`` for one regressor row.
 
@@ -63,6 +64,29 @@ def arx_eval(params_flat, phi):
     for i in range(n):
         acc += params_flat[_HEADER + i] * phi[i]
     return acc
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def arx_gradient(params_flat, phi, dfdphi, dfdq):
+    """Value ``c + w . phi``, d f / d phi (= w) into ``dfdphi`` and d f / d theta into ``dfdq``.
+
+    theta is the intercept then the weights (``params_flat[2:]``, :func:`arx_refinable`):
+    d f / d c = 1, d f / d w_j = phi_j. No allocation.
+    """
+    n = int(params_flat[1])
+    acc = params_flat[2]
+    dfdq[0] = 1.0
+    for j in range(n):
+        w = params_flat[_HEADER + j]
+        acc += w * phi[j]
+        dfdphi[j] = w
+        dfdq[1 + j] = phi[j]
+    return acc
+
+
+def arx_refinable(params_flat: np.ndarray) -> np.ndarray:
+    """Indices into the flat layout of the parameters :func:`arx_gradient` differentiates (c, then w)."""
+    return np.arange(2, params_flat.size)
 
 
 @njit(cache=True)
@@ -215,6 +239,18 @@ class ARX:
         p[2] = self.intercept_
         p[_HEADER:] = self.coef_
         return p
+
+    def refinable_indices(self) -> np.ndarray:
+        """Indices into :meth:`to_flat` of the intercept and the weights (:func:`arx_gradient`'s ``dfdq``)."""
+        return arx_refinable(self.to_flat())
+
+    def with_flat(self, flat) -> "ARX":
+        """A fitted copy with the intercept and weights of the flat parameters ``flat`` (same layout)."""
+        self._check_fitted()
+        out = copy.deepcopy(self)
+        out.intercept_ = float(flat[2])
+        out.coef_ = np.array(flat[_HEADER:_HEADER + self.n_features_in_], dtype=np.float64)
+        return out
 
     def to_dict(self) -> dict:
         """JSON-safe description: hyperparameters and fitted values (no arrays, no NaN)."""

@@ -72,16 +72,10 @@ from numba import njit
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int, require_positive, \
     require_signal
-from piezohybrid.ident.narx import as_narx_model, narx_eval
-from piezohybrid.ident.regressors import (
-    normaliser_apply,
-    online_state,
-    regressor_fill,
-    regressor_push,
-    regressor_push_input,
-    regressor_push_output,
-    stack_exog,
-)
+from piezohybrid.ident.kernel import PAR_FSPEC, PAR_SPEC, PAR_STATE_SIZE, narx_output, narx_regressor, \
+    pack_params
+from piezohybrid.ident.narx import fitted_model
+from piezohybrid.ident.regressors import online_state, regressor_push, stack_exog
 
 __all__ = [
     "HybridVelocity",
@@ -89,6 +83,7 @@ __all__ = [
     "hybrid_params",
     "hybrid_state_init",
     "hybrid_push",
+    "hybrid_regressors",
     "hybrid_step",
     "hybrid_run",
 ]
@@ -97,7 +92,7 @@ __all__ = [
 # ---------------------------------------------------------------------------
 # Kernels
 # ---------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def hybrid_push(hstate, hpar, y_k, vs_k):
     """Push the output estimate y[k] [output units] and the sensing voltage V_s(k) [V_s units]."""
     ld = int(hpar[2])
@@ -122,40 +117,18 @@ def hybrid_state_init(hpar, y_hist, vs_hist):
     return hstate
 
 
-@njit(cache=True)
-def hybrid_step(params, xnorm, ynorm, state, ispec, fspec, hstate, hpar, u_k, vs_k, exog_k):
-    """One sample of the hybrid velocity method (ch4.3 eq 21) around a NARX model.
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def hybrid_regressors(params, phi, hstate, hpar):
+    """The regressor hook of ch4.3 eq 21: rebuild the output lags of ``phi`` from the anchor and V_s.
 
-    Parameters
-    ----------
-    params, xnorm, ynorm : float64[:]
-        The model's flat map and normalisers (``NarxModel.kernel_args()``).
-    state : float64[:]
-        The model's online regressor state; updated.
-    ispec, fspec : arrays
-        ``NarxSpec.to_arrays()``.
-    hstate : float64[:]
-        Hybrid history (module docstring); updated.
-    hpar : float64[4]
-        ``[N, velocity_gain * dt, LD, LV]`` (:func:`hybrid_params`).
-    u_k : float
-        Input of sample k [input units].
-    vs_k : float
-        Sensing voltage of sample k [V_s units]; enters later samples only.
-    exog_k : float64[n_exog]
-        The model's exogenous samples of sample k [their units].
-
-    Returns
-    -------
-    float
-        The estimate d^(k) [output units]. No allocation.
+    Between the two halves of the NARX step (:func:`~piezohybrid.ident.kernel.narx_regressor`
+    and :func:`~piezohybrid.ident.kernel.narx_output`): lags at or before the anchor d^(k-N)
+    take the estimates, the more recent ones the anchor plus the measured increments
+    (module docstring). ``params`` is the packed model, ``phi`` its physical regressor.
     """
-    regressor_push_input(state, ispec, fspec, u_k, exog_k)
-    off = ispec[13]
-    phi = state[off:off + ispec[6]]
-    regressor_fill(state, ispec, fspec, phi)
-    n_u = ispec[0]
-    r_y = ispec[1]
+    ispec = params[int(params[PAR_SPEC]):]
+    n_u = int(ispec[0])
+    r_y = int(ispec[1])
     nh = int(hpar[0])
     g = hpar[1]
     od = 1
@@ -173,25 +146,55 @@ def hybrid_step(params, xnorm, ynorm, state, ispec, fspec, hstate, hpar, u_k, vs
             s += hstate[ov + j]
             if j < r_y:                 # lag i = j + 1 gets the samples k-N+1 .. k-i
                 phi[n_u + j] = anchor + g * s
-    normaliser_apply(xnorm, phi)
-    y = (narx_eval(params, phi) - ynorm[2]) / ynorm[1]
-    regressor_push_output(state, ispec, fspec, y)
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def hybrid_step(params, state, hstate, hpar, u_k, vs_k, exog_k):
+    """One sample of the hybrid velocity method (ch4.3 eq 21) around a packed NARX model.
+
+    Parameters
+    ----------
+    params : float64[:]
+        The packed model (:func:`~piezohybrid.ident.kernel.pack`).
+    state : float64[:]
+        The model's packed regressor state; updated.
+    hstate : float64[:]
+        Hybrid history (module docstring); updated.
+    hpar : float64[4]
+        ``[N, velocity_gain * dt, LD, LV]`` (:func:`hybrid_params`).
+    u_k : float
+        Input of sample k [input units].
+    vs_k : float
+        Sensing voltage of sample k [V_s units]; enters later samples only.
+    exog_k : float64[n_exog]
+        The model's exogenous samples of sample k [their units].
+
+    Returns
+    -------
+    float
+        The estimate d^(k) [output units]. No allocation.
+    """
+    phi = narx_regressor(params, state, u_k, exog_k)
+    hybrid_regressors(params, phi, hstate, hpar)
+    y = narx_output(params, state, phi)
     hybrid_push(hstate, hpar, y, vs_k)
     return y
 
 
 @njit(cache=True)
-def hybrid_run(params, xnorm, ynorm, ispec, fspec, hpar, u, vs, y, exog, first, out):
+def hybrid_run(params, hpar, u, vs, y, exog, first, out):
     """Hybrid estimate of a whole signal; ``y[:first]`` are the initial conditions (copied to ``out``)."""
     n = u.shape[0]
-    state = np.zeros(ispec[14])
+    ispec = params[int(params[PAR_SPEC]):]
+    fspec = params[int(params[PAR_FSPEC]):]
+    state = np.zeros(int(params[PAR_STATE_SIZE]))
     hstate = np.zeros(1 + int(hpar[2]) + int(hpar[3]))
     for k in range(first):
         regressor_push(state, ispec, fspec, u[k], y[k], exog[k])
         hybrid_push(hstate, hpar, y[k], vs[k])
         out[k] = y[k]
     for k in range(first, n):
-        out[k] = hybrid_step(params, xnorm, ynorm, state, ispec, fspec, hstate, hpar, u[k], vs[k], exog[k])
+        out[k] = hybrid_step(params, state, hstate, hpar, u[k], vs[k], exog[k])
 
 
 # ---------------------------------------------------------------------------
@@ -265,7 +268,7 @@ class HybridVelocity:
 
     Parameters
     ----------
-    model : NarxModel or SugenoNarx
+    model : NarxModel
         Fitted model mapping the input (e.g. the piezo voltage) to the output
         (displacement or charge); its fed-back output lags are replaced.
     n : int
@@ -281,7 +284,7 @@ class HybridVelocity:
     """
 
     def __init__(self, model, n: int, velocity_gain: float, dt: float | None = None) -> None:
-        self.model = as_narx_model(model)
+        self.model = fitted_model(model)
         self.n = require_int("n", n, minimum=1)
         self.velocity_gain = require_finite("velocity_gain", velocity_gain)
         mdt = self.model.dt
@@ -300,10 +303,9 @@ class HybridVelocity:
         return self.model.spec.first_index
 
     def kernel_args(self) -> tuple:
-        """``(params, xnorm, ynorm, ispec, fspec, hpar)`` for :func:`hybrid_step` / :func:`hybrid_run`."""
-        params, xn, yn, ispec, fspec = self.model.kernel_args()
+        """``(params, hpar)``: the packed model and the hybrid's parameters, for :func:`hybrid_step` / :func:`hybrid_run`."""
         hpar = hybrid_params(self.model.spec.output_lags, self.n, self.velocity_gain, self.dt)
-        return params, xn, yn, ispec, fspec, hpar
+        return pack_params(self.model), hpar
 
     def predict(self, u, vs, y0=None, exog: Mapping | None = None) -> np.ndarray:
         """Hybrid estimate of the output signal (compiled, :func:`hybrid_run`).
@@ -348,8 +350,8 @@ class HybridVelocity:
                 y[:first] = require_signal("y0[:first_index]", y0[:first])
         ex = stack_exog(self.model.spec, exog, u.size)
         out = np.empty(u.size)
-        params, xn, yn, ispec, fspec, hpar = self.kernel_args()
-        hybrid_run(params, xn, yn, ispec, fspec, hpar, u, vs, y, ex, first, out)
+        params, hpar = self.kernel_args()
+        hybrid_run(params, hpar, u, vs, y, ex, first, out)
         return out
 
     def init_state(self, u_hist, y_hist, vs_hist, exog_hist: Mapping | None = None) -> tuple:
@@ -370,7 +372,7 @@ class HybridVelocity:
             raise PiezoValueError(f"vs_hist: expected {y.size} samples (the length of y_hist), got shape {v.shape}")
         if v.size:
             v = require_signal("vs_hist", v)
-        hpar = self.kernel_args()[5]
+        hpar = self.kernel_args()[1]
         return state, hybrid_state_init(hpar, np.ascontiguousarray(y), np.ascontiguousarray(v))
 
     def __repr__(self) -> str:

@@ -24,7 +24,7 @@ JSON (UTF-8, strict: no NaN or inf)::
 
 NPZ (``numpy.savez``, read with ``allow_pickle=False``): float64 arrays named
 in ``"arrays"``: ``x_scale``, ``x_offset``, ``y_scale``, ``y_offset``,
-``kernel_params`` (the flat map of :func:`~piezohybrid.ident.narx.narx_eval`,
+``kernel_params`` (the flat map of :func:`~piezohybrid.ident.kernel.map_eval`,
 checked bit for bit on load) and the estimator's arrays, e.g.
 ``estimator.coef`` (ARX), ``estimator.params`` (semi-linear ANN),
 ``estimator.fis.centres`` (Sugeno). The SHA-256 of each array's bytes is in
@@ -51,10 +51,9 @@ import piezohybrid
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
 from piezohybrid.ident.arx import ARX
 from piezohybrid.ident.hybrid import HybridVelocity
-from piezohybrid.ident.narx import KIND_CODES, NarxModel, SugenoEstimator, as_narx_model
+from piezohybrid.ident.narx import KIND_CODES, NarxModel, SugenoEstimator, fitted_model
 from piezohybrid.ident.regressors import NarxSpec, Normaliser
 from piezohybrid.ident.semilinear import SemiLinearANN
-from piezohybrid.ident.sugeno import SugenoNarx
 from piezohybrid.io.atomic import atomic_path, atomic_write_text
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "save_model", "load_model", "model_paths"]
@@ -169,10 +168,9 @@ def save_model(model, path) -> tuple[Path, Path]:
 
     Parameters
     ----------
-    model : NarxModel, SugenoNarx or HybridVelocity
-        Fitted model (a SugenoNarx is saved as the equivalent Sugeno
-        NarxModel; a HybridVelocity saves its model plus N, the velocity gain
-        [output unit / (V_s unit s)] and dt [s]).
+    model : NarxModel or HybridVelocity
+        Fitted model (a HybridVelocity saves its model plus N, the velocity
+        gain [output unit / (V_s unit s)] and dt [s]).
     path : str or os.PathLike
         Base path; missing directories are created.
 
@@ -185,11 +183,10 @@ def save_model(model, path) -> tuple[Path, Path]:
     if isinstance(model, HybridVelocity):
         hybrid = {"n": model.n, "velocity_gain": model.velocity_gain, "dt": model.dt}
         inner = model.model
-    elif isinstance(model, (NarxModel, SugenoNarx)):
-        inner = as_narx_model(model)
+    elif isinstance(model, NarxModel):
+        inner = fitted_model(model)
     else:
-        raise PiezoTypeError(
-            f"model: expected a NarxModel, SugenoNarx or HybridVelocity, got {type(model).__name__}")
+        raise PiezoTypeError(f"model: expected a NarxModel or HybridVelocity, got {type(model).__name__}")
     jpath, npath = model_paths(path)
     doc, arrays = _split(inner)
     doc["hybrid"] = hybrid

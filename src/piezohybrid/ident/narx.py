@@ -20,12 +20,13 @@ conditions) is read. ``steps_ahead=1`` is one-step prediction (eq 15): the
 regressor holds measured outputs. ``steps_ahead=h`` resets the simulated state
 to the measured history every h samples (samples first, first + h, ...), so the
 prediction of sample ``first + m h + j`` is a (j+1)-step-ahead prediction.
-All three run :func:`narx_run`, which calls :func:`narx_step` once per sample;
-the engine's compiled loops (model-based drift correction, ch5) call
-:func:`narx_step` directly.
+All three run :func:`~piezohybrid.ident.kernel.narx_run` on the packed model
+(:func:`~piezohybrid.ident.kernel.pack`), which calls the one compiled NARX step
+of :mod:`piezohybrid.ident.kernel` once per sample; a drive's compiled loop calls
+:func:`~piezohybrid.ident.kernel.step` directly (``model.pack()``).
 
-Flat map parameters (``NarxModel.kernel_args()[0]``), dispatched by the code in
-element 0 by :func:`narx_eval`:
+Flat map parameters (``estimator_.to_flat()``), dispatched by the code in
+element 0 by :func:`~piezohybrid.ident.kernel.map_eval`:
 
 =====  ==================  ============================================
  code  map                 layout
@@ -34,6 +35,11 @@ element 0 by :func:`narx_eval`:
  2.0   semi-linear ANN     ``SemiLinearANN.to_flat()`` (semilinear module)
  3.0   Sugeno FIS          ``[3.0, *SugenoFIS.to_array()]`` (sugeno module)
 =====  ==================  ============================================
+
+Each map's module holds its fit, its compiled evaluation and its gradient:
+:mod:`~piezohybrid.ident.arx`, :mod:`~piezohybrid.ident.semilinear`,
+:mod:`~piezohybrid.ident.sugeno` (the FIS) with
+:mod:`~piezohybrid.ident.anfis` (its estimator and the ANFIS trainer).
 
 Normaliser arrays: ``xnorm = Normaliser.to_array()`` =
 ``[n, scale_0..scale_{n-1}, offset_0..offset_{n-1}]`` (x_n = x * scale + offset),
@@ -47,401 +53,42 @@ import math
 from typing import Mapping
 
 import numpy as np
-from numba import njit
 
 import piezohybrid
 from piezohybrid.errors import (
     PiezoTypeError,
     PiezoValueError,
-    require_finite,
     require_int,
     require_positive,
     require_signal,
 )
-from piezohybrid.ident.anfis import Anfis
-from piezohybrid.ident.arx import ARX, ARX_KIND, arx_eval
+from piezohybrid.ident.anfis import SUGENO_KIND, SugenoEstimator
+from piezohybrid.ident.arx import ARX, ARX_KIND
+from piezohybrid.ident.kernel import narx_run, pack, pack_params
 from piezohybrid.ident.regressors import (
     NarxSpec,
     Normaliser,
     build_regressors,
-    normaliser_apply,
     online_state,
-    regressor_fill,
-    regressor_push,
-    regressor_push_input,
-    regressor_push_output,
     stack_exog,
 )
-from piezohybrid.ident.semilinear import SEMILINEAR_KIND, SemiLinearANN, semilinear_eval
-from piezohybrid.ident.sugeno import SugenoFIS, SugenoNarx, check_rcond, sugeno_eval, sugeno_from_subclust
+from piezohybrid.ident.semilinear import SEMILINEAR_KIND, SemiLinearANN
 
 __all__ = [
+    "fitted_model",
+    "record_lists",
     "SUGENO_KIND",
     "KIND_CODES",
+    "SIGNAL_KEYS",
     "SugenoEstimator",
     "NarxModel",
-    "as_narx_model",
-    "narx_eval",
-    "narx_step",
-    "narx_run",
 ]
 
-#: Code in ``params[0]`` that marks a Sugeno map: ``[3.0, *SugenoFIS.to_array()]``.
-SUGENO_KIND = 3.0
 #: Model kind name -> flat kind code.
 KIND_CODES = {"arx": ARX_KIND, "semilinear": SEMILINEAR_KIND, "sugeno": SUGENO_KIND}
-_SUGENO_FORMAT_VERSION = 1
+#: Keys of ``NarxModel.training_`` that name the model's signals (:attr:`NarxModel.signals`).
+SIGNAL_KEYS = ("input_name", "input_unit", "output_name", "output_unit")
 _NORMALISE = ("auto", "minmax", "zscore", None)
-
-
-# ---------------------------------------------------------------------------
-# Kernels
-# ---------------------------------------------------------------------------
-@njit(cache=True)
-def narx_eval(params, phi):
-    """Output of the static map with flat ``params`` at the regressor ``phi``.
-
-    Parameters
-    ----------
-    params : float64[:]
-        Flat map parameters; element 0 is the kind code (module docstring).
-    phi : float64[:]
-        Normalised regressor [model input units].
-
-    Returns
-    -------
-    float
-        Normalised output [model output units]; NaN for an unknown kind code.
-        No validation, no allocation (hot-loop kernel).
-    """
-    kind = params[0]
-    if kind == 1.0:
-        return arx_eval(params, phi)
-    if kind == 2.0:
-        return semilinear_eval(params, phi)
-    if kind == 3.0:
-        return sugeno_eval(params[1:], phi)
-    return np.nan
-
-
-#: An empty training box: the box kernels then do not clip (the plain :func:`narx_step`).
-NO_BOX = np.zeros(0)
-
-
-@njit(cache=True)
-def narx_step_box(params, xnorm, ynorm, lo, hi, state, ispec, fspec, u_k, exog_k):
-    """One free-run sample (as :func:`~piezohybrid.ident.narx.narx_step`) with the regressor clipped to [lo, hi].
-
-    Parameters
-    ----------
-    params, xnorm, ynorm : float64[:]
-        Flat map and normaliser parameters (``NarxModel.kernel_args()``).
-    lo, hi : float64[n_features] or float64[0]
-        Box of the physical regressor [feature units]; empty arrays disable
-        the clipping (then this is exactly ``narx_step``).
-    state : float64[:]
-        Online regressor state, updated in place.
-    ispec, fspec : arrays
-        ``NarxSpec.to_arrays()``.
-    u_k : float
-        Input of sample k [input units].
-    exog_k : float64[n_exog]
-        Exogenous samples of sample k [their units].
-
-    Returns
-    -------
-    float
-        Predicted y[k] [output units], pushed as the output history. No allocation.
-    """
-    regressor_push_input(state, ispec, fspec, u_k, exog_k)
-    off = ispec[13]
-    nf = ispec[6]
-    phi = state[off:off + nf]
-    regressor_fill(state, ispec, fspec, phi)
-    if lo.shape[0] == nf:
-        for j in range(nf):
-            if phi[j] < lo[j]:
-                phi[j] = lo[j]
-            elif phi[j] > hi[j]:
-                phi[j] = hi[j]
-    normaliser_apply(xnorm, phi)
-    y = (narx_eval(params, phi) - ynorm[2]) / ynorm[1]
-    regressor_push_output(state, ispec, fspec, y)
-    return y
-
-
-@njit(cache=True)
-def narx_run_box(params, xnorm, ynorm, lo, hi, ispec, fspec, u, y, exog, first, horizon, out):
-    """Whole-signal prediction (as :func:`~piezohybrid.ident.narx.narx_run`) with box clipping.
-
-    Parameters
-    ----------
-    params, xnorm, ynorm, lo, hi, ispec, fspec : arrays
-        As :func:`narx_step_box`.
-    u, y : float64[n]
-        Input [input units] and measured output [output units] (only
-        ``y[:first]`` is read in free run).
-    exog : float64[n, n_exog]
-        Exogenous signals [their units].
-    first : int
-        Initial-condition samples [samples].
-    horizon : int
-        0 free run; h >= 1 reset the simulated state to the measured history
-        every h samples.
-    out : float64[n]
-        Prediction [output units], written in place.
-    """
-    n = u.shape[0]
-    true_state = np.zeros(ispec[14])
-    for k in range(first):
-        regressor_push(true_state, ispec, fspec, u[k], y[k], exog[k])
-        out[k] = y[k]
-    sim = true_state.copy()
-    for k in range(first, n):
-        if horizon > 0 and (k - first) % horizon == 0:
-            sim[:] = true_state
-        out[k] = narx_step_box(params, xnorm, ynorm, lo, hi, sim, ispec, fspec, u[k], exog[k])
-        if horizon > 0:
-            regressor_push(true_state, ispec, fspec, u[k], y[k], exog[k])
-
-
-@njit(cache=True)
-def narx_step(params, xnorm, ynorm, state, ispec, fspec, u_k, exog_k):
-    """One sample of a NARX model: push u[k], predict y[k], feed the prediction back.
-
-    Parameters
-    ----------
-    params : float64[:]
-        Flat map parameters (:func:`narx_eval`).
-    xnorm : float64[:]
-        Regressor normaliser, ``Normaliser.to_array()``.
-    ynorm : float64[:]
-        Output normaliser ``[1, scale, offset]``.
-    state : float64[:]
-        Online regressor state (regressors module layout), e.g. from
-        :meth:`NarxModel.init_state`; updated in place.
-    ispec, fspec : arrays
-        ``NarxSpec.to_arrays()``.
-    u_k : float
-        Input of sample k [input units].
-    exog_k : float64[n_exog]
-        Exogenous samples of sample k [their units] (length 0 without exog).
-
-    Returns
-    -------
-    float
-        Predicted y[k] [output units]; it is pushed as the output history, so
-        calling this every sample is the free-run simulation (ch4.2 eq 16).
-        For one-step or n-step prediction over a signal use :func:`narx_run`
-        with a horizon (it keeps a second state fed with measured outputs).
-    """
-    return narx_step_box(params, xnorm, ynorm, NO_BOX, NO_BOX, state, ispec, fspec, u_k, exog_k)
-
-
-@njit(cache=True)
-def narx_run(params, xnorm, ynorm, ispec, fspec, u, y, exog, first, horizon, out):
-    """Predict a whole signal: free run (horizon 0), one-step (1) or reset every h (h).
-
-    Parameters
-    ----------
-    params, xnorm, ynorm, ispec, fspec : arrays
-        As :func:`narx_step`.
-    u : float64[n]
-        Input [input units].
-    y : float64[n]
-        Measured output [output units]; only ``y[:first]`` is read when
-        ``horizon`` is 0.
-    exog : float64[n, n_exog]
-        Exogenous signals [their units].
-    first : int
-        Number of initial-condition samples (``spec.first_index``); ``out``
-        copies ``y`` there.
-    horizon : int
-        0 free run; h >= 1: the simulated state is reset to the measured
-        history at samples first, first + h, first + 2h, ...
-    out : float64[n]
-        Prediction [output units], written in place.
-    """
-    narx_run_box(params, xnorm, ynorm, NO_BOX, NO_BOX, ispec, fspec, u, y, exog, first, horizon, out)
-
-
-# ---------------------------------------------------------------------------
-# Sugeno estimator (subtractive clustering + optional ANFIS)
-# ---------------------------------------------------------------------------
-class SugenoEstimator:
-    """First-order Sugeno map from subtractive clustering, optionally ANFIS-trained (ch4.2).
-
-    The initial FIS is genfis2's (one rule per cluster of the joint data
-    [X y], consequents by least squares); with ``anfis`` it is then trained
-    by ANFIS hybrid learning, keeping the best epoch (lowest checking error
-    when validation data are given).
-
-    Parameters
-    ----------
-    radii : float or sequence of float
-        Range of influence per dimension of [X y] [fraction of the hyperbox
-        side, > 0] (ch4.2 eq 10).
-    squash : float
-        r_b = squash * r_a [dimensionless, > 0] (ch4.2 eqs 12-13).
-    accept, reject : float
-        Accept and reject ratios [dimensionless, 0 <= reject <= accept <= 1].
-    anfis : Anfis, optional
-        ANFIS trainer settings; ``None`` keeps the clustering model.
-    rcond : float, optional
-        Singular-value cutoff of the consequent least squares [relative, in
-        (0, 1)], for the clustering model and every ANFIS epoch (it overrides
-        the trainer's own); None is plain least squares.
-
-    Attributes (after fit)
-    ----------------------
-    model_ : SugenoFIS
-        The fitted FIS [normalised units when the NARX model normalises].
-    anfis_ : Anfis or None
-        The fitted trainer (error curves ``train_error_``, ``check_error_``).
-    n_features_in_ : int
-        Inputs seen at fit.
-    train_rmse_ : float
-        One-step RMSE on the training rows [target units].
-    """
-
-    def __init__(self, radii=0.5, squash: float = 1.25, accept: float = 0.5, reject: float = 0.15,
-                 anfis: Anfis | None = None, rcond: float | None = None) -> None:
-        self.radii = radii
-        self.rcond = rcond
-        self.squash = squash
-        self.accept = accept
-        self.reject = reject
-        self.anfis = anfis
-
-    def _check_hyper(self):
-        r = np.asarray(self.radii, dtype=np.float64)
-        if r.ndim > 1 or r.size < 1 or not np.all(np.isfinite(r)) or np.any(r <= 0):
-            raise PiezoValueError(f"radii: expected a number > 0 or a vector of numbers > 0, got {self.radii!r}")
-        require_positive("squash", self.squash)
-        require_finite("accept", self.accept)
-        require_finite("reject", self.reject)
-        if self.anfis is not None and not isinstance(self.anfis, Anfis):
-            raise PiezoTypeError(f"anfis: expected an Anfis or None, got {type(self.anfis).__name__}")
-        check_rcond(self.rcond)
-
-    def fit(self, X, y, X_val=None, y_val=None, input_names=None) -> "SugenoEstimator":
-        """Cluster, build and (optionally) train the FIS on rows X (N, n) and targets y (N,).
-
-        Parameters
-        ----------
-        X, y : array_like
-            Training inputs [input units] and targets [output units].
-        X_val, y_val : array_like, optional
-            Checking data for the ANFIS best-epoch choice (both or neither).
-        input_names : sequence of str, optional
-            Names of the inputs, for inspection (``NarxSpec.feature_names()``).
-        """
-        self._check_hyper()
-        if (X_val is None) != (y_val is None):
-            raise PiezoValueError("X_val, y_val: expected both or neither")
-        radii = self.radii if np.ndim(self.radii) == 0 else np.asarray(self.radii, dtype=np.float64)
-        fis = sugeno_from_subclust(X, y, radii, self.squash, self.accept, self.reject, input_names=input_names,
-                                   rcond=self.rcond)
-        trainer = None
-        if self.anfis is not None:
-            trainer = copy.deepcopy(self.anfis)
-            trainer.rcond = self.rcond
-            trainer.fit(X, y, X_val, y_val, init=fis)
-            fis = trainer.model_
-        self.model_ = fis
-        self.anfis_ = trainer
-        self.n_features_in_ = fis.n_inputs
-        e = fis.predict(X) - np.asarray(y, dtype=np.float64)
-        self.train_rmse_ = float(math.sqrt(float(e @ e) / e.size))
-        return self
-
-    def _check_fitted(self) -> None:
-        if not hasattr(self, "model_"):
-            raise PiezoValueError("SugenoEstimator: expected a fitted model (call fit first), got an unfitted one")
-
-    def predict(self, X) -> np.ndarray:
-        """FIS output at the rows of X [output units]."""
-        self._check_fitted()
-        return self.model_.predict(X)
-
-    def to_flat(self) -> np.ndarray:
-        """Flat parameters ``[3.0, *SugenoFIS.to_array()]`` for :func:`narx_eval`."""
-        self._check_fitted()
-        return np.concatenate(([SUGENO_KIND], self.model_.to_array()))
-
-    def hyperparameters(self) -> dict:
-        """JSON-safe hyperparameters (the ANFIS settings as a dict or None)."""
-        self._check_hyper()
-        radii = float(self.radii) if np.ndim(self.radii) == 0 else [float(v) for v in np.ravel(self.radii)]
-        a = self.anfis
-        anfis = None if a is None else {
-            "n_epochs": a.n_epochs, "initial_step": a.initial_step, "step_increase": a.step_increase,
-            "step_decrease": a.step_decrease, "tol": a.tol, "verbose": bool(a.verbose),
-            "report_every": a.report_every, "min_sigma_ratio": a.min_sigma_ratio,
-        }
-        rcond = None if self.rcond is None else float(self.rcond)
-        return {"radii": radii, "squash": float(self.squash), "accept": float(self.accept),
-                "reject": float(self.reject), "anfis": anfis, "rcond": rcond}
-
-    def to_dict(self) -> dict:
-        """JSON-safe description: hyperparameters, the FIS and the ANFIS history."""
-        self._check_fitted()
-        t = self.anfis_
-        history = None if t is None else {
-            "train_error": [float(v) for v in t.train_error_],
-            "check_error": [float(v) for v in t.check_error_],
-            "step_size": [float(v) for v in t.step_size_],
-            "best_epoch": int(t.best_epoch_),
-            "n_epochs_run": int(t.n_epochs_run_),
-        }
-        return {
-            "model": "SugenoEstimator",
-            "format_version": _SUGENO_FORMAT_VERSION,
-            "hyperparameters": self.hyperparameters(),
-            "fis": self.model_.to_dict(),
-            "anfis_history": history,
-            "train_rmse": float(self.train_rmse_),
-        }
-
-    @classmethod
-    def from_dict(cls, d: Mapping) -> "SugenoEstimator":
-        """Rebuild a fitted estimator from :meth:`to_dict` output."""
-        if not isinstance(d, Mapping):
-            raise PiezoTypeError(f"d: expected a dict from SugenoEstimator.to_dict(), got {type(d).__name__}")
-        if d.get("model") != "SugenoEstimator":
-            raise PiezoValueError(f"d['model']: expected 'SugenoEstimator', got {d.get('model')!r}")
-        if d.get("format_version") != _SUGENO_FORMAT_VERSION:
-            raise PiezoValueError(
-                f"d['format_version']: expected {_SUGENO_FORMAT_VERSION}, got {d.get('format_version')!r}")
-        try:
-            h = d["hyperparameters"]
-            anfis = None if h["anfis"] is None else Anfis(**h["anfis"])
-            est = cls(h["radii"], h["squash"], h["accept"], h["reject"], anfis, h.get("rcond"))
-            est._check_hyper()
-            fis = SugenoFIS.from_dict(d["fis"])
-            hist = d.get("anfis_history")
-            train_rmse = math.nan if d.get("train_rmse") is None else float(d["train_rmse"])
-        except (KeyError, TypeError) as exc:
-            raise PiezoValueError(
-                f"d: expected a complete SugenoEstimator description, got an error reading it: {exc!r}") from None
-        est.model_ = fis
-        est.n_features_in_ = fis.n_inputs
-        est.train_rmse_ = train_rmse
-        est.anfis_ = None
-        if hist is not None and anfis is not None:
-            t = copy.deepcopy(anfis)
-            t.model_ = fis
-            t.train_error_ = np.asarray(hist["train_error"], dtype=np.float64)
-            t.check_error_ = np.asarray(hist["check_error"], dtype=np.float64)
-            t.step_size_ = np.asarray(hist["step_size"], dtype=np.float64)
-            t.best_epoch_ = int(hist["best_epoch"])
-            t.n_epochs_run_ = int(hist["n_epochs_run"])
-            est.anfis_ = t
-        return est
-
-    def __repr__(self) -> str:
-        return (f"SugenoEstimator(radii={self.radii!r}, squash={self.squash!r}, accept={self.accept!r}, "
-                f"reject={self.reject!r}, anfis={self.anfis!r}, rcond={self.rcond!r})")
 
 
 # ---------------------------------------------------------------------------
@@ -460,10 +107,6 @@ def _kind_of(estimator) -> str:
 
 def _identity(n: int) -> Normaliser:
     return Normaliser(scale_=np.ones(n), offset_=np.zeros(n))
-
-
-def _is_identity(nz: Normaliser) -> bool:
-    return bool(np.all(nz.scale_ == 1.0) and np.all(nz.offset_ == 0.0))
 
 
 def _records(name: str, value) -> list:
@@ -691,12 +334,26 @@ class NarxModel:
         return model
 
     # -- prediction ----------------------------------------------------------------
-    def kernel_args(self) -> tuple:
-        """``(params, xnorm, ynorm, ispec, fspec)`` flat arrays for :func:`narx_step` / :func:`narx_run`."""
+    def pack(self, u_hist=None, y_hist=None, box=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(params, state)`` for the compiled step :func:`piezohybrid.ident.kernel.step` (:func:`~piezohybrid.ident.kernel.pack`)."""
         self._check_fitted()
-        ispec, fspec = self.spec.to_arrays()
-        return (np.ascontiguousarray(self.estimator_.to_flat()), self.x_normaliser_.to_array(),
-                self.y_normaliser_.to_array(), ispec, fspec)
+        return pack(self, u_hist, y_hist, box)
+
+    @property
+    def signals(self) -> dict:
+        """Names and units of the model's input and output (``SIGNAL_KEYS``; None where unknown)."""
+        t = getattr(self, "training_", {}) or {}
+        return {k: t.get(k) for k in SIGNAL_KEYS}
+
+    def set_signals(self, input_name: str | None = None, input_unit: str | None = None,
+                    output_name: str | None = None, output_unit: str | None = None) -> "NarxModel":
+        """Record the names and units of the input and output (kept in ``training_`` and in model files)."""
+        self._check_fitted()
+        for key, value in zip(SIGNAL_KEYS, (input_name, input_unit, output_name, output_unit)):
+            if value is not None and not isinstance(value, str):
+                raise PiezoTypeError(f"{key}: expected a str or None, got {value!r}")
+            self.training_[key] = value
+        return self
 
     def predict_regressors(self, X) -> np.ndarray:
         """Output of the map (with normalisation) at physical regressor rows X (N, n_features) [output units]."""
@@ -737,7 +394,7 @@ class NarxModel:
         return u, y, ex, first, horizon
 
     def predict(self, u, y=None, exog: Mapping | None = None, steps_ahead: int | None = None) -> np.ndarray:
-        """Predict the output signal (compiled, :func:`narx_run`).
+        """Predict the output signal (compiled, :func:`~piezohybrid.ident.kernel.narx_run`).
 
         Parameters
         ----------
@@ -762,12 +419,11 @@ class NarxModel:
         """
         u, y, ex, first, horizon = self._prepare(u, y, exog, steps_ahead)
         out = np.empty(u.size)
-        params, xn, yn, ispec, fspec = self.kernel_args()
-        narx_run(params, xn, yn, ispec, fspec, u, y, ex, first, horizon, out)
+        narx_run(pack_params(self), u, y, ex, first, horizon, out)
         return out
 
     def init_state(self, u_hist, y_hist, exog_hist: Mapping | None = None) -> np.ndarray:
-        """Online regressor state after a measured history, for :func:`narx_step`.
+        """Online regressor state after a measured history, for :func:`~piezohybrid.ident.kernel.step`.
 
         Parameters
         ----------
@@ -796,21 +452,27 @@ def _trainer_summary(est) -> dict:
     return {}
 
 
-def as_narx_model(model) -> NarxModel:
-    """A fitted :class:`NarxModel` from a NarxModel (returned as is) or a :class:`SugenoNarx`.
+def fitted_model(model) -> NarxModel:
+    """``model`` itself if it is a fitted :class:`NarxModel`; else a one-line error naming it."""
+    if not isinstance(model, NarxModel):
+        raise PiezoTypeError(f"model: expected a fitted NarxModel, got {type(model).__name__}")
+    if not model.is_fitted:
+        raise PiezoValueError("model: expected a fitted NarxModel (call fit first), got an unfitted one")
+    return model
 
-    A ``SugenoNarx`` (from ``fit_sugeno_narx``) becomes a Sugeno NarxModel
-    with the same spec, FIS, normalisers and dt, so it predicts identically.
-    """
-    if isinstance(model, NarxModel):
-        model._check_fitted()
-        return model
-    if isinstance(model, SugenoNarx):
-        est = SugenoEstimator()
-        est.model_ = model.fis
-        est.anfis_ = None
-        est.n_features_in_ = model.fis.n_inputs
-        est.train_rmse_ = math.nan
-        norm = None if _is_identity(model.x_normaliser) else model.x_normaliser.method
-        return NarxModel.from_fitted(model.spec, est, model.x_normaliser, model.y_normaliser, model.dt, norm)
-    raise PiezoTypeError(f"model: expected a NarxModel or SugenoNarx, got {type(model).__name__}")
+
+def record_lists(u, y, exog) -> tuple[list, list, list]:
+    """Lists of records ``(us, ys, exogs)`` from one record or lists of records (lengths checked)."""
+    us = list(u) if isinstance(u, (list, tuple)) else [u]
+    ys = list(y) if isinstance(y, (list, tuple)) else [y]
+    if len(us) != len(ys):
+        raise PiezoValueError(f"y: expected {len(us)} records (one per record of u), got {len(ys)}")
+    if exog is None:
+        es = [None] * len(us)
+    elif isinstance(exog, Mapping):
+        es = [exog]
+    else:
+        es = list(exog)
+    if len(es) != len(us):
+        raise PiezoValueError(f"exog: expected {len(us)} mappings (one per record), got {len(es)}")
+    return us, ys, es

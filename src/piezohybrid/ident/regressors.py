@@ -38,7 +38,9 @@ regressors bit for bit.
 
 Flat layouts (numba)
 --------------------
-``ispec`` (int64), from :meth:`NarxSpec.to_arrays`:
+``ispec`` (int64), from :meth:`NarxSpec.to_arrays`; the kernels also take it as float64
+(each entry is read through ``int()``), which is how the packed model of
+:mod:`piezohybrid.ident.kernel` carries it inside one float array:
 
 ====  ==========================================================
  0    n_u = r_u + 1, number of input terms
@@ -325,7 +327,7 @@ def _normalise_exog(exog, delay: int) -> tuple:
 # ---------------------------------------------------------------------------
 # Extremum detector kernel
 # ---------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def extremum_update(ext, u_k, y_k, threshold):
     """Feed one sample to the last-extremum detector (ch4.2 eqs 4-5).
 
@@ -474,27 +476,27 @@ def _require_threshold(threshold) -> float:
 # ---------------------------------------------------------------------------
 # Online regressor kernels
 # ---------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def _shift_in(state, off, length, value):
     for i in range(length - 1, 0, -1):
         state[off + i] = state[off + i - 1]
     state[off] = value
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def regressor_push_input(state, ispec, fspec, u_k, exog_k):
     """Push the input u[k] [input units] and the exogenous samples exog_k[i] of sample k.
 
     Call it before :func:`regressor_fill` for sample k, then
     :func:`regressor_push_output` once y[k] is known or predicted.
     """
-    _shift_in(state, ispec[11], ispec[8], u_k)
-    for i in range(ispec[5]):
+    _shift_in(state, int(ispec[11]), int(ispec[8]), u_k)
+    for i in range(int(ispec[5])):
         b = _HEADER + 4 * i
-        _shift_in(state, ispec[b + 3], ispec[b + 2], exog_k[i])
+        _shift_in(state, int(ispec[b + 3]), int(ispec[b + 2]), exog_k[i])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def regressor_push_output(state, ispec, fspec, y_k):
     """Push the output y[k] [output units] (measured or predicted); completes sample k.
 
@@ -502,23 +504,23 @@ def regressor_push_output(state, ispec, fspec, y_k):
     e = max(d, 1), so that it has seen the samples up to (k + 1) - e when the
     regressor of sample k + 1 is filled.
     """
-    _shift_in(state, ispec[12], ispec[9], y_k)
+    _shift_in(state, int(ispec[12]), int(ispec[9]), y_k)
     state[0] += 1.0
-    if ispec[3] != 0 or ispec[4] != 0:
-        e = ispec[7]
+    if int(ispec[3]) != 0 or int(ispec[4]) != 0:
+        e = int(ispec[7])
         if state[0] >= e:
-            extremum_update(state[ispec[10]:ispec[10] + EXT_SIZE],
-                            state[ispec[11] + e - 1], state[ispec[12] + e - 1], fspec[0])
+            extremum_update(state[int(ispec[10]):int(ispec[10]) + EXT_SIZE],
+                            state[int(ispec[11]) + e - 1], state[int(ispec[12]) + e - 1], fspec[0])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def regressor_push(state, ispec, fspec, u_k, y_k, exog_k):
     """Push one complete sample k (input, output, exogenous) [signal units]."""
     regressor_push_input(state, ispec, fspec, u_k, exog_k)
     regressor_push_output(state, ispec, fspec, y_k)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def regressor_fill(state, ispec, fspec, phi_out):
     """Write the regressor of the current sample k into ``phi_out[:n_features]``.
 
@@ -527,27 +529,27 @@ def regressor_fill(state, ispec, fspec, phi_out):
     complete samples have been pushed. Order as :meth:`NarxSpec.feature_names`.
     """
     j = 0
-    off_u = ispec[11]
-    d = ispec[2]
-    for i in range(ispec[0]):
+    off_u = int(ispec[11])
+    d = int(ispec[2])
+    for i in range(int(ispec[0])):
         phi_out[j] = state[off_u + d + i]
         j += 1
-    off_y = ispec[12]
-    for i in range(ispec[1]):
+    off_y = int(ispec[12])
+    for i in range(int(ispec[1])):
         phi_out[j] = state[off_y + i]
         j += 1
-    off_ext = ispec[10]
-    if ispec[3] != 0:
+    off_ext = int(ispec[10])
+    if int(ispec[3]) != 0:
         phi_out[j] = state[off_ext + 5]
         j += 1
-    if ispec[4] != 0:
+    if int(ispec[4]) != 0:
         phi_out[j] = state[off_ext + 6]
         j += 1
-    for i in range(ispec[5]):
+    for i in range(int(ispec[5])):
         b = _HEADER + 4 * i
-        off = ispec[b + 3]
-        dx = ispec[b + 1]
-        for m in range(ispec[b]):
+        off = int(ispec[b + 3])
+        dx = int(ispec[b + 1])
+        for m in range(int(ispec[b])):
             phi_out[j] = state[off + dx + m]
             j += 1
 
@@ -566,7 +568,7 @@ def regressor_state_init(ispec, fspec, u_hist, y_hist, exog_hist):
     exog_hist : float64[m, n_exog]
         Exogenous history [signal units] (shape (m, 0) without exog).
     """
-    state = np.zeros(ispec[14])
+    state = np.zeros(int(ispec[14]))
     for k in range(u_hist.shape[0]):
         regressor_push(state, ispec, fspec, u_hist[k], y_hist[k], exog_hist[k])
     return state
@@ -574,7 +576,7 @@ def regressor_state_init(ispec, fspec, u_hist, y_hist, exog_hist):
 
 @njit(cache=True)
 def _build_kernel(ispec, fspec, u, y, exog, first, X):
-    state = np.zeros(ispec[14])
+    state = np.zeros(int(ispec[14]))
     for k in range(u.shape[0]):
         regressor_push_input(state, ispec, fspec, u[k], exog[k])
         if k >= first:
@@ -712,7 +714,7 @@ def online_state(spec: NarxSpec, u_hist, y_hist, exog_hist: Mapping | None = Non
 # ---------------------------------------------------------------------------
 # Normaliser
 # ---------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def normaliser_apply(params, x):
     """In place ``x[i] = x[i] * scale[i] + offset[i]`` for the flat Normaliser ``params``."""
     n = int(params[0])

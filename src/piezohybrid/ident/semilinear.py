@@ -66,6 +66,7 @@ Total length ``4 + 2n + 2 + nL (n + 2) + nS (n + 2) + 1``.
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -87,6 +88,7 @@ __all__ = [
     "SemiLinearANN",
     "nguyen_widrow",
     "semilinear_eval",
+    "semilinear_gradient",
     "semilinear_eval_rows",
     "semilinear_forward",
     "semilinear_jacobian",
@@ -252,7 +254,7 @@ def semilinear_jacobian(theta: np.ndarray, Xn: np.ndarray, n_linear: int, n_sigm
     return J
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def semilinear_offsets(params_flat):
     """Sizes and offsets of the flat layout: (n, nl, ns, xm, xg, yo, wl, bl, wn, bn, r, s, b)."""
     n = int(params_flat[1])
@@ -271,9 +273,13 @@ def semilinear_offsets(params_flat):
     return n, nl, ns, xm, xg, yo, wl, bl, wn, bn, r, s, b
 
 
-@njit(cache=True)
-def semilinear_eval(params_flat, phi):
-    """One network output for one raw regressor row (normalisation included).
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def semilinear_gradient(params_flat, phi, dfdphi, dfdq):
+    """Network output for one raw regressor row and, if asked, its derivatives (ch6 eq 23).
+
+    With x_i = g_i (phi_i - m_i) - 1, linear neurons z_j = bl_j + wl_j . x and
+    sigmoid neurons t_j = tanh(bn_j + wn_j . x), the output is
+    y0 + y1 (b + sum_j r_j z_j + sum_j s_j t_j + 1).
 
     Parameters
     ----------
@@ -281,6 +287,12 @@ def semilinear_eval(params_flat, phi):
         Flat parameters in the module's layout (``SemiLinearANN.to_flat()``).
     phi : numpy.ndarray
         Regressor row of length n, in the units seen at fit [units of the regressors].
+    dfdphi : numpy.ndarray
+        d f / d phi is written here (length n) [unit of y / units of the regressors];
+        a length-0 array skips every derivative (then this is the plain evaluation).
+    dfdq : numpy.ndarray
+        d f / d theta, theta the network weights in the flat order
+        [wl, bl, wn, bn, r, s, b] (:meth:`SemiLinearANN.refinable_indices`).
 
     Returns
     -------
@@ -288,20 +300,60 @@ def semilinear_eval(params_flat, phi):
         Output [unit of y]. No validation, no allocation (hot-loop kernel).
     """
     n, nl, ns, xm, xg, yo, wl, bl, wn, bn, r, s, b = semilinear_offsets(params_flat)
+    grad = dfdq.shape[0] > 0
+    y1 = params_flat[yo + 1]
+    # theta offsets (relative to wl)
+    q_bl = nl * n
+    q_wn = q_bl + nl
+    q_bn = q_wn + ns * n
+    q_r = q_bn + ns
+    q_s = q_r + nl
+    q_b = q_s + ns
+    if grad:
+        for i in range(n):
+            dfdphi[i] = 0.0
     acc = params_flat[b]
     for j in range(nl):
         z = params_flat[bl + j]
         for i in range(n):
             xi = params_flat[xg + i] * (phi[i] - params_flat[xm + i]) - 1.0
             z += params_flat[wl + j * n + i] * xi
-        acc += params_flat[r + j] * z
+        rj = params_flat[r + j]
+        acc += rj * z
+        if grad:
+            for i in range(n):
+                xi = params_flat[xg + i] * (phi[i] - params_flat[xm + i]) - 1.0
+                dfdq[j * n + i] = y1 * rj * xi
+                dfdphi[i] += y1 * rj * params_flat[wl + j * n + i] * params_flat[xg + i]
+            dfdq[q_bl + j] = y1 * rj
+            dfdq[q_r + j] = y1 * z
     for j in range(ns):
         z = params_flat[bn + j]
         for i in range(n):
             xi = params_flat[xg + i] * (phi[i] - params_flat[xm + i]) - 1.0
             z += params_flat[wn + j * n + i] * xi
-        acc += params_flat[s + j] * math.tanh(z)
-    return params_flat[yo] + params_flat[yo + 1] * (acc + 1.0)
+        t = math.tanh(z)
+        acc += params_flat[s + j] * t
+        if grad:
+            dz = y1 * params_flat[s + j] * (1.0 - t * t)
+            for i in range(n):
+                xi = params_flat[xg + i] * (phi[i] - params_flat[xm + i]) - 1.0
+                dfdq[q_wn + j * n + i] = dz * xi
+                dfdphi[i] += dz * params_flat[wn + j * n + i] * params_flat[xg + i]
+            dfdq[q_bn + j] = dz
+            dfdq[q_s + j] = y1 * t
+    if grad:
+        dfdq[q_b] = y1
+    return params_flat[yo] + y1 * (acc + 1.0)
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def semilinear_eval(params_flat, phi):
+    """One network output for one raw regressor row (normalisation included) [unit of y].
+
+    :func:`semilinear_gradient` without derivatives (the one written evaluation of the network).
+    """
+    return semilinear_gradient(params_flat, phi, phi[0:0], phi[0:0])
 
 
 @njit(cache=True)
@@ -552,8 +604,7 @@ class SemiLinearANN:
         """Outputs for the regressor rows of X [unit of y] (one-step prediction)."""
         self._check_fitted()
         X = check_matrix("X", X, self.n_features_in_)
-        y_n = semilinear_forward(self.params_, self._normalise(X), self.n_linear_, self.n_sigmoid_)[0]
-        return self.y_min_ + self.y_half_ * (y_n + 1.0)
+        return semilinear_eval_rows(self.to_flat(), X, np.empty(X.shape[0]))
 
     @property
     def weights_(self) -> dict:
@@ -567,6 +618,20 @@ class SemiLinearANN:
         n = self.n_features_in_
         head = np.array([SEMILINEAR_KIND, n, self.n_linear_, self.n_sigmoid_], dtype=np.float64)
         return np.concatenate([head, self.x_min_, self.x_gain_, [self.y_min_, self.y_half_], self.params_])
+
+    def refinable_indices(self) -> np.ndarray:
+        """Indices into :meth:`to_flat` of the network weights theta (:func:`semilinear_gradient`'s ``dfdq``).
+
+        The input/output scaling is not among them.
+        """
+        flat = self.to_flat()
+        return np.arange(flat.size - self.params_.size, flat.size)
+
+    def with_flat(self, flat) -> "SemiLinearANN":
+        """A fitted copy whose network weights are those of the flat parameters ``flat`` (same layout)."""
+        out = copy.deepcopy(self)
+        out.params_ = np.array(flat[len(flat) - self.params_.size:], dtype=np.float64)
+        return out
 
     # -- serialisation
     def to_dict(self) -> dict:

@@ -25,11 +25,12 @@ with n inputs and R rules::
     [2+R*n : 2+2*R*n]                 sigmas sigma[r, j], rule-major
     [2+2*R*n : 2+2*R*n+R*(n+1)]       consequents [a_r1 .. a_rn, b_r] per rule
 
-The NARX wrapper :class:`SugenoNarx` composes a regressor
-(:mod:`piezohybrid.ident.regressors`), input and output normalisers and the
-FIS; :func:`sugeno_narx_step` runs it one sample at a time (engine loops); whole
-signals (one-step, n-step or free run) go through the shared NARX prediction loop
-``narx.narx_run`` with the FIS as a Sugeno-kind map.
+:func:`sugeno_eval` is the compiled evaluation the NARX step runs
+(:mod:`piezohybrid.ident.kernel`, map code 3 with the layout behind the code),
+:func:`sugeno_gradient` its derivatives for output-error refinement; the batch
+kernels below evaluate many rows at once for fitting. The estimator that fits
+a FIS to NARX regressors (clustering, then optionally ANFIS) is
+:class:`piezohybrid.ident.anfis.SugenoEstimator`.
 """
 from __future__ import annotations
 
@@ -41,24 +42,13 @@ import scipy.linalg
 from numba import njit, prange
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int, require_signal
-from piezohybrid.ident.regressors import (
-    NarxSpec,
-    Normaliser,
-    normaliser_apply,
-    regressor_fill,
-    regressor_push_input,
-    regressor_push_output,
-    online_state,
-    stack_exog,
-)
 from piezohybrid.ident.subclust import subclust
 
 __all__ = [
     "SugenoFIS",
-    "SugenoNarx",
     "sugeno_from_subclust",
     "sugeno_eval",
-    "sugeno_narx_step",
+    "sugeno_gradient",
     "normalised_weights",
     "consequent_design",
 ]
@@ -69,7 +59,7 @@ _SCHEMA = 1
 # ---------------------------------------------------------------------------
 # Kernels
 # ---------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def sugeno_offsets(params):
     """Sizes and offsets of the flat FIS layout: (n, R, centres, sigmas, consequents)."""
     n = int(params[0])
@@ -77,7 +67,7 @@ def sugeno_offsets(params):
     return n, nr, 2, 2 + nr * n, 2 + 2 * nr * n
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def sugeno_eval(params, phi):
     """Output of the FIS with flat ``params`` at the input vector ``phi`` (ch4.2 eq 9).
 
@@ -115,6 +105,56 @@ def sugeno_eval(params, phi):
             tot += w
             num += w * f
     return num / tot
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def sugeno_gradient(params, phi, dfdphi, dfdq):
+    """Value of the FIS at ``phi`` (ch4.2 eq 9), d f / d phi into ``dfdphi``, d f / d theta into ``dfdq``.
+
+    theta are the consequents rule by rule, each [q_r1 .. q_rn, q_r0]
+    (:meth:`~piezohybrid.ident.anfis.SugenoEstimator.refinable_indices`). With normalised firing strengths wb_r
+    and rule outputs f_r: d f / d phi_j = sum_r wb_r (q_rj + a_rj (f_r - f)),
+    a_rj = -(phi_j - c_rj) / s_rj^2, and d f / d q_rj = wb_r phi_j (wb_r for the
+    constant). ``params`` is the flat layout of the module docstring; ``dfdq``
+    (length R (n+1)) doubles as scratch. No allocation.
+    """
+    n, nr, oc, os_, oq = sugeno_offsets(params)
+    zmax = -np.inf
+    for r in range(nr):
+        z = 0.0
+        for j in range(n):
+            t = (phi[j] - params[oc + r * n + j]) / params[os_ + r * n + j]
+            z -= 0.5 * t * t
+        dfdq[r * (n + 1)] = z  # scratch: the log firing strength
+        if z > zmax:
+            zmax = z
+    tot = 0.0
+    for r in range(nr):
+        w = math.exp(dfdq[r * (n + 1)] - zmax)
+        dfdq[r * (n + 1)] = w
+        tot += w
+    fbar = 0.0
+    for r in range(nr):
+        wb = dfdq[r * (n + 1)] / tot
+        fr = params[oq + r * (n + 1) + n]
+        for j in range(n):
+            fr += params[oq + r * (n + 1) + j] * phi[j]
+        fbar += wb * fr
+        dfdq[r * (n + 1)] = wb
+        dfdq[r * (n + 1) + n] = fr  # scratch: the rule output
+    for j in range(n):
+        dfdphi[j] = 0.0
+    for r in range(nr):
+        wb = dfdq[r * (n + 1)]
+        fr = dfdq[r * (n + 1) + n]
+        for j in range(n):
+            sg = params[os_ + r * n + j]
+            a = -(phi[j] - params[oc + r * n + j]) / (sg * sg)
+            dfdphi[j] += wb * (params[oq + r * (n + 1) + j] + a * (fr - fbar))
+        for j in range(n):
+            dfdq[r * (n + 1) + j] = wb * phi[j]
+        dfdq[r * (n + 1) + n] = wb
+    return fbar
 
 
 @njit(cache=True, parallel=True)
@@ -499,174 +539,3 @@ def sugeno_from_subclust(X, y, radii=0.5, squash: float = 1.25, accept: float = 
     n = A.shape[1]
     fis = SugenoFIS(centres[:, :n], sigmas[:n], None, input_names, output_name)
     return fis.fit_consequents(A, t, rcond)
-
-
-# ---------------------------------------------------------------------------
-# NARX simulation kernels
-# ---------------------------------------------------------------------------
-@njit(cache=True)
-def sugeno_narx_step(fis, xnorm, ynorm, state, ispec, fspec, u_k, exog_k):
-    """One sample of a Sugeno NARX model: push u[k], predict y[k], push it back.
-
-    Parameters
-    ----------
-    fis : float64[:]
-        :meth:`SugenoFIS.to_array` (the FIS works on normalised regressors).
-    xnorm : float64[:]
-        Regressor normaliser, :meth:`Normaliser.to_array`.
-    ynorm : float64[:]
-        Output normaliser ``[1, scale, offset]``: y_n = y * scale + offset.
-    state : float64[:]
-        Online regressor state (regressors module layout); updated.
-    ispec, fspec : arrays
-        From :meth:`NarxSpec.to_arrays`.
-    u_k : float
-        Input of sample k [input units].
-    exog_k : float64[n_exog]
-        Exogenous samples of sample k [their units].
-
-    Returns
-    -------
-    float
-        Predicted y[k] [output units]; it is pushed as the output history.
-    """
-    regressor_push_input(state, ispec, fspec, u_k, exog_k)
-    off = ispec[13]
-    phi = state[off:off + ispec[6]]
-    regressor_fill(state, ispec, fspec, phi)
-    normaliser_apply(xnorm, phi)
-    y = (sugeno_eval(fis, phi) - ynorm[2]) / ynorm[1]
-    regressor_push_output(state, ispec, fspec, y)
-    return y
-
-
-class SugenoNarx:
-    """A NARX model whose function is a first-order Sugeno FIS.
-
-    Parameters
-    ----------
-    spec : NarxSpec
-        Regressor definition.
-    fis : SugenoFIS
-        The FIS, with inputs in the order of ``spec.feature_names()`` and in
-        normalised units when normalisers are given.
-    x_normaliser : Normaliser, optional
-        Fitted regressor normaliser (identity if omitted).
-    y_normaliser : Normaliser, optional
-        Fitted output normaliser (identity if omitted).
-    dt : float, optional
-        Sampling interval of the training data [s]; kept with the model.
-    """
-
-    def __init__(self, spec: NarxSpec, fis: SugenoFIS, x_normaliser: Normaliser | None = None,
-                 y_normaliser: Normaliser | None = None, dt: float | None = None) -> None:
-        if not isinstance(spec, NarxSpec):
-            raise PiezoTypeError(f"spec: expected a NarxSpec, got {type(spec).__name__}")
-        if not isinstance(fis, SugenoFIS):
-            raise PiezoTypeError(f"fis: expected a SugenoFIS, got {type(fis).__name__}")
-        if fis.n_inputs != spec.n_features:
-            raise PiezoValueError(f"fis: expected {spec.n_features} inputs (the spec's features), got {fis.n_inputs}")
-        nf = spec.n_features
-        if x_normaliser is None:
-            x_normaliser = Normaliser(scale_=np.ones(nf), offset_=np.zeros(nf))
-        if y_normaliser is None:
-            y_normaliser = Normaliser(scale_=np.ones(1), offset_=np.zeros(1))
-        if x_normaliser.scale_ is None or x_normaliser.scale_.size != nf:
-            raise PiezoValueError(f"x_normaliser: expected a fitted normaliser of {nf} features")
-        if y_normaliser.scale_ is None or y_normaliser.scale_.size != 1:
-            raise PiezoValueError("y_normaliser: expected a fitted normaliser of 1 feature")
-        self.spec = spec
-        self.fis = fis
-        self.x_normaliser = x_normaliser
-        self.y_normaliser = y_normaliser
-        self.dt = None if dt is None else float(dt)
-
-    def kernel_args(self) -> tuple:
-        """``(fis, xnorm, ynorm, ispec, fspec)`` flat arrays for :func:`sugeno_narx_step`."""
-        ispec, fspec = self.spec.to_arrays()
-        return (self.fis.to_array(), self.x_normaliser.to_array(), self.y_normaliser.to_array(), ispec, fspec)
-
-    def predict_regressors(self, X) -> np.ndarray:
-        """Output for physical regressor rows X (N, n_features) [output units]."""
-        yn = self.fis.predict(self.x_normaliser.transform(X))
-        return self.y_normaliser.inverse_transform(yn)
-
-    def predict(self, u, y, exog: Mapping | None = None, steps_ahead: int | None = None) -> np.ndarray:
-        """Predict the output signal.
-
-        Parameters
-        ----------
-        u : array_like (n,)
-            Input [input units].
-        y : array_like
-            Measured output [output units]: n samples, or for free run
-            (``steps_ahead=None``) at least ``spec.first_index`` samples of
-            initial conditions.
-        exog : mapping name -> array_like, optional
-            Exogenous signals of the spec [their units].
-        steps_ahead : int or None
-            None: free-run simulation (ch4.2 eq 16); 1: one-step prediction
-            (eq 15); h > 1: h-step-ahead prediction (reset to measured outputs
-            every h samples).
-
-        Returns
-        -------
-        ndarray (n,)
-            Prediction; the first ``spec.first_index`` entries are the
-            measured initial conditions.
-        """
-        u = require_signal("u", u)
-        y = require_signal("y", y)
-        first = self.spec.first_index
-        if steps_ahead is None:
-            horizon = 0
-            if y.size < first:
-                raise PiezoValueError(f"y: expected at least {first} initial samples (first_index), got {y.size}")
-            if y.size != u.size:
-                if y.size > u.size:
-                    raise PiezoValueError(f"y: expected at most {u.size} samples (the length of u), got {y.size}")
-                y = np.concatenate((y, np.zeros(u.size - y.size)))
-        else:
-            horizon = require_int("steps_ahead", steps_ahead, minimum=1)
-            if y.size != u.size:
-                raise PiezoValueError(f"y: expected {u.size} samples (the length of u), got {y.size}")
-        if u.size < first + 1:
-            raise PiezoValueError(f"u: expected at least {first + 1} samples for the spec's orders, got {u.size}")
-        ex = stack_exog(self.spec, exog, u.size)
-        out = np.empty(u.size)
-        fis, xn, yn, ispec, fspec = self.kernel_args()
-        from piezohybrid.ident.narx import SUGENO_KIND, narx_run  # narx imports this module
-        narx_run(np.concatenate(([SUGENO_KIND], fis)), xn, yn, ispec, fspec, u, y, ex, first, horizon, out)
-        return out
-
-    def init_state(self, u_hist, y_hist, exog_hist: Mapping | None = None) -> np.ndarray:
-        """Online state after a measured history, for :func:`sugeno_narx_step`."""
-        return online_state(self.spec, u_hist, y_hist, exog_hist)
-
-    def to_dict(self) -> dict:
-        """JSON-safe description (model files)."""
-        return {
-            "kind": "sugeno_narx",
-            "schema": _SCHEMA,
-            "spec": self.spec.to_dict(),
-            "fis": self.fis.to_dict(),
-            "x_normaliser": self.x_normaliser.to_dict(),
-            "y_normaliser": self.y_normaliser.to_dict(),
-            "dt": self.dt,
-        }
-
-    @classmethod
-    def from_dict(cls, data: Mapping) -> "SugenoNarx":
-        """Inverse of :meth:`to_dict`."""
-        if not isinstance(data, Mapping):
-            raise PiezoTypeError(f"SugenoNarx: expected a mapping, got {type(data).__name__}")
-        if data.get("kind") != "sugeno_narx":
-            raise PiezoValueError(f"SugenoNarx.kind: expected 'sugeno_narx', got {data.get('kind')!r}")
-        if data.get("schema") != _SCHEMA:
-            raise PiezoValueError(f"SugenoNarx.schema: expected {_SCHEMA}, got {data.get('schema')!r}")
-        try:
-            return cls(NarxSpec.from_dict(data["spec"]), SugenoFIS.from_dict(data["fis"]),
-                       Normaliser.from_dict(data["x_normaliser"]), Normaliser.from_dict(data["y_normaliser"]),
-                       data.get("dt"))
-        except KeyError as exc:
-            raise PiezoValueError(f"SugenoNarx: missing field {exc.args[0]!r}") from None

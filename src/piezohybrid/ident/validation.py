@@ -31,7 +31,8 @@ from numba import njit
 
 from piezohybrid import metrics
 from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_choice, require_int, require_signal
-from piezohybrid.ident.narx import as_narx_model, narx_step
+from piezohybrid.ident.kernel import PAR_FSPEC, PAR_SPEC, PAR_STATE_SIZE, pack_params, step_exog
+from piezohybrid.ident.narx import fitted_model
 from piezohybrid.ident.regressors import regressor_push, stack_exog
 
 __all__ = ["prediction_metrics", "validate", "kstep_predict", "error_vs_horizon", "METRICS"]
@@ -41,10 +42,12 @@ METRICS = ("mae", "rmse", "nrmse", "max_error")
 
 
 @njit(cache=True)
-def _kstep_kernel(params, xnorm, ynorm, ispec, fspec, u, y, exog, first, h, out):
-    """Sliding h-step-ahead prediction (module docstring) into ``out``."""
+def _kstep_kernel(params, u, y, exog, first, h, out):
+    """Sliding h-step-ahead prediction (module docstring) of the packed model ``params`` into ``out``."""
     n = u.shape[0]
-    true_state = np.zeros(ispec[14])
+    ispec = params[int(params[PAR_SPEC]):]
+    fspec = params[int(params[PAR_FSPEC]):]
+    true_state = np.zeros(int(params[PAR_STATE_SIZE]))
     for k in range(first):
         regressor_push(true_state, ispec, fspec, u[k], y[k], exog[k])
         out[k] = y[k]
@@ -57,14 +60,14 @@ def _kstep_kernel(params, xnorm, ynorm, ispec, fspec, u, y, exog, first, h, out)
                 k = s + j
                 if k >= n:
                     break
-                yk = narx_step(params, xnorm, ynorm, sim, ispec, fspec, u[k], exog[k])
+                yk = step_exog(params, sim, u[k], exog[k])
                 if s == first or j == h - 1:
                     out[k] = yk
         regressor_push(true_state, ispec, fspec, u[s], y[s], exog[s])
 
 
 def _signals(model, u, y, exog):
-    m = as_narx_model(model)
+    m = fitted_model(model)
     u = require_signal("u", u)
     y = require_signal("y", y)
     if y.size != u.size:
@@ -128,7 +131,7 @@ def validate(model, u, y, exog: Mapping | None = None) -> dict:
 
     Parameters
     ----------
-    model : NarxModel or SugenoNarx
+    model : NarxModel
         Fitted model.
     u, y : array_like (n,)
         Measured input [input units] and output [output units]; the free run
@@ -159,7 +162,7 @@ def kstep_predict(model, u, y, horizon: int, exog: Mapping | None = None) -> np.
 
     Parameters
     ----------
-    model : NarxModel or SugenoNarx
+    model : NarxModel
         Fitted model.
     u, y : array_like (n,)
         Measured input [input units] and output [output units].
@@ -180,8 +183,7 @@ def kstep_predict(model, u, y, horizon: int, exog: Mapping | None = None) -> np.
     out = np.empty(u.size)
     if h >= u.size - first:
         return m.predict(u, y, exog=exog, steps_ahead=None)
-    params, xn, yn, ispec, fspec = m.kernel_args()
-    _kstep_kernel(params, xn, yn, ispec, fspec, u, y, ex, first, h, out)
+    _kstep_kernel(pack_params(m), u, y, ex, first, h, out)
     return out
 
 
@@ -191,7 +193,7 @@ def error_vs_horizon(model, u, y, horizons, exog: Mapping | None = None, mode: s
 
     Parameters
     ----------
-    model : NarxModel or SugenoNarx
+    model : NarxModel
         Fitted model.
     u, y : array_like (n,)
         Measured input [input units] and output [output units].

@@ -1,0 +1,410 @@
+"""Output-error refinement of a NARX map: minimise its simulation error on training records.
+
+A NARX map fitted one step ahead (series-parallel, ch4.2 eq 15) is only asked
+to be right where measured output lags are fed in; in free run (ch4.2 eq 16)
+its own outputs are fed back. :func:`refine_output_error` refines the map's
+linear-in-output parameters (ARX weights, semi-linear ANN weights, Sugeno
+consequents: each estimator's ``refinable_indices()``) by Levenberg-Marquardt
+(:func:`~piezohybrid.ident.lm.levenberg_marquardt`) to minimise the sum of
+squared free-run errors over the training records, which is the criterion the
+model is used under (ch4.2 sec 4.2). The simulation horizon is lengthened in
+stages (reset to the measured outputs every h samples, h = 5, 20, ... then free
+run), so a one-step fit whose free run diverges is a valid starting point
+(multiple shooting).
+
+The Jacobian comes from forward sensitivities carried along the prediction in
+one compiled pass (:func:`_sensitivity_jacobian_kernel`: the NARX step of
+:mod:`piezohybrid.ident.kernel` with the map's gradient,
+:func:`~piezohybrid.ident.kernel.map_gradient`, in place of the map), or by
+forward differences, one compiled simulation per parameter (parallel over
+parameters).
+
+Units: every signal in the units the model was fitted in (the ch4 data: u in
+V, y in um); errors in output units.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from numba import njit, prange
+
+from piezohybrid.errors import PiezoValueError, require_choice, require_int, require_positive
+from piezohybrid.ident.kernel import (PAR_BOX, PAR_FSPEC, PAR_MAP, PAR_SPEC, PAR_STATE_SIZE, PAR_XNORM, PAR_YNORM,
+                                      box_clip, map_gradient, narx_regressor, narx_run, pack_params)
+from piezohybrid.ident.lm import levenberg_marquardt
+from piezohybrid.ident.narx import NarxModel, fitted_model, record_lists
+from piezohybrid.ident.regressors import build_regressors, normaliser_apply, regressor_push, regressor_push_output, \
+    stack_exog
+
+__all__ = [
+    "DEFAULT_HORIZONS",
+    "RefineResult",
+    "refinable_indices",
+    "refine_output_error",
+    "simulation_residuals",
+]
+
+DEFAULT_HORIZONS = (5, 20, 100, 500, None)
+
+
+# ---------------------------------------------------------------------------
+# Kernels
+# ---------------------------------------------------------------------------
+@njit(cache=True)
+def _residuals_kernel(params, U, Y, E, starts, first, horizon, scratch, res):
+    """Simulation errors of all records of the packed model, concatenated: res = (prediction - y)[first:]."""
+    j = 0
+    for i in range(starts.shape[0] - 1):
+        a, b = starts[i], starts[i + 1]
+        narx_run(params, U[a:b], Y[a:b], E[a:b], first, horizon, scratch[a:b])
+        for k in range(a + first, b):
+            res[j] = scratch[k] - Y[k]
+            j += 1
+
+
+@njit(cache=True, parallel=True)
+def _fd_jacobian_kernel(params, idx, steps, r0, U, Y, E, starts, first, horizon, J):
+    """Forward-difference Jacobian d res / d params[idx[c]] into the columns of J."""
+    for c in prange(idx.shape[0]):
+        p = params.copy()
+        p[idx[c]] += steps[c]
+        scratch = np.empty(U.shape[0])
+        col = np.empty(r0.shape[0])
+        _residuals_kernel(p, U, Y, E, starts, first, horizon, scratch, col)
+        for m in range(r0.shape[0]):
+            J[m, c] = (col[m] - r0[m]) / steps[c]
+
+
+@njit(cache=True)
+def _sensitivity_jacobian_kernel(params, U, Y, E, starts, first, horizon, J):
+    """d res / d theta of :func:`_residuals_kernel` by forward sensitivities, one pass (every map).
+
+    Along the prediction the sensitivity of every fed-back output is carried:
+    d y^(k) / d theta = (d f / d theta + sum_i d f / d phi_i * scale_i * S_i) / a,
+    over the regressor entries i that hold a predicted output (the output lags,
+    and y_ex, the output at the last input extremum), with S_i their
+    sensitivities, ``scale_i`` their normalisation (zero where the packed box
+    clips them) and ``a`` the output normalisation. The extremum detector's
+    decisions depend on the input alone, so y_ex only copies a past output: its
+    sensitivity is copied with it (the candidate's when the detector takes a new
+    candidate, the candidate's when it confirms a turning point). A reset to the
+    measured outputs (``horizon``) zeroes every carried sensitivity.
+    """
+    ispec = params[int(params[PAR_SPEC]):]
+    fspec = params[int(params[PAR_FSPEC]):]
+    xnorm = params[int(params[PAR_XNORM]):]
+    ynorm = params[int(params[PAR_YNORM]):]
+    box = params[int(params[PAR_BOX]):]
+    m = params[int(params[PAR_MAP]):]
+    n_u = int(ispec[0])
+    ry = int(ispec[1])
+    use_uex = int(ispec[3]) != 0
+    use_yex = int(ispec[4]) != 0
+    nf = int(ispec[6])
+    e = int(ispec[7])
+    ly = int(ispec[9])
+    off_ext = int(ispec[10])
+    j_yex = n_u + ry + (1 if use_uex else 0)
+    P = J.shape[1]
+    S = np.zeros((ly, P))  # sensitivities of the output buffer, newest first
+    s_cand = np.zeros(P)
+    s_yex = np.zeros(P)
+    snew = np.empty(P)
+    dfdphi = np.empty(nf)
+    dfdq = np.empty(P)
+    inside = np.ones(nf)
+    row = 0
+    for rec in range(starts.shape[0] - 1):
+        a0, b0 = starts[rec], starts[rec + 1]
+        true_state = np.zeros(int(params[PAR_STATE_SIZE]))
+        for k in range(a0, a0 + first):
+            regressor_push(true_state, ispec, fspec, U[k], Y[k], E[k])
+        sim = true_state.copy()
+        S[:, :] = 0.0
+        s_cand[:] = 0.0
+        s_yex[:] = 0.0
+        for k in range(a0 + first, b0):
+            if horizon > 0 and (k - a0 - first) % horizon == 0:
+                sim[:] = true_state
+                S[:, :] = 0.0
+                s_cand[:] = 0.0
+                s_yex[:] = 0.0
+            phi = narx_regressor(params, sim, U[k], E[k])
+            box_clip(box, phi, inside)
+            normaliser_apply(xnorm, phi)
+            f = map_gradient(m, phi, dfdphi, dfdq)
+            y = (f - ynorm[2]) / ynorm[1]
+            g_yex = dfdphi[j_yex] * xnorm[1 + j_yex] * inside[j_yex] if use_yex else 0.0
+            for c in range(P):
+                g = dfdq[c] + g_yex * s_yex[c]
+                for i in range(ry):
+                    jp = n_u + i
+                    g += dfdphi[jp] * xnorm[1 + jp] * inside[jp] * S[i, c]
+                snew[c] = g / ynorm[1]
+            for i in range(ly - 1, 0, -1):
+                for c in range(P):
+                    S[i, c] = S[i - 1, c]
+            for c in range(P):
+                S[0, c] = snew[c]
+                J[row, c] = snew[c]
+            row += 1
+            ext = sim[off_ext:off_ext + 10]
+            was_started = ext[0]
+            cand_at = ext[4]
+            n_conf = ext[8]
+            regressor_push_output(sim, ispec, fspec, y)
+            if use_yex and sim[0] >= e:
+                # the detector was fed the output of lag e - 1: follow what it copied
+                if ext[8] != n_conf:
+                    s_yex[:] = s_cand
+                if was_started == 0.0:
+                    s_yex[:] = S[e - 1]
+                    s_cand[:] = S[e - 1]
+                elif ext[4] != cand_at:
+                    s_cand[:] = S[e - 1]
+            if horizon > 0:
+                regressor_push(true_state, ispec, fspec, U[k], Y[k], E[k])
+
+
+# ---------------------------------------------------------------------------
+# Python boundary
+# ---------------------------------------------------------------------------
+def refinable_indices(model: NarxModel) -> np.ndarray:
+    """Indices into the packed model (:func:`~piezohybrid.ident.kernel.pack_params`) that refinement adjusts.
+
+    The map's own ``estimator_.refinable_indices()`` (ARX: intercept and
+    weights; semi-linear ANN: all network weights, its input/output scaling
+    kept; Sugeno: the consequents, premises kept so the rule partition of
+    subtractive clustering and ANFIS is unchanged), shifted to the map block.
+    """
+    model = fitted_model(model)
+    return int(pack_params(model)[PAR_MAP]) + model.estimator_.refinable_indices()
+
+
+def _with_flat(model: NarxModel, packed: np.ndarray) -> NarxModel:
+    """A new fitted NarxModel equal to ``model`` with the map of the packed parameters ``packed``."""
+    off = int(packed[PAR_MAP])
+    est = model.estimator_.with_flat(packed[off:])
+    return NarxModel.from_fitted(model.spec, est, model.x_normaliser_, model.y_normaliser_, model.dt,
+                                 model.normalise, model.training_)
+
+
+class _Problem:
+    """Concatenated records and kernel arguments of one refinement."""
+
+    def __init__(self, model: NarxModel, u, y, exog, lo, hi):
+        us, ys, es = record_lists(u, y, exog)
+        first = model.spec.first_index
+        Us, Ys, Es, starts = [], [], [], [0]
+        for i, (uu, yy, ee) in enumerate(zip(us, ys, es)):
+            X, t, _ = build_regressors(model.spec, uu, yy, ee)  # validates lengths, orders, finiteness
+            uu = np.asarray(uu, dtype=np.float64)
+            Us.append(uu)
+            Ys.append(np.asarray(yy, dtype=np.float64))
+            Es.append(stack_exog(model.spec, ee, uu.size))
+            starts.append(starts[-1] + uu.size)
+        self.U = np.ascontiguousarray(np.concatenate(Us))
+        self.Y = np.ascontiguousarray(np.concatenate(Ys))
+        self.E = np.ascontiguousarray(np.vstack(Es))
+        self.starts = np.asarray(starts, dtype=np.int64)
+        self.first = first
+        self.n_res = int(self.U.size - first * (len(starts) - 1))
+        self.params0 = pack_params(model, None if lo is None else (lo, hi))
+        self.scratch = np.empty(self.U.size)
+        self.n_theta = int(model.estimator_.refinable_indices().size)
+
+    def residuals(self, flat: np.ndarray, horizon: int) -> np.ndarray:
+        res = np.empty(self.n_res)
+        _residuals_kernel(flat, self.U, self.Y, self.E, self.starts, self.first, horizon, self.scratch, res)
+        return res
+
+    def sensitivity_jacobian(self, flat, horizon):
+        """d res / d theta by forward sensitivities (every map)."""
+        J = np.zeros((self.n_res, self.n_theta))
+        _sensitivity_jacobian_kernel(flat, self.U, self.Y, self.E, self.starts, self.first, horizon, J)
+        return J
+
+    def jacobian(self, flat, idx, r0, horizon, rel_step):
+        steps = rel_step * np.maximum(np.abs(flat[idx]), 1.0)
+        J = np.empty((r0.size, idx.size))
+        _fd_jacobian_kernel(flat, idx, steps, r0, self.U, self.Y, self.E, self.starts, self.first, horizon, J)
+        bad = ~np.all(np.isfinite(J), axis=0)
+        if bad.any():
+            # the forward perturbation left the stable region: try the backward one, else freeze the
+            # parameter for this iteration (zero column: LM's damping floor keeps the system regular)
+            cols = np.flatnonzero(bad)
+            Jb = np.empty((r0.size, cols.size))
+            _fd_jacobian_kernel(flat, idx[cols], -steps[cols], r0, self.U, self.Y, self.E, self.starts, self.first,
+                                horizon, Jb)
+            ok = np.all(np.isfinite(Jb), axis=0)
+            Jb[:, ~ok] = 0.0
+            J[:, cols] = Jb
+        return J
+
+
+def simulation_residuals(model: NarxModel, u, y, exog=None, steps_ahead: int | None = None, box=None) -> np.ndarray:
+    """Prediction errors (prediction - y)[first_index:] of all records, concatenated [output units].
+
+    Parameters
+    ----------
+    model : NarxModel
+        Fitted model.
+    u, y : array_like or list of array_like
+        Records [input units], [output units].
+    exog : mapping or list, optional
+        Exogenous signals per record [their units].
+    steps_ahead : int or None
+        None free run, h >= 1 reset to the measured outputs every h samples.
+    box : (lo, hi), optional
+        Clip the regressor to this box [feature units].
+    """
+    model = fitted_model(model)
+    lo, hi = (None, None) if box is None else box
+    prob = _Problem(model, u, y, exog, lo, hi)
+    h = 0 if steps_ahead is None else require_int("steps_ahead", steps_ahead, minimum=1)
+    return prob.residuals(prob.params0, h)
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """Outcome of :func:`refine_output_error`.
+
+    Attributes
+    ----------
+    model : NarxModel
+        The refined model (a new object; the input model is unchanged).
+    horizons : tuple
+        Simulation horizon of each stage [samples] (None = free run).
+    rmse_start, rmse_end : tuple of float
+        Training simulation RMSE at each stage's start and end [output units]
+        (NaN where not finite; rmse_end NaN for a skipped stage).
+    n_iter : tuple of int
+        LM iterations per stage.
+    messages : tuple of str
+        LM stop reason per stage.
+    free_run_rmse_before, free_run_rmse_after : float
+        Free-run RMSE on the training records before and after [output units]
+        (inf or NaN when the simulation diverged).
+    """
+
+    model: NarxModel
+    horizons: tuple
+    rmse_start: tuple
+    rmse_end: tuple
+    n_iter: tuple
+    messages: tuple
+    free_run_rmse_before: float
+    free_run_rmse_after: float
+
+
+def _rmse(r: np.ndarray) -> float:
+    if not np.all(np.isfinite(r)):
+        return math.nan
+    with np.errstate(over="ignore"):
+        return float(math.sqrt(float(r @ r) / r.size))
+
+
+def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence = DEFAULT_HORIZONS,
+                        max_iter: int = 30, rel_step: float = 1e-6, tol: float = 1e-8, box=None,
+                        jacobian: str = "auto") -> RefineResult:
+    """Refine a fitted NARX map by minimising its simulation error on training records.
+
+    Stage s minimises ``0.5 * sum (yhat_h - y)^2`` over the records, where
+    ``yhat_h`` is the prediction reset to the measured outputs every
+    ``horizons[s]`` samples (None: the free run, ch4.2 eq 16), by
+    Levenberg-Marquardt over :func:`refinable_indices`, starting from the
+    previous stage's result. A stage whose start has diverged (simulation
+    RMSE not finite or above 1000 times the standard deviation of the
+    measured outputs) is skipped, so a shorter horizon must come first; a
+    stage that does not lower its cost leaves the parameters as they were.
+
+    Parameters
+    ----------
+    model : NarxModel
+        Fitted (one-step) model; not modified.
+    u, y : array_like or list of array_like
+        Training records [input units], [output units].
+    exog : mapping or list, optional
+        Exogenous signals per record [their units].
+    horizons : sequence of int or None
+        Horizon per stage [samples], each >= 1 or None (free run).
+    max_iter : int
+        LM iterations per stage [1].
+    rel_step : float
+        Forward-difference step relative to max(|p|, 1) [dimensionless, > 0].
+    tol : float
+        LM tolerance (:func:`~piezohybrid.ident.lm.levenberg_marquardt`) [1].
+    box : (lo, hi), optional
+        Simulate with the regressor clipped to this box [feature units]
+        (:func:`~piezohybrid.ident.domain.regressor_box`), e.g. to refine a
+        :class:`~piezohybrid.ident.domain.DomainClampedNarx`.
+    jacobian : {"auto", "sensitivity", "fd"}
+        ``"sensitivity"``: exact derivatives by forward sensitivities in one
+        compiled pass (every map kind);
+        ``"fd"``: forward differences, one simulation per parameter (any map);
+        ``"auto"``: sensitivities where they apply, else differences.
+
+    Returns
+    -------
+    RefineResult
+    """
+    model = fitted_model(model)
+    max_iter = require_int("max_iter", max_iter, minimum=1)
+    rel_step = require_positive("rel_step", rel_step)
+    tol = require_positive("tol", tol)
+    hs = list(horizons) if isinstance(horizons, (list, tuple)) else None
+    if not hs:
+        raise PiezoValueError(f"horizons: expected a non-empty sequence of ints >= 1 or None, got {horizons!r}")
+    hs = [None if h is None else require_int("horizons[i]", h, minimum=1) for h in hs]
+    lo, hi = (None, None) if box is None else box
+    if box is not None:
+        nf = model.spec.n_features
+        lo = np.ascontiguousarray(lo, dtype=np.float64)
+        hi = np.ascontiguousarray(hi, dtype=np.float64)
+        if lo.shape != (nf,) or hi.shape != (nf,) or np.any(lo > hi) or not np.all(np.isfinite(lo + hi)):
+            raise PiezoValueError(f"box: expected (lo, hi) of {nf} finite values each with lo <= hi")
+    require_choice("jacobian", jacobian, ("auto", "sensitivity", "fd"))
+    prob = _Problem(model, u, y, exog, lo, hi)
+    use_sens = jacobian != "fd"
+    idx = refinable_indices(model)
+    flat = prob.params0.copy()
+    diverged = 1e3 * max(float(np.std(prob.Y)), np.finfo(float).tiny)
+    before = _rmse(prob.residuals(flat, 0))
+    r_start, r_end, iters, msgs = [], [], [], []
+    for h in hs:
+        horizon = 0 if h is None else h
+        r0 = prob.residuals(flat, horizon)
+        c0 = _rmse(r0)
+        if not math.isfinite(c0) or c0 > diverged:
+            r_start.append(c0 if math.isfinite(c0) else math.nan)
+            r_end.append(math.nan)
+            iters.append(0)
+            msgs.append("skipped: simulation not finite at the stage start")
+            continue
+
+        def residual(p, horizon=horizon):
+            full = flat.copy()
+            full[idx] = p
+            r = prob.residuals(full, horizon)
+            return r if np.all(np.abs(r) < 1e150) else np.full(r.size, np.inf)
+
+        def jac(p, horizon=horizon):
+            full = flat.copy()
+            full[idx] = p
+            if use_sens:
+                return prob.sensitivity_jacobian(full, horizon)
+            r = prob.residuals(full, horizon)
+            return prob.jacobian(full, idx, r, horizon, rel_step)
+
+        res = levenberg_marquardt(residual, jac, flat[idx], max_iter=max_iter, tol=tol)
+        flat[idx] = res.p
+        r_start.append(c0)
+        r_end.append(_rmse(prob.residuals(flat, horizon)))
+        iters.append(int(res.n_iter))
+        msgs.append(res.message)
+    refined = _with_flat(model, flat)
+    after = _rmse(prob.residuals(flat, 0))
+    return RefineResult(refined, tuple(hs), tuple(r_start), tuple(r_end), tuple(iters), tuple(msgs), before, after)
