@@ -181,9 +181,8 @@ def cmd_identify(args) -> int:
                            radius=args.radius, accept=args.accept, reject=args.reject, epochs=args.epochs,
                            hidden=args.hidden, seed=args.seed, rcond=_rcond_arg(args.rcond), refine=args.refine)
     model, met = identify_trace(tr[args.input], tr[args.output], tr.dt, opts)
-    model.training_.update({"input_name": args.input, "output_name": args.output,
-                            "input_unit": tr.unit(args.input), "output_unit": tr.unit(args.output),
-                            "source": str(args.data)})
+    model.set_signals(args.input, tr.unit(args.input), args.output, tr.unit(args.output))
+    model.training_["source"] = str(args.data)
     unit = tr.unit(args.output) or "output units"
     cut = model.training_.get("rcond")
     cut_text = f", consequent cutoff {cut:g}" if cut is not None else ""
@@ -210,7 +209,7 @@ def cmd_predict(args) -> int:
     from .ident.modelfile import load_model
     from .io.traces import Trace, read_trace, write_trace
     model = load_model(args.model)
-    meta = getattr(model, "training_", {}) or {}
+    meta = getattr(model, "signals", {})
     in_name = args.input or meta.get("input_name")
     out_name = args.output or meta.get("output_name")
     if not in_name:
@@ -225,7 +224,7 @@ def cmd_predict(args) -> int:
     pred = model.predict(tr[in_name], y, steps_ahead=1 if args.mode == "one-step" else None)
     name = f"{out_name or 'y'}_predicted"
     columns = {in_name: tr[in_name], name: np.asarray(pred, dtype=float)}
-    units = {in_name: tr.unit(in_name), name: meta.get("output_unit", "")}
+    units = {in_name: tr.unit(in_name), name: meta.get("output_unit") or ""}
     if y is not None:
         columns[out_name] = y
         units[out_name] = tr.unit(out_name)

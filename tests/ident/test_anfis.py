@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
-from piezohybrid.ident.anfis import Anfis, fit_sugeno_narx, premise_gradient, step_size_update
+from piezohybrid.ident.anfis import Anfis, SugenoEstimator, premise_gradient, step_size_update
+from piezohybrid.ident.narx import NarxModel
 from piezohybrid.ident.regressors import NarxSpec, build_regressors
-from piezohybrid.ident.sugeno import SugenoFIS, SugenoNarx, sugeno_from_subclust
+from piezohybrid.ident.sugeno import SugenoFIS, sugeno_from_subclust
 
 
 def naive_epoch(C, S, X, y, step):
@@ -240,19 +241,20 @@ def plant(u):
     return y
 
 
-def test_fit_sugeno_narx_on_segments():
+def test_sugeno_narx_model_on_segments():
     rng = np.random.default_rng(11)
     us = [np.repeat(rng.uniform(-2, 2, 30), 10), np.sin(np.arange(300) * 0.05) * 2]
     ys = [plant(u) for u in us]
     spec = NarxSpec(input_lags=0, output_lags=1, delay=1)
-    model, an = fit_sugeno_narx(spec, us, ys, radii=0.5, anfis=Anfis(n_epochs=10),
-                                check=(us[1], ys[1]), dt=1e-3)
-    assert isinstance(model, SugenoNarx) and model.dt == 1e-3
-    assert model.fis.input_names == ["u[k-1]", "y[k-1]"]
+    model = NarxModel(spec, SugenoEstimator(radii=0.5, anfis=Anfis(n_epochs=10)), dt=1e-3).fit(
+        us, ys, u_val=us[1], y_val=ys[1])
+    an = model.estimator_.anfis_
+    assert model.dt == 1e-3 and model.normalise == "auto" and model.training_["normalise"] == "minmax"
+    assert model.estimator_.model_.input_names == ["u[k-1]", "y[k-1]"]
     # regressors never span two records: rows = sum of per-record rows
     X0, _, _ = build_regressors(spec, us[0], ys[0])
     X1, _, _ = build_regressors(spec, us[1], ys[1])
-    assert X0.shape[0] + X1.shape[0] == 598
+    assert X0.shape[0] + X1.shape[0] == 598 == model.training_["n_rows"]
     # the model is in normalised units and a good one-step predictor
     one = model.predict(us[1], ys[1], steps_ahead=1)
     assert np.sqrt(np.mean((one - ys[1]) ** 2)) < 0.02 * np.ptp(ys[1])
@@ -261,30 +263,31 @@ def test_fit_sugeno_narx_on_segments():
     assert np.sqrt(np.mean((free - ys[1]) ** 2)) < 0.1 * np.ptp(ys[1])
 
 
-def test_fit_sugeno_narx_without_training_or_normalisation():
+def test_sugeno_narx_model_without_training_or_normalisation():
     u = np.sin(np.arange(400) * 0.03) * 2
     y = plant(u)
     spec = NarxSpec(input_lags=0, output_lags=1, delay=1)
-    model, an = fit_sugeno_narx(spec, u, y, normalise=None)
-    assert an is None
-    np.testing.assert_array_equal(model.x_normaliser.scale_, [1.0, 1.0])
+    model = NarxModel(spec, SugenoEstimator(), normalise=None).fit(u, y)
+    assert model.estimator_.anfis_ is None
+    np.testing.assert_array_equal(model.x_normaliser_.scale_, [1.0, 1.0])
     X, t, _ = build_regressors(spec, u, y)
     ref = sugeno_from_subclust(X, t, 0.5)
-    np.testing.assert_allclose(model.fis.centres, ref.centres)
+    np.testing.assert_allclose(model.estimator_.model_.centres, ref.centres)
 
 
-def test_fit_sugeno_narx_errors():
+def test_sugeno_narx_model_errors():
     u = np.zeros(50)
     spec = NarxSpec(input_lags=0, output_lags=1, delay=1)
-    with pytest.raises(PiezoValueError, match="segments"):
-        fit_sugeno_narx(spec, [u, u], [u])
-    with pytest.raises(PiezoValueError, match="segment 1: u: expected at least 2"):
-        fit_sugeno_narx(spec, [u, u[:1]], [u, u[:1]])
+    est = SugenoEstimator()
+    with pytest.raises(PiezoValueError, match="records"):
+        NarxModel(spec, est).fit([u, u], [u])
+    with pytest.raises(PiezoValueError, match="record 1: u: expected at least 2"):
+        NarxModel(spec, est).fit([u, u[:1]], [u, u[:1]])
     with pytest.raises(PiezoValueError, match="normalise"):
-        fit_sugeno_narx(spec, u, u, normalise="robust")
+        NarxModel(spec, est, normalise="robust")
     with pytest.raises(PiezoTypeError, match="spec"):
-        fit_sugeno_narx(None, u, u)
+        NarxModel(None, est)
     with pytest.raises(PiezoTypeError, match="anfis"):
-        fit_sugeno_narx(spec, np.sin(np.arange(50.0)), np.cos(np.arange(50.0)), anfis="x")
+        NarxModel(spec, SugenoEstimator(anfis="x")).fit(np.sin(np.arange(50.0)), np.cos(np.arange(50.0)))
     with pytest.raises(PiezoValueError, match="dt"):
-        fit_sugeno_narx(spec, u, u, dt=0.0)
+        NarxModel(spec, est, dt=0.0)

@@ -151,8 +151,8 @@ def test_step_function_streams_the_prediction():
     hv = HybridVelocity(model, 4, GAIN)
     first = hv.first_index
     state, hstate = hv.init_state(u[:first], y[:first], vs[:first])
-    params, xn, yn, ispec, fspec, hpar = hv.kernel_args()
-    got = [hybrid_step(params, xn, yn, state, ispec, fspec, hstate, hpar, u[k], vs[k], np.zeros(0))
+    params, hpar = hv.kernel_args()
+    got = [hybrid_step(params, state, hstate, hpar, u[k], vs[k], np.zeros(0))
            for k in range(first, n)]
     np.testing.assert_array_equal(got, hv.predict(u, vs, y)[first:])
     np.testing.assert_array_equal(hpar, [4.0, GAIN * DT, 4.0, 3.0])

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
-from piezohybrid.ident.anfis import Anfis, fit_sugeno_narx
+from piezohybrid.ident.anfis import Anfis
 from piezohybrid.ident.arx import ARX
 from piezohybrid.ident.hybrid import HybridVelocity
 from piezohybrid.ident.modelfile import FORMAT, FORMAT_VERSION, ModelFileError, load_model, model_paths, save_model
@@ -82,9 +82,9 @@ def test_round_trip_keeps_training_histories(models, tmp_path):
     assert back.estimator.seed == 4 and back.estimator.n_sigmoid == 2
 
 
-def test_sugeno_narx_and_hybrid_round_trip(data, tmp_path):
+def test_sugeno_and_hybrid_round_trip(data, tmp_path):
     u, y = data
-    sn, _ = fit_sugeno_narx(SPEC, u, y, radii=0.7, dt=1e-3)
+    sn = NarxModel(SPEC, SugenoEstimator(radii=0.7), dt=1e-3).fit(u, y)
     back = load_model(save_model(sn, tmp_path / "sn.json")[0])      # a .json ending is dropped
     for h in (None, 1):
         np.testing.assert_array_equal(back.predict(u, y, steps_ahead=h), sn.predict(u, y, steps_ahead=h))

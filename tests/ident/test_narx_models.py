@@ -5,16 +5,14 @@ import numpy as np
 import pytest
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
-from piezohybrid.ident.anfis import Anfis, fit_sugeno_narx
+from piezohybrid.ident.anfis import Anfis
+from piezohybrid.ident.kernel import map_eval, narx_run, pack_params, step_exog
 from piezohybrid.ident.arx import ARX
 from piezohybrid.ident.narx import (
     KIND_CODES,
+    fitted_model,
     NarxModel,
     SugenoEstimator,
-    as_narx_model,
-    narx_eval,
-    narx_run,
-    narx_step,
 )
 from piezohybrid.ident.regressors import NarxSpec, Normaliser, build_regressors, extremum_trace
 from piezohybrid.ident.semilinear import SemiLinearANN
@@ -87,13 +85,13 @@ def plain_free_run(model, u, y0):
 # ---------------------------------------------------------------------------
 def test_kind_codes_and_flat_params(fitted):
     for kind, code in KIND_CODES.items():
-        assert fitted[kind].kernel_args()[0][0] == code
+        assert fitted[kind].estimator_.to_flat()[0] == code
     assert KIND_CODES == {"arx": 1.0, "semilinear": 2.0, "sugeno": 3.0}
     flat = fitted["sugeno"].estimator_.to_flat()
     np.testing.assert_array_equal(flat[1:], fitted["sugeno"].estimator_.model_.to_array())
     bad = flat.copy()
     bad[0] = 9.0
-    assert math.isnan(narx_eval(bad, np.zeros(SPEC.n_features)))
+    assert math.isnan(map_eval(bad, np.zeros(SPEC.n_features)))
 
 
 @pytest.mark.parametrize("kind", ["arx", "semilinear", "sugeno"])
@@ -103,10 +101,10 @@ def test_eval_kernel_matches_estimator_predict_on_rows(fitted, data, kind):
     X, _, _ = build_regressors(SPEC, u, y)
     Xn = m.x_normaliser_.transform(X)
     ref = m.estimator_.predict(Xn)
-    params = m.kernel_args()[0]
-    got = np.array([narx_eval(params, np.ascontiguousarray(row)) for row in Xn])
+    params = m.estimator_.to_flat()
+    got = np.array([map_eval(params, np.ascontiguousarray(row)) for row in Xn])
     np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
-    got_py = np.array([narx_eval.py_func(params, np.ascontiguousarray(row)) for row in Xn[:20]])
+    got_py = np.array([map_eval.py_func(params, np.ascontiguousarray(row)) for row in Xn[:20]])
     np.testing.assert_allclose(got_py, ref[:20], rtol=1e-12, atol=1e-12 * np.abs(ref).max())
 
 
@@ -229,9 +227,9 @@ def test_steps_ahead_limits_and_reset_semantics(fitted, data):
     assert not np.array_equal(p5, one)
     # inside a block it is the free run started from the measured history at the block start
     s = starts[3]
-    params, xn, yn, ispec, fspec = m.kernel_args()
+    params = pack_params(m)
     state = m.init_state(u[:s], y[:s])               # the measured history up to the block start
-    sub = [narx_step(params, xn, yn, state, ispec, fspec, u[k], np.zeros(0)) for k in range(s, s + h)]
+    sub = [step_exog(params, state, u[k], np.zeros(0)) for k in range(s, s + h)]
     np.testing.assert_array_equal(p5[s:s + h], sub)
 
 
@@ -251,10 +249,10 @@ def test_narx_step_streams_the_free_run(fitted, data):
     u, y = data
     for m in fitted.values():
         first = m.first_index
-        params, xn, yn, ispec, fspec = m.kernel_args()
+        params = pack_params(m)
         state = m.init_state(u[:first], y[:first])
         ex = np.zeros(0)
-        got = [narx_step(params, xn, yn, state, ispec, fspec, u[k], ex) for k in range(first, u.size)]
+        got = [step_exog(params, state, u[k], ex) for k in range(first, u.size)]
         np.testing.assert_array_equal(got, m.predict(u, y)[first:])
 
 
@@ -262,27 +260,26 @@ def test_narx_step_is_callable_from_an_nrt_free_compiled_loop(fitted, data):
     from numba import njit
 
     @njit(_nrt=False, error_model="numpy")
-    def engine_like_loop(params, xn, yn, state, ispec, fspec, u, ex, out):
+    def engine_like_loop(params, state, u, ex, out):
         for k in range(u.shape[0]):
-            out[k] = narx_step(params, xn, yn, state, ispec, fspec, u[k], ex)
+            out[k] = step_exog(params, state, u[k], ex)
 
     u, y = data
     m = fitted["sugeno"]
     first = m.first_index
-    params, xn, yn, ispec, fspec = m.kernel_args()
     out = np.empty(u.size - first)
-    engine_like_loop(params, xn, yn, m.init_state(u[:first], y[:first]), ispec, fspec, u[first:], np.zeros(0), out)
+    engine_like_loop(pack_params(m), m.init_state(u[:first], y[:first]), u[first:], np.zeros(0), out)
     np.testing.assert_array_equal(out, m.predict(u, y)[first:])
 
 
 def test_narx_run_py_func_equals_compiled(fitted, data):
     u, y = data
     m = fitted["semilinear"]
-    params, xn, yn, ispec, fspec = m.kernel_args()
+    params = pack_params(m)
     ex = np.zeros((u.size, 0))
     a, b = np.empty(u.size), np.empty(u.size)
-    narx_run(params, xn, yn, ispec, fspec, u, y, ex, m.first_index, 3, a)
-    narx_run.py_func(params, xn, yn, ispec, fspec, u, y, ex, m.first_index, 3, b)
+    narx_run(params, u, y, ex, m.first_index, 3, a)
+    narx_run.py_func(params, u, y, ex, m.first_index, 3, b)
     np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
 
 
@@ -320,17 +317,6 @@ def test_fit_leaves_the_estimator_alone(data):
     assert m.estimator_ is not est and m.estimator is est
 
 
-def test_as_narx_model_from_sugeno_narx(data):
-    u, y = data
-    sn, _ = fit_sugeno_narx(SPEC, u[:500], y[:500], radii=0.6, dt=1e-3)
-    m = as_narx_model(sn)
-    assert m.kind_ == "sugeno" and m.dt == 1e-3
-    for h in (None, 1, 4):
-        np.testing.assert_allclose(m.predict(u, y, steps_ahead=h), sn.predict(u, y, steps_ahead=h),
-                                   rtol=1e-13, atol=1e-15)
-    assert as_narx_model(m) is m
-
-
 # ---------------------------------------------------------------------------
 # Bad input
 # ---------------------------------------------------------------------------
@@ -355,7 +341,9 @@ def test_bad_construction():
     with pytest.raises(PiezoTypeError, match="x_normaliser"):
         NarxModel.from_fitted(NarxSpec(input_lags=0, output_lags=2, delay=1), ann, x_normaliser="id")
     with pytest.raises(PiezoTypeError, match="model"):
-        as_narx_model(ARX())
+        fitted_model(ARX())
+    with pytest.raises(PiezoValueError, match="unfitted"):
+        fitted_model(NarxModel(SPEC, ARX()))
 
 
 def test_bad_fit_and_predict_inputs(fitted, data):

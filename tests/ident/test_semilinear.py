@@ -297,3 +297,30 @@ def test_bad_inputs(toy, fitted):
         SemiLinearANN.from_dict({k: v for k, v in d.items() if k != "x_min"})
     with pytest.raises(PiezoTypeError, match="rng"):
         nguyen_widrow(2, 3, rng=42)
+
+
+def test_gradient_is_the_evaluation_and_its_derivatives(fitted, toy):
+    """semilinear_gradient: value equal to semilinear_eval bit for bit, d f / d phi and d f / d theta
+    against central differences of semilinear_eval."""
+    from piezohybrid.ident.semilinear import semilinear_gradient
+    p = fitted.to_flat()
+    idx = fitted.refinable_indices()
+    phi = np.ascontiguousarray(toy[0][5], dtype=float) if isinstance(toy, tuple) else None
+    n = fitted.n_features_in_
+    if phi is None or phi.size != n:
+        phi = np.linspace(-0.3, 0.4, n)
+    dfdphi, dfdq = np.empty(n), np.empty(idx.size)
+    f = semilinear_gradient(p, phi, dfdphi, dfdq)
+    assert f == semilinear_eval(p, phi)
+    h = 1e-6
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = h * max(1.0, abs(phi[j]))
+        num = (semilinear_eval(p, phi + e) - semilinear_eval(p, phi - e)) / (2 * e[j])
+        assert dfdphi[j] == pytest.approx(num, rel=1e-6, abs=1e-9 * abs(f))
+    for c, i in enumerate(idx):
+        a, b = p.copy(), p.copy()
+        a[i] += h
+        b[i] -= h
+        assert dfdq[c] == pytest.approx((semilinear_eval(a, phi) - semilinear_eval(b, phi)) / (2 * h),
+                                        rel=1e-6, abs=1e-9 * abs(f))

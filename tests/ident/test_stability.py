@@ -6,15 +6,10 @@ from piezohybrid.errors import PiezoTypeError, PiezoValueError
 from piezohybrid.ident.arx import ARX
 from piezohybrid.ident.narx import NarxModel, SugenoEstimator
 from piezohybrid.ident.regressors import NarxSpec, build_regressors
-from piezohybrid.ident.stability import (
-    DomainClampedNarx,
-    _Problem,
-    arx_poles,
-    refinable_indices,
-    refine_output_error,
-    regressor_box,
-    simulation_residuals,
-)
+from piezohybrid.ident.domain import DomainClampedNarx, regressor_box
+from piezohybrid.ident.kernel import PAR_MAP, pack_params
+from piezohybrid.ident.poles import arx_poles
+from piezohybrid.ident.refine import _Problem, refinable_indices, refine_output_error, simulation_residuals
 
 SPEC1 = NarxSpec(input_lags=0, output_lags=1, delay=1)   # features u[k-1], y[k-1]
 SPEC2 = NarxSpec(input_lags=0, output_lags=2, delay=1)   # u[k-1], y[k-1], y[k-2]
@@ -131,9 +126,10 @@ def test_refinement_starts_from_a_diverging_model():
 def test_refinable_indices_of_a_sugeno_map_are_its_consequents():
     u, _, y = _oe_data(noise=0.01)
     m = NarxModel(SPEC1, SugenoEstimator(radii=0.5)).fit(u, y)
-    flat = m.estimator_.to_flat()
+    flat = pack_params(m)
     idx = refinable_indices(m)
     assert np.array_equal(flat[idx], m.estimator_.model_.consequents.ravel())
+    assert np.array_equal(idx, int(flat[PAR_MAP]) + m.estimator_.refinable_indices())
     res = refine_output_error(m, u, y, horizons=(None,), max_iter=3)
     assert np.array_equal(res.model.estimator_.model_.centres, m.estimator_.model_.centres)
     assert res.free_run_rmse_after <= res.free_run_rmse_before
@@ -180,7 +176,7 @@ def _hyst_data(n=500, seed=3):
 def _fd_and_sensitivity(model, us, ys, horizon, box=None):
     lo, hi = (None, None) if box is None else box
     prob = _Problem(model, us, ys, None, lo, hi)
-    idx = refinable_indices(model)
+    idx = refinable_indices(model, box)
     # reference: central differences (second order), independent of the kernels under test
     p0 = prob.params0
     Jf = np.empty((prob.n_res, idx.size))
@@ -270,8 +266,10 @@ def test_refinable_ann_parameters_are_the_network_weights_after_the_scalings():
     spec = NarxSpec(input_lags=1, output_lags=1, delay=1)
     m = NarxModel(spec, _estimator("semilinear")).fit(us, ys)
     n = spec.n_features
-    idx = refinable_indices(m)
+    idx = m.estimator_.refinable_indices()
     assert idx[0] == 6 + 2 * n and idx[-1] == m.estimator_.to_flat().size - 1  # [wl, bl, wn, bn, r, s, b]
+    packed = pack_params(m)
+    np.testing.assert_array_equal(packed[refinable_indices(m)], m.estimator_.params_)
 
 
 def test_jacobian_choice_is_checked():
@@ -282,3 +280,18 @@ def test_jacobian_choice_is_checked():
     a = refine_output_error(m, us, ys, horizons=(None,), max_iter=3, jacobian="fd")
     b = refine_output_error(m, us, ys, horizons=(None,), max_iter=3)
     assert np.isfinite(a.free_run_rmse_after) and np.isfinite(b.free_run_rmse_after)
+
+
+def test_refinement_in_a_box_adjusts_the_consequents_only():
+    """The box block moves the map back in the packed model: the refined indices follow it."""
+    u, _, y = _oe_data(noise=0.01)
+    m = NarxModel(SPEC1, SugenoEstimator(radii=0.5)).fit(u, y)
+    box = regressor_box(m, u, y)
+    idx = refinable_indices(m, box)
+    assert np.array_equal(pack_params(m, box)[idx], m.estimator_.model_.consequents.ravel())
+    assert idx[0] == refinable_indices(m)[0] + 2 * SPEC1.n_features
+    res = refine_output_error(m, u, y, horizons=(None,), max_iter=3, box=box)
+    fis, fis0 = res.model.estimator_.model_, m.estimator_.model_
+    assert np.array_equal(fis.centres, fis0.centres) and np.array_equal(fis.sigmas, fis0.sigmas)
+    assert not np.array_equal(fis.consequents, fis0.consequents)
+    assert res.free_run_rmse_after <= res.free_run_rmse_before

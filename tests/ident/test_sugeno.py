@@ -6,15 +6,22 @@ import numpy as np
 import pytest
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
+from piezohybrid.ident.anfis import SugenoEstimator
+from piezohybrid.ident.kernel import pack_params, step_exog
+from piezohybrid.ident.narx import NarxModel
 from piezohybrid.ident.regressors import NarxSpec, Normaliser, build_regressors, extremum_trace
 from piezohybrid.ident.subclust import subclust
 from piezohybrid.ident.sugeno import (
     SugenoFIS,
-    SugenoNarx,
     sugeno_eval,
     sugeno_from_subclust,
-    sugeno_narx_step,
+    sugeno_gradient,
 )
+
+
+def fis_model(spec, fis, xn=None, yn=None, dt=None):
+    """A Sugeno NarxModel around a given FIS (the FIS in normalised units when normalisers are given)."""
+    return NarxModel.from_fitted(spec, SugenoEstimator.from_fis(fis), xn, yn, dt)
 
 # a 2-input, 2-rule FIS (ch4.2 Fig 2)
 C2 = np.array([[0.0, 1.0], [2.0, -1.0]])
@@ -194,14 +201,14 @@ def exact_linear_system(n, seed):
 def linear_model(normalised):
     fis = SugenoFIS([[0.0] * 6], [[1.0] * 6], [list(THETA) + [0.3]], SPEC.feature_names())
     if not normalised:
-        return SugenoNarx(SPEC, fis)
+        return fis_model(SPEC, fis)
     # the same linear function expressed in normalised units
     xn = Normaliser(scale_=np.array([2.0, 0.5, 1.0, 4.0, 0.25, 3.0]), offset_=np.arange(6) * 0.1)
     yn = Normaliser(scale_=np.array([0.5]), offset_=np.array([-0.2]))
     a = THETA / xn.scale_ * yn.scale_[0]
     b = (0.3 - THETA @ (xn.offset_ / xn.scale_)) * yn.scale_[0] + yn.offset_[0]
     fis_n = SugenoFIS([[0.0] * 6], [[1.0] * 6], [list(a) + [b]], SPEC.feature_names())
-    return SugenoNarx(SPEC, fis_n, xn, yn)
+    return fis_model(SPEC, fis_n, xn, yn)
 
 
 @pytest.mark.parametrize("normalised", [False, True])
@@ -225,12 +232,12 @@ def multi_rule_model(seed=6):
     X, t, _ = build_regressors(SPEC, u, y)
     xn, yn = Normaliser().fit(X), Normaliser().fit(t)
     fis = sugeno_from_subclust(xn.transform(X), yn.transform(t), 0.6)
-    return SugenoNarx(SPEC, fis, xn, yn, dt=1e-3), u, y
+    return fis_model(SPEC, fis, xn, yn, dt=1e-3), u, y
 
 
 def test_one_step_equals_model_on_regressor_matrix():
     model, u, y = multi_rule_model()
-    assert model.fis.n_rules > 1
+    assert model.estimator_.model_.n_rules > 1
     X, _, first = build_regressors(SPEC, u, y)
     one = model.predict(u, y, steps_ahead=1)
     np.testing.assert_allclose(one[first:], model.predict_regressors(X), rtol=1e-12, atol=1e-13)
@@ -249,9 +256,8 @@ def test_n_step_resets_to_measured_history():
     first = SPEC.first_index
     k0 = first + 3 * h                          # a block start: free run from measured data
     state = model.init_state(u[:k0], y[:k0])
-    fis, xn, yn, ispec, fspec = model.kernel_args()
-    free_from_k0 = [sugeno_narx_step(fis, xn, yn, state, ispec, fspec, u[k], np.zeros(0))
-                    for k in range(k0, k0 + h)]
+    params = pack_params(model)
+    free_from_k0 = [step_exog(params, state, u[k], np.zeros(0)) for k in range(k0, k0 + h)]
     np.testing.assert_allclose(pred[k0:k0 + h], free_from_k0, rtol=1e-13, atol=1e-14)
     # between resets it runs on its own outputs, so it differs from one-step prediction
     assert np.max(np.abs(pred - model.predict(u, y, steps_ahead=1))) > 1e-6
@@ -262,26 +268,20 @@ def test_step_kernel_one_sample_at_a_time_equals_free_run():
     first = SPEC.first_index
     free = model.predict(u, y[:first])
     state = model.init_state(u[:first], y[:first])
-    args = model.kernel_args()
-    fis, xn, yn, ispec, fspec = args
+    params = pack_params(model)
     ex = np.zeros(0)
-    out = [sugeno_narx_step(fis, xn, yn, state, ispec, fspec, u[k], ex) for k in range(first, u.size)]
+    out = [step_exog(params, state, u[k], ex) for k in range(first, u.size)]
     np.testing.assert_array_equal(out, free[first:])
-
-
-def test_narx_dict_round_trip_through_json():
-    model, u, y = multi_rule_model()
-    again = SugenoNarx.from_dict(json.loads(json.dumps(model.to_dict())))
-    np.testing.assert_array_equal(again.predict(u, y), model.predict(u, y))
-    assert again.dt == 1e-3 and again.spec == SPEC
 
 
 def test_narx_errors():
     model, u, y = multi_rule_model()
-    with pytest.raises(PiezoValueError, match="fis: expected 6 inputs"):
-        SugenoNarx(SPEC, SugenoFIS(C2, S2, Q2))
+    with pytest.raises(PiezoValueError, match="estimator: expected a map of 6 inputs"):
+        fis_model(SPEC, SugenoFIS(C2, S2, Q2))
     with pytest.raises(PiezoTypeError, match="spec"):
-        SugenoNarx("spec", model.fis)
+        fis_model("spec", model.estimator_.model_)
+    with pytest.raises(PiezoTypeError, match="fis: expected a SugenoFIS"):
+        SugenoEstimator.from_fis(C2)
     with pytest.raises(PiezoValueError, match=r"y: expected at least 2 initial"):
         model.predict(u, y[:1])
     with pytest.raises(PiezoValueError, match=r"y: expected 800 samples"):
@@ -292,10 +292,8 @@ def test_narx_errors():
         model.predict(np.where(np.arange(800) == 4, np.nan, u), y)
     with pytest.raises(PiezoValueError, match="u: expected at least 3"):
         model.predict(u[:2], y[:2])
-    with pytest.raises(PiezoValueError, match="kind"):
-        SugenoNarx.from_dict({**model.to_dict(), "kind": "arx"})
     with pytest.raises(PiezoValueError, match="x_normaliser"):
-        SugenoNarx(SPEC, model.fis, Normaliser().fit(np.zeros((3, 2))))
+        fis_model(SPEC, model.estimator_.model_, Normaliser().fit(np.zeros((3, 2))))
 
 
 # -- truncated least squares (rcond) -------------------------------------------------------------
@@ -370,3 +368,25 @@ def test_rcond_reaches_genfis2_anfis_and_the_model_file():
         SugenoEstimator(rcond=2.0).fit(X, y)
     with pytest.raises(PiezoValueError, match="rcond"):
         Anfis(rcond=0.0).fit(X, y)
+
+
+def test_gradient_matches_finite_differences_and_the_evaluation():
+    """sugeno_gradient: its value is sugeno_eval's; d f / d phi and d f / d q against central differences."""
+    fis = SugenoFIS(C2, S2, Q2)
+    p = fis.to_array()
+    phi = np.array([0.7, -0.2])
+    dfdphi, dfdq = np.empty(2), np.empty(6)
+    f = sugeno_gradient(p, phi, dfdphi, dfdq)
+    assert f == pytest.approx(sugeno_eval(p, phi), rel=1e-14)
+    h = 1e-6
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = h
+        num = (sugeno_eval(p, phi + e) - sugeno_eval(p, phi - e)) / (2 * h)
+        assert dfdphi[j] == pytest.approx(num, rel=1e-7)
+    oq = p.size - 6
+    for c in range(6):
+        a, b = p.copy(), p.copy()
+        a[oq + c] += h
+        b[oq + c] -= h
+        assert dfdq[c] == pytest.approx((sugeno_eval(a, phi) - sugeno_eval(b, phi)) / (2 * h), rel=1e-7)

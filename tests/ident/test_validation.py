@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
-from piezohybrid.ident.anfis import fit_sugeno_narx
 from piezohybrid.ident.arx import ARX
-from piezohybrid.ident.narx import NarxModel, SugenoEstimator, narx_step
+from piezohybrid.ident.kernel import pack_params, step_exog
+from piezohybrid.ident.narx import NarxModel, SugenoEstimator
 from piezohybrid.ident.regressors import NarxSpec
 from piezohybrid.ident.validation import error_vs_horizon, kstep_predict, prediction_metrics, validate
 
@@ -71,13 +71,13 @@ def test_validate_exact_model_has_zero_error():
 def brute_kstep(model, u, y, h):
     """h-step-ahead prediction, one simulation per sample (the oracle)."""
     first = model.first_index
-    params, xn, yn, ispec, fspec = model.kernel_args()
+    params = pack_params(model)
     out = y.copy()
     for k in range(first, u.size):
         s = max(k - h + 1, first)
         state = model.init_state(u[:s], y[:s])
         for j in range(s, k + 1):
-            v = narx_step(params, xn, yn, state, ispec, fspec, u[j], np.zeros(0))
+            v = step_exog(params, state, u[j], np.zeros(0))
         out[k] = v
     return out
 
@@ -119,13 +119,10 @@ def test_error_grows_with_the_horizon_on_a_noisy_system(noisy):
 
 def test_works_with_sugeno_models():
     u, y = arx_system(600, 0.01, seed=3)
-    sn, _ = fit_sugeno_narx(SPEC, u[:400], y[:400], radii=0.7)
     m = NarxModel(SPEC, SugenoEstimator(radii=0.7)).fit(u[:400], y[:400])
-    a = validate(sn, u[400:], y[400:])
-    b = validate(m, u[400:], y[400:])
-    for mode in ("one_step", "free_run"):
-        assert a[mode]["rmse"] == pytest.approx(b[mode]["rmse"], rel=1e-9)
-    e = error_vs_horizon(sn, u[400:], y[400:], [1, 200])
+    a = validate(m, u[400:], y[400:])
+    assert a["free_run"]["rmse"] >= a["one_step"]["rmse"] > 0.0
+    e = error_vs_horizon(m, u[400:], y[400:], [1, 200])
     assert e[0] == pytest.approx(a["one_step"]["rmse"], rel=1e-12)
     assert e[1] == pytest.approx(a["free_run"]["rmse"], rel=1e-12)
 

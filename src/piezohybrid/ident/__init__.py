@@ -1,5 +1,12 @@
 """Black-box identification: NARX regressors with extrema, subtractive clustering, Sugeno/ANFIS,
-the semi-linear ANN, ARX, validation, the hybrid velocity method and model files."""
+the semi-linear ANN, ARX, validation, the hybrid velocity method and model files.
+
+One model type, :class:`NarxModel`, over three maps, each in its own module with its fit, its
+compiled evaluation and its gradient (``arx``, ``semilinear``, ``sugeno`` with ``anfis``);
+``kernel`` packs a fitted model into flat arrays and holds the one compiled NARX step (the
+free-run ``step`` a drive calls); ``hybrid`` (ch4.3 eq 21) hooks into that step's regressor;
+``refine`` (output-error refinement), ``domain`` (training box) and ``poles`` (ARX stability).
+"""
 from .hybrid import HybridVelocity, fit_velocity_gain
 from .modelfile import load_model, save_model
 from .narx import NarxModel, SugenoEstimator

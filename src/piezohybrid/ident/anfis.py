@@ -404,6 +404,18 @@ class SugenoEstimator:
         self.train_rmse_ = float(math.sqrt(float(e @ e) / e.size))
         return self
 
+    @classmethod
+    def from_fis(cls, fis: SugenoFIS) -> "SugenoEstimator":
+        """A fitted estimator holding ``fis`` (a hand-built or separately fitted FIS); no trainer history."""
+        if not isinstance(fis, SugenoFIS):
+            raise PiezoTypeError(f"fis: expected a SugenoFIS, got {type(fis).__name__}")
+        est = cls()
+        est.model_ = fis
+        est.anfis_ = None
+        est.n_features_in_ = fis.n_inputs
+        est.train_rmse_ = math.nan
+        return est
+
     def _check_fitted(self) -> None:
         if not hasattr(self, "model_"):
             raise PiezoValueError("SugenoEstimator: expected a fitted model (call fit first), got an unfitted one")

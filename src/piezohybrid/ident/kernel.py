@@ -91,7 +91,7 @@ __all__ = [
     "PAR_SIZE", "PAR_STATE_SIZE", "PAR_DT", "PAR_FIRST", "PAR_SPEC", "PAR_FSPEC", "PAR_XNORM", "PAR_YNORM",
     "PAR_BOX", "PAR_MAP", "PAR_N_EXOG", "PAR_HEADER", "STATE_COUNT", "MAP_ARX", "MAP_SEMILINEAR", "MAP_SUGENO",
     "ModelHeader", "pack", "header", "require_compatible", "map_eval", "map_gradient", "box_clip",
-    "narx_regressor", "narx_output", "step", "step_exog", "narx_run",
+    "narx_regressor", "narx_output", "step", "step_exog", "measured_push", "measured_history", "narx_run",
 ]
 
 PAR_SIZE = 0
@@ -244,6 +244,21 @@ def step(params, state, u):
     return step_exog(params, state, u, params[0:0])
 
 
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def measured_push(params, state, u_k, y_k, exog_k):
+    """Push one measured sample k (input, output, exogenous) [signal units] into a packed model's state."""
+    regressor_push(state, params[int(params[PAR_SPEC]):], params[int(params[PAR_FSPEC]):], u_k, y_k, exog_k)
+
+
+@njit(cache=True)
+def measured_history(params, u, y, exog, first):
+    """A new state of the packed model holding the measured samples 0 .. first - 1 (a run's initial conditions)."""
+    state = np.zeros(int(params[PAR_STATE_SIZE]))
+    for k in range(first):
+        measured_push(params, state, u[k], y[k], exog[k])
+    return state
+
+
 @njit(cache=True)
 def narx_run(params, u, y, exog, first, horizon, out):
     """Predict a whole signal: free run (horizon 0), one-step (1) or reset every h samples (h).
@@ -267,20 +282,15 @@ def narx_run(params, u, y, exog, first, horizon, out):
     out : float64[n]
         Prediction [output units], written in place.
     """
-    n = u.shape[0]
-    sp = params[int(params[PAR_SPEC]):]
-    fs = params[int(params[PAR_FSPEC]):]
-    true_state = np.zeros(int(params[PAR_STATE_SIZE]))
-    for k in range(first):
-        regressor_push(true_state, sp, fs, u[k], y[k], exog[k])
-        out[k] = y[k]
+    true_state = measured_history(params, u, y, exog, first)
+    out[:first] = y[:first]
     sim = true_state.copy()
-    for k in range(first, n):
+    for k in range(first, u.shape[0]):
         if horizon > 0 and (k - first) % horizon == 0:
             sim[:] = true_state
         out[k] = step_exog(params, sim, u[k], exog[k])
         if horizon > 0:
-            regressor_push(true_state, sp, fs, u[k], y[k], exog[k])
+            measured_push(params, true_state, u[k], y[k], exog[k])
 
 
 # ---------------------------------------------------------------------------

@@ -32,12 +32,12 @@ import numpy as np
 from numba import njit, prange
 
 from piezohybrid.errors import PiezoValueError, require_choice, require_int, require_positive
-from piezohybrid.ident.kernel import (PAR_BOX, PAR_FSPEC, PAR_MAP, PAR_SPEC, PAR_STATE_SIZE, PAR_XNORM, PAR_YNORM,
-                                      box_clip, map_gradient, narx_regressor, narx_run, pack_params)
+from piezohybrid.ident.kernel import (PAR_BOX, PAR_FSPEC, PAR_MAP, PAR_SPEC, PAR_XNORM, PAR_YNORM, box_clip,
+                                      map_gradient, measured_history, measured_push, narx_regressor, narx_run,
+                                      pack_params)
 from piezohybrid.ident.lm import levenberg_marquardt
 from piezohybrid.ident.narx import NarxModel, fitted_model, record_lists
-from piezohybrid.ident.regressors import build_regressors, normaliser_apply, regressor_push, regressor_push_output, \
-    stack_exog
+from piezohybrid.ident.regressors import build_regressors, normaliser_apply, regressor_push_output, stack_exog
 
 __all__ = [
     "DEFAULT_HORIZONS",
@@ -119,9 +119,7 @@ def _sensitivity_jacobian_kernel(params, U, Y, E, starts, first, horizon, J):
     row = 0
     for rec in range(starts.shape[0] - 1):
         a0, b0 = starts[rec], starts[rec + 1]
-        true_state = np.zeros(int(params[PAR_STATE_SIZE]))
-        for k in range(a0, a0 + first):
-            regressor_push(true_state, ispec, fspec, U[k], Y[k], E[k])
+        true_state = measured_history(params, U[a0:b0], Y[a0:b0], E[a0:b0], first)
         sim = true_state.copy()
         S[:, :] = 0.0
         s_cand[:] = 0.0
@@ -166,22 +164,23 @@ def _sensitivity_jacobian_kernel(params, U, Y, E, starts, first, horizon, J):
                 elif ext[4] != cand_at:
                     s_cand[:] = S[e - 1]
             if horizon > 0:
-                regressor_push(true_state, ispec, fspec, U[k], Y[k], E[k])
+                measured_push(params, true_state, U[k], Y[k], E[k])
 
 
 # ---------------------------------------------------------------------------
 # Python boundary
 # ---------------------------------------------------------------------------
-def refinable_indices(model: NarxModel) -> np.ndarray:
-    """Indices into the packed model (:func:`~piezohybrid.ident.kernel.pack_params`) that refinement adjusts.
+def refinable_indices(model: NarxModel, box=None) -> np.ndarray:
+    """Indices into the packed model ``pack_params(model, box)`` that refinement adjusts.
 
     The map's own ``estimator_.refinable_indices()`` (ARX: intercept and
     weights; semi-linear ANN: all network weights, its input/output scaling
     kept; Sugeno: the consequents, premises kept so the rule partition of
-    subtractive clustering and ANFIS is unchanged), shifted to the map block.
+    subtractive clustering and ANFIS is unchanged), shifted to the map block,
+    which a box ``(lo, hi)`` moves back by its 2 n_features bounds.
     """
     model = fitted_model(model)
-    return int(pack_params(model)[PAR_MAP]) + model.estimator_.refinable_indices()
+    return int(pack_params(model, box)[PAR_MAP]) + model.estimator_.refinable_indices()
 
 
 def _with_flat(model: NarxModel, packed: np.ndarray) -> NarxModel:
@@ -369,8 +368,8 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
     require_choice("jacobian", jacobian, ("auto", "sensitivity", "fd"))
     prob = _Problem(model, u, y, exog, lo, hi)
     use_sens = jacobian != "fd"
-    idx = refinable_indices(model)
     flat = prob.params0.copy()
+    idx = int(flat[PAR_MAP]) + model.estimator_.refinable_indices()  # the map block of the boxed pack
     diverged = 1e3 * max(float(np.std(prob.Y)), np.finfo(float).tiny)
     before = _rmse(prob.residuals(flat, 0))
     r_start, r_end, iters, msgs = [], [], [], []

@@ -31,9 +31,9 @@ from numba import njit
 
 from piezohybrid import metrics
 from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_choice, require_int, require_signal
-from piezohybrid.ident.kernel import PAR_FSPEC, PAR_SPEC, PAR_STATE_SIZE, pack_params, step_exog
+from piezohybrid.ident.kernel import measured_history, measured_push, pack_params, step_exog
 from piezohybrid.ident.narx import fitted_model
-from piezohybrid.ident.regressors import regressor_push, stack_exog
+from piezohybrid.ident.regressors import stack_exog
 
 __all__ = ["prediction_metrics", "validate", "kstep_predict", "error_vs_horizon", "METRICS"]
 
@@ -45,12 +45,8 @@ METRICS = ("mae", "rmse", "nrmse", "max_error")
 def _kstep_kernel(params, u, y, exog, first, h, out):
     """Sliding h-step-ahead prediction (module docstring) of the packed model ``params`` into ``out``."""
     n = u.shape[0]
-    ispec = params[int(params[PAR_SPEC]):]
-    fspec = params[int(params[PAR_FSPEC]):]
-    true_state = np.zeros(int(params[PAR_STATE_SIZE]))
-    for k in range(first):
-        regressor_push(true_state, ispec, fspec, u[k], y[k], exog[k])
-        out[k] = y[k]
+    true_state = measured_history(params, u, y, exog, first)
+    out[:first] = y[:first]
     sim = np.empty_like(true_state)
     for s in range(first, n):
         # true_state holds the measured samples 0..s-1; simulate s .. s+h-1
@@ -63,7 +59,7 @@ def _kstep_kernel(params, u, y, exog, first, h, out):
                 yk = step_exog(params, sim, u[k], exog[k])
                 if s == first or j == h - 1:
                     out[k] = yk
-        regressor_push(true_state, ispec, fspec, u[s], y[s], exog[s])
+        measured_push(params, true_state, u[s], y[s], exog[s])
 
 
 def _signals(model, u, y, exog):

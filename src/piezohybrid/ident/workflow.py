@@ -17,7 +17,7 @@ from .narx import NarxModel, SugenoEstimator
 from .regressors import NarxSpec
 from .selection import choose_rcond, split_record
 from .semilinear import SemiLinearANN
-from .stability import refine_output_error
+from .refine import refine_output_error
 from .sugeno import check_rcond
 from .validation import validate
 
@@ -45,7 +45,7 @@ class IdentifyOptions:
     hidden: int = 7
     seed: int = 0
     rcond: float | str | None = None  # consequent cutoff of the fuzzy models: None, a number in (0, 1), or "auto"
-    refine: bool = False  # output-error refinement of the fitted map on the fit data (stability.refine_output_error)
+    refine: bool = False  # output-error refinement of the fitted map on the fit data (refine.refine_output_error)
 
     def validate(self) -> None:
         require_choice("model", self.model, MODELS)
@@ -85,7 +85,7 @@ def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOption
     """Fit on the first (1 - holdout) of the record, validate on the rest.
 
     With ``opts.refine`` the one-step fit is then refined for its free-run error
-    on the fit part (:func:`~piezohybrid.ident.stability.refine_output_error`); the
+    on the fit part (:func:`~piezohybrid.ident.refine.refine_output_error`); the
     held-out metrics show whether that carries over.
 
     Returns the fitted model and ``{"one_step": {...}, "free_run": {...}}``
