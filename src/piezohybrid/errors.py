@@ -6,7 +6,7 @@ user who passes a bad argument sees at once what to change.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -104,3 +104,15 @@ def require_choice(name: str, value: Any, choices) -> str:
         listed = sorted(choices, key=repr)
         raise PiezoValueError(f"{name}: expected one of {listed}, got {value!r}")
     return value
+
+
+def require_model_dict(d: Any, model: str, version: int) -> Mapping:
+    """Return ``d`` unless it is not the ``to_dict()`` output of ``model`` at format ``version``
+    (a mapping with ``d['model'] == model`` and ``d['format_version'] == version``)."""
+    if not isinstance(d, Mapping):
+        raise PiezoTypeError(f"d: expected a dict from {model}.to_dict(), got {type(d).__name__}")
+    if d.get("model") != model:
+        raise PiezoValueError(f"d['model']: expected {model!r}, got {d.get('model')!r}")
+    if d.get("format_version") != version:
+        raise PiezoValueError(f"d['format_version']: expected {version}, got {d.get('format_version')!r}")
+    return d

@@ -286,3 +286,19 @@ def test_files_are_json_and_plain_npz(saved):
     json.loads(jpath.read_text(), parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
     with zipfile.ZipFile(npath) as zf:
         assert all(name.endswith(".npy") for name in zf.namelist())
+
+
+@pytest.mark.parametrize("which", ["arx", "semilinear", "anfis"])
+def test_each_map_refuses_a_description_of_another_map_or_version(models, which):
+    """The maps' from_dict check the same three fields (errors.require_model_dict), each named in the error."""
+    est = models[which].estimator_
+    d = est.to_dict()
+    name = type(est).__name__
+    assert type(est).from_dict(d).to_dict() == d
+    with pytest.raises(PiezoTypeError, match=rf"^d: expected a dict from {name}\.to_dict\(\), got list$"):
+        type(est).from_dict([d])
+    other = models["semilinear" if which == "arx" else "arx"].estimator_.to_dict()
+    with pytest.raises(PiezoValueError, match=rf"^d\['model'\]: expected '{name}', got '{other['model']}'$"):
+        type(est).from_dict(other)
+    with pytest.raises(PiezoValueError, match=rf"^d\['format_version'\]: expected {d['format_version']}, got 99$"):
+        type(est).from_dict({**d, "format_version": 99})

@@ -260,6 +260,16 @@ def _hybrid_realisation(seed: int, epochs: int, sweep: bool = False) -> dict:
     return out
 
 
+def _removed_share(alone: float, hybrid: float, onestep: float) -> tuple[float, float]:
+    """``(accumulated, removed_pct)``: the error accumulation adds to the one-step MAE [um] (alone - onestep),
+    and the share of it the hybrid removes [%], 100 (alone - hybrid) / accumulated; NaN where nothing
+    accumulated (accumulated <= 0) or the free run diverged."""
+    acc = alone - onestep
+    if not (math.isfinite(alone) and math.isfinite(hybrid) and acc > 0.0):
+        return (acc if math.isfinite(acc) else math.nan), math.nan
+    return acc, 100.0 * (alone - hybrid) / acc
+
+
 def _sweep_table(sweep: dict) -> dict:
     """The sweep per cutoff and frequency: MAE alone, best hybrid, best N, one-step [um], cut [%]."""
     table = {}
@@ -279,7 +289,7 @@ def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
     epochs = 5 if quick else ANFIS_EPOCHS
     runs = [_hybrid_realisation(seed + 1000 * i, epochs, sweep=(i == 0)) for i in range(n_real)]
     metrics, published = {}, {}
-    cuts = {}
+    cuts, shares, thesis_bounds = {}, {}, {}
     for f, pub in HYBRID_TABLE.items():
         alone = np.array([r["mae"][f][0] for r in runs])
         hyb = np.array([r["mae"][f][1] for r in runs])  # (realisations, N)
@@ -297,8 +307,16 @@ def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
         published[f"improvement_pct_f{f}"] = 100.0 * (1.0 - min(pub[1:]) / pub[0])
         metrics[f"onestep_mae_um_f{f}"] = float(np.median(one))
         metrics[f"sensor_mae_um_f{f}"] = float(np.median([r["sensor_mae"][f] for r in runs]))
+        # the accumulated error (free run minus one-step) and the share of it the best N removes
+        metrics[f"accumulated_mae_um_f{f}"], metrics[f"accumulated_removed_pct_f{f}"] = _removed_share(
+            metrics[f"mae_um_fuzzy_f{f}"], float(med[k]), metrics[f"onestep_mae_um_f{f}"])
+        # the thesis's share, with the twin's one-step MAE standing in for the rig's (the thesis gives none)
+        published[f"accumulated_removed_pct_f{f}"] = _removed_share(pub[0], min(pub[1:]),
+                                                                    metrics[f"onestep_mae_um_f{f}"])[1]
+        thesis_bounds[f] = [published[f"improvement_pct_f{f}"], 100.0]
         # each realisation's own best-N cut, to show the spread
         cuts[f] = [float(100.0 * (1.0 - h.min() / a)) for h, a in zip(hyb, alone)]
+        shares[f] = [_removed_share(a, float(h.min()), o)[1] for h, a, o in zip(hyb, alone, one)]
     first = runs[0]["first_sample"]
     notes = ["Error metric: MAE over 1 s (1000 samples at Ts = 1 ms) of +/-20 V triangles, in um, as the thesis "
              f"states; the first {first} samples (the longest window) are left out of every column alike.",
@@ -320,6 +338,18 @@ def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "the same samples (0.09 um resolution, noise and the sensor's low-pass lag): the part of every "
              "column's error that lies in the measurement the errors are taken against, which neither the model "
              "nor the method can remove.",
+             "accumulated_removed_pct_* judges the method as ch4.3 argues for it: by the share of the "
+             "accumulated error it removes, 100 (MAE alone - best hybrid MAE) / (MAE alone - one-step MAE), with "
+             "accumulated_mae_um_* = MAE alone - one-step MAE (what error accumulation adds; null where the free run "
+             "is not worse than one-step prediction). The thesis gives no one-step MAE for its ch4.3 model: its "
+             "published share uses the twin's one-step MAE in its place (the one-step error is mostly the "
+             "sensor's, which the twin models); params.thesis_accumulated_removed_pct_bounds gives the bounds "
+             "that need no one-step MAE: at least the thesis's cut (one-step MAE 0) and at most 100 % (the "
+             "hybrid not below one-step prediction). On the twin the share can pass 100 %: its best hybrid "
+             "can fall below the one-step MAE, its rebuilt feedback (its own estimate N back plus the sensing "
+             "voltage's increments) being closer to the true displacement than the measured d(k-1), which "
+             "carries the sensor's quantisation, noise and lag; the accumulated error it is a share of is "
+             "small (accumulated_mae_um_*).",
              "params.cutoff_sweep (first realisation) refits the model at every cutoff of "
              f"{list(SWEEP_RCONDS)} and repeats the table for each: the less regularised models carry more "
              "accumulated error (mae_um_fuzzy above onestep_mae_um), and there the method cuts more; the figure "
@@ -330,6 +360,8 @@ def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
     params = {"realisations": n_real, "rules": [r["rules"] for r in runs], "rcond": [r["rcond"] for r in runs],
               "velocity_gain_um_per_v_s": [r["velocity_gain_um_per_v_s"] for r in runs], "first_sample": first,
               "improvement_pct_per_realisation": {str(f): c for f, c in cuts.items()},
+              "accumulated_removed_pct_per_realisation": {str(f): v for f, v in shares.items()},
+              "thesis_accumulated_removed_pct_bounds": {str(f): b for f, b in thesis_bounds.items()},
               "cutoff_sweep": _sweep_table(runs[0]["sweep"])}
 
     def figures():

@@ -39,8 +39,8 @@ from typing import Mapping, Sequence
 import numpy as np
 from numba import njit, prange
 
-from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int, require_positive, \
-    require_signal
+from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int, \
+    require_model_dict, require_positive, require_signal
 from piezohybrid.ident.sugeno import (
     SugenoFIS,
     _finite_matrix,
@@ -416,19 +416,19 @@ class SugenoEstimator:
         est.train_rmse_ = math.nan
         return est
 
-    def _check_fitted(self) -> None:
+    def fitted_fis(self) -> SugenoFIS:
+        """The fitted FIS; a one-line error for an estimator not fitted yet."""
         if not hasattr(self, "model_"):
             raise PiezoValueError("SugenoEstimator: expected a fitted model (call fit first), got an unfitted one")
+        return self.model_
 
     def predict(self, X) -> np.ndarray:
         """FIS output at the rows of X [output units]."""
-        self._check_fitted()
-        return self.model_.predict(X)
+        return self.fitted_fis().predict(X)
 
     def to_flat(self) -> np.ndarray:
         """Flat parameters ``[3.0, *SugenoFIS.to_array()]`` for :func:`~piezohybrid.ident.kernel.map_eval`."""
-        self._check_fitted()
-        return np.concatenate(([SUGENO_KIND], self.model_.to_array()))
+        return np.concatenate(([SUGENO_KIND], self.fitted_fis().to_array()))
 
     def refinable_indices(self) -> np.ndarray:
         """Indices into :meth:`to_flat` of the consequents (:func:`~piezohybrid.ident.sugeno.sugeno_gradient`'s
@@ -438,9 +438,9 @@ class SugenoEstimator:
 
     def with_flat(self, flat) -> "SugenoEstimator":
         """A fitted copy whose FIS is the flat parameters ``flat`` (``[3.0, *SugenoFIS.to_array()]``)."""
-        self._check_fitted()
+        fis = self.fitted_fis()
         out = copy.deepcopy(self)
-        out.model_ = SugenoFIS.from_array(np.asarray(flat)[1:], self.model_.input_names, self.model_.output_name)
+        out.model_ = SugenoFIS.from_array(np.asarray(flat)[1:], fis.input_names, fis.output_name)
         return out
 
     def hyperparameters(self) -> dict:
@@ -459,7 +459,7 @@ class SugenoEstimator:
 
     def to_dict(self) -> dict:
         """JSON-safe description: hyperparameters, the FIS and the ANFIS history."""
-        self._check_fitted()
+        fis = self.fitted_fis()
         t = self.anfis_
         history = None if t is None else {
             "train_error": [float(v) for v in t.train_error_],
@@ -472,7 +472,7 @@ class SugenoEstimator:
             "model": "SugenoEstimator",
             "format_version": _SUGENO_FORMAT_VERSION,
             "hyperparameters": self.hyperparameters(),
-            "fis": self.model_.to_dict(),
+            "fis": fis.to_dict(),
             "anfis_history": history,
             "train_rmse": float(self.train_rmse_),
         }
@@ -480,13 +480,7 @@ class SugenoEstimator:
     @classmethod
     def from_dict(cls, d: Mapping) -> "SugenoEstimator":
         """Rebuild a fitted estimator from :meth:`to_dict` output."""
-        if not isinstance(d, Mapping):
-            raise PiezoTypeError(f"d: expected a dict from SugenoEstimator.to_dict(), got {type(d).__name__}")
-        if d.get("model") != "SugenoEstimator":
-            raise PiezoValueError(f"d['model']: expected 'SugenoEstimator', got {d.get('model')!r}")
-        if d.get("format_version") != _SUGENO_FORMAT_VERSION:
-            raise PiezoValueError(
-                f"d['format_version']: expected {_SUGENO_FORMAT_VERSION}, got {d.get('format_version')!r}")
+        require_model_dict(d, "SugenoEstimator", _SUGENO_FORMAT_VERSION)
         try:
             h = d["hyperparameters"]
             anfis = None if h["anfis"] is None else Anfis(**h["anfis"])

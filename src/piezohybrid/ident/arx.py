@@ -33,7 +33,7 @@ import math
 import numpy as np
 from numba import njit
 
-from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_positive
+from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_model_dict, require_positive
 
 __all__ = ["ARX", "ARX_KIND", "arx_eval", "arx_gradient", "arx_eval_rows", "arx_refinable"]
 
@@ -269,14 +269,7 @@ class ARX:
     @classmethod
     def from_dict(cls, d: dict) -> "ARX":
         """Rebuild a fitted model from :meth:`to_dict` output."""
-        if not isinstance(d, dict):
-            raise PiezoTypeError(f"d: expected a dict from ARX.to_dict(), got {type(d).__name__}")
-        if d.get("model") != "ARX":
-            raise PiezoValueError(f"d['model']: expected 'ARX', got {d.get('model')!r}")
-        if d.get("format_version") != _FORMAT_VERSION:
-            raise PiezoValueError(
-                f"d['format_version']: expected {_FORMAT_VERSION}, got {d.get('format_version')!r}"
-            )
+        require_model_dict(d, "ARX", _FORMAT_VERSION)
         try:
             hyper = d["hyperparameters"]
             model = cls(ridge=hyper["ridge"], fit_intercept=hyper["fit_intercept"])

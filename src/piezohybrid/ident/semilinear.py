@@ -77,6 +77,7 @@ from piezohybrid.errors import (
     PiezoTypeError,
     PiezoValueError,
     require_int,
+    require_model_dict,
     require_positive,
 )
 from piezohybrid.ident.arx import check_matrix, check_target
@@ -665,14 +666,7 @@ class SemiLinearANN:
     @classmethod
     def from_dict(cls, d: dict) -> "SemiLinearANN":
         """Rebuild a fitted model from :meth:`to_dict` output."""
-        if not isinstance(d, dict):
-            raise PiezoTypeError(f"d: expected a dict from SemiLinearANN.to_dict(), got {type(d).__name__}")
-        if d.get("model") != "SemiLinearANN":
-            raise PiezoValueError(f"d['model']: expected 'SemiLinearANN', got {d.get('model')!r}")
-        if d.get("format_version") != _FORMAT_VERSION:
-            raise PiezoValueError(
-                f"d['format_version']: expected {_FORMAT_VERSION}, got {d.get('format_version')!r}"
-            )
+        require_model_dict(d, "SemiLinearANN", _FORMAT_VERSION)
         if d.get("activation", "tanh") != "tanh":
             raise PiezoValueError(f"d['activation']: expected 'tanh', got {d.get('activation')!r}")
         try:
