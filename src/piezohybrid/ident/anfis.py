@@ -355,12 +355,9 @@ class SugenoEstimator:
 
     def __init__(self, radii=0.5, squash: float = 1.25, accept: float = 0.5, reject: float = 0.15,
                  anfis: Anfis | None = None, rcond: float | None = None) -> None:
-        self.radii = radii
-        self.rcond = rcond
-        self.squash = squash
-        self.accept = accept
-        self.reject = reject
-        self.anfis = anfis
+        # the hyperparameters as given (checked at fit); the clustering's, then the trainer's
+        self.radii, self.squash, self.accept, self.reject = radii, squash, accept, reject
+        self.anfis, self.rcond = anfis, rcond
 
     def _check_hyper(self):
         r = np.asarray(self.radii, dtype=np.float64)
