@@ -86,7 +86,7 @@ def cmd_simulate(args) -> int:
     import numpy as np
 
     from . import drive as drives
-    from .engine import signals as sg
+    from . import signals as sg
     from .engine.runner import simulate
     from .plant.twin import Twin
     twin = Twin(args.preset, _parse_set(args.set))

@@ -5,7 +5,7 @@ import pytest
 import piezohybrid as ph
 from piezohybrid import metrics
 from piezohybrid.analysis import drops, sensing
-from piezohybrid.engine import signals
+from piezohybrid import signals
 from piezohybrid.experiments.ch3 import drop_signal
 
 STACK = "nec-ae0505d44h40"

@@ -4,7 +4,7 @@ import pytest
 
 from piezohybrid import Twin, simulate
 from piezohybrid.drive import VoltageDrive
-from piezohybrid.engine import signals as sg
+from piezohybrid import signals as sg
 from piezohybrid.experiments.common import calibrated_run, window
 
 

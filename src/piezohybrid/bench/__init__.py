@@ -42,8 +42,11 @@ import numpy as np
 #: Rounds in which the compiled loop, plain Python and python-control are timed in turns.
 ROUNDS = 3
 
-TARGETS = {"compiled_vs_python": 150.0, "compiled_vs_control_per_step": 500.0, "real_time_factor": 500.0,
+TARGETS = {"compiled_vs_python": 150.0, "compiled_vs_control_per_step": 500.0,
+           "engine_kernel_vs_handwritten_loop": 1.2, "user_drive_vs_builtin": 1.2,
            "batch_vs_single_per_member_step": 3.0, "batch_all_cores_vs_one_core": 1.0, "cold_start_s": 2.0}
+#: targets met when the measured ratio is at most the goal (the others: at least the goal)
+AT_MOST = ("engine_kernel_vs_handwritten_loop", "user_drive_vs_builtin", "cold_start_s")
 #: Batch kernels the bench times (``engine.batch``); "auto" takes the first that covers the batch.
 BATCH_KERNELS = ("stack8", "members")
 
@@ -111,6 +114,32 @@ def bench_compiled(duration: float) -> dict[str, float]:
         e2e = min(e2e, time.perf_counter() - t0)
     return {"kernel_s_per_step": best / ref.size, "simulate_s_per_step": e2e / ref.size,
             "handwritten_s_per_step": hand / ref.size, "simulated_s": ref.size * ts}
+
+
+def bench_user_drive(duration: float) -> dict[str, float]:
+    """Kernel time per step of a user-registered drive and of the built-in DCA it copies [s], in turns."""
+    from ..engine.runner import run_compiled
+    from ..plant import electronics as el
+    twin, drive, ref, ts = _stack_case(duration)
+    from .user_drive import UserDCA
+    user = UserDCA(offset=0.0)
+    cp = twin.compile(ts, drive.plant_config())
+    native = drive.reference_from_displacement(twin, ref)
+    best = {"builtin": np.inf, "user": np.inf}
+    recs = {}
+    for rep in range(4):  # the first round compiles or loads both loops
+        for key, d in (("builtin", drive), ("user", user)):
+            rec = np.zeros((ref.size, el.N_REC_BASE + 1), order="F")
+            dp = d.params(twin, ts)
+            t0 = time.perf_counter()
+            run_compiled(cp, cp.init_state(), native, d, d.init_state(dp), dp, 0, rec,
+                         np.zeros(el.N_EV, np.int64), np.zeros(el.N_EV), np.zeros(el.N_EV))
+            if rep > 0:
+                best[key] = min(best[key], time.perf_counter() - t0)
+            recs[key] = rec
+    if not np.array_equal(recs["builtin"], recs["user"]):
+        raise RuntimeError("bench: the user-registered DCA and the built-in DCA disagree")
+    return {"builtin_s_per_step": best["builtin"] / ref.size, "user_s_per_step": best["user"] / ref.size}
 
 
 def bench_python(steps: int) -> float:
@@ -287,6 +316,7 @@ def run_bench(quick: bool = False) -> dict:
         py = min(py, bench_python(500 if quick else 2000))
         ctl = min(ctl, bench_control_python(100 if quick else 500))
         ctl_overhead = min(ctl_overhead, bench_control(200 if quick else 1000))
+    user = bench_user_drive(0.25 if quick else 1.0)
     batch = bench_batch(64 if quick else 256, 400 if quick else 8000)
     cold = bench_cold_start()
     k = comp["kernel_s_per_step"]
@@ -304,6 +334,9 @@ def run_bench(quick: bool = False) -> dict:
            "handwritten_loop_ns_per_step": comp["handwritten_s_per_step"] * 1e9,
            "real_time_factor_handwritten_loop": 2.5e-5 / comp["handwritten_s_per_step"],
            "engine_kernel_vs_handwritten_loop": k / comp["handwritten_s_per_step"],
+           "user_drive_ns_per_step": user["user_s_per_step"] * 1e9,
+           "builtin_drive_ns_per_step": user["builtin_s_per_step"] * 1e9,
+           "user_drive_vs_builtin": user["user_s_per_step"] / user["builtin_s_per_step"],
            **{f"{key.replace('_s_per_member_step', '')}_ns_per_member_step": v * 1e9 for key, v in batch.items()
               if key.endswith("_s_per_member_step")},
            "batch_setup_ms_per_member": batch["batch_setup_s_per_member"] * 1e3,
@@ -325,7 +358,7 @@ def run_bench(quick: bool = False) -> dict:
     res["batch_vs_single_target_ratio"] = min(res["batch_vs_single_per_member_step"],
                                               res["batch_vs_single_simulation_only_per_member_step"])
     checked = {"batch_vs_single_per_member_step": "batch_vs_single_target_ratio"}
-    targets = {name: (res[checked.get(name, name)] >= goal if name != "cold_start_s" else res[name] <= goal)
+    targets = {name: (res[checked.get(name, name)] >= goal if name not in AT_MOST else res[name] <= goal)
                for name, goal in TARGETS.items()}
     # "faster still on all cores" is strict, and cannot be judged with one thread (None: not measurable)
     targets["batch_all_cores_vs_one_core"] = (None if n_all == 1 else

@@ -8,7 +8,7 @@ from ..drive.voltage import VoltageDrive
 from ..errors import require_positive
 from ..plant.hysteresis import fit_prandtl_ishlinskii
 from ..plant.twin import Twin
-from . import signals as sg
+from .. import signals as sg
 from .runner import simulate
 
 

@@ -20,7 +20,7 @@ Conventions
   unless it is passed explicitly, in which case it is checked against the time base and kept
   exactly.
 * ``duration = n * dt``: the span that ``n`` zero-order-held samples cover, as for the
-  generators of :mod:`piezohybrid.engine.signals`.
+  generators of :mod:`piezohybrid.signals`.
 * Signals are stored as read-only float64 arrays. They may hold NaN or inf (a diverged run is
   still worth looking at); :meth:`SimulationResult.summary` counts them and
   :meth:`SimulationResult.to_dict` writes them as ``null``.

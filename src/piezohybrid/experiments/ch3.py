@@ -9,7 +9,7 @@ from .. import metrics as M
 from ..analysis import dca as adca
 from ..analysis import sensing as asens
 from ..drive import DCA, CapacitorInsertion, ChargeAmplifier, VoltageDrive
-from ..engine import signals as sg
+from .. import signals as sg
 from ..engine.runner import simulate
 from ..plant.twin import Twin
 from .base import ExperimentResult, experiment

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..drive import VoltageDrive
-from ..engine import signals as sg
+from .. import signals as sg
 from ..engine.runner import simulate
 from ..plant.twin import Twin
 

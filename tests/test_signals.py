@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy import signal as sps
 
-from piezohybrid.engine import signals as sig
+from piezohybrid import signals as sig
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
 
 
