@@ -38,3 +38,29 @@ def test_python_control_peer_follows_the_engine_trajectory():
     np.testing.assert_allclose(st1["z"], z_hist[-1], rtol=1e-7, atol=1e-9 * scale.max())
     # the loop moved: the charge followed the reference by a measurable amount
     assert np.ptp(want[0]) > 0.0
+
+
+def test_the_plain_python_peer_runs_the_same_loop_as_the_engine():
+    # bench_python runs simulate with NUMBA_DISABLE_JIT=1 in a child process: the drives must register and
+    # the loop must run as plain Python there, and give the compiled run's trajectory
+    import json
+    import os
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    import piezohybrid as ph
+    code = ("import json, numpy as np, piezohybrid as ph\n"
+            "tw = ph.Twin('nec-ae0505d44h40')\n"
+            "ref = 1e-5 * (1 - np.cos(2 * np.pi * 10.0 * np.arange(120) * tw.sample_time)) / 2\n"
+            "r = ph.simulate(tw, ph.drive.DCA(offset=0.0), ref, reference_kind='displacement')\n"
+            "print(json.dumps(r['x'].tolist()))\n")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-W", "ignore", "-c", code], env=env, capture_output=True, text=True,
+                         check=True, timeout=600)
+    x_py = np.array(json.loads(out.stdout))
+    tw = ph.Twin("nec-ae0505d44h40")
+    ref = 1e-5 * (1 - np.cos(2 * np.pi * 10.0 * np.arange(120) * tw.sample_time)) / 2
+    x = ph.simulate(tw, ph.drive.DCA(offset=0.0), ref, reference_kind="displacement")["x"]
+    np.testing.assert_allclose(x_py, x, rtol=1e-9, atol=1e-15)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 
-from numba import types
+from numba import config, types
 from numba.core.extending import (NativeValue, models, overload, register_model, typeof_impl, unbox)
 from numba.core.registry import CPUDispatcher
 
@@ -84,10 +84,10 @@ def drive_tag(step) -> DriveTag:
 
     ``step`` must be a numba ``@njit`` function ``step(state, params, ref, vs, disp, t, out)``.
     """
-    if not isinstance(step, CPUDispatcher):
+    if not (isinstance(step, CPUDispatcher) or (config.DISABLE_JIT and inspect.isfunction(step))):
         raise PiezoTypeError(f"step: expected a numba @njit function step(state, params, ref, vs, disp, t, out), "
                              f"got {type(step).__name__}")
-    fn = step.py_func
+    fn = getattr(step, "py_func", step)  # a plain function only with NUMBA_DISABLE_JIT=1
     key = f"{fn.__module__}.{fn.__qualname__}:{_fingerprint(fn)}"
     known = _STEPS.get(key)
     if known is not None and known is not step:
@@ -101,7 +101,8 @@ def drive_step(tag, state, params, ref, vs, disp, t, out):
 
     The Python form lets a loop's ``py_func`` run as an independent check of the compiled loop.
     """
-    _STEPS[tag.key].py_func(state, params, ref, vs, disp, t, out)
+    step = _STEPS[tag.key]
+    getattr(step, "py_func", step)(state, params, ref, vs, disp, t, out)
 
 
 @overload(drive_step, inline="always")
