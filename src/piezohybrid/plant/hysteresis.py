@@ -36,7 +36,6 @@ from typing import Callable
 
 import numpy as np
 from numba import njit
-from scipy.optimize import nnls
 
 from piezohybrid.plant.stages import play, slip_element
 from piezohybrid.errors import (
@@ -621,6 +620,7 @@ def fit_prandtl_ishlinskii(u, y, n_operators: int = 10, thresholds=None, *,
         y_mean = float(y.mean())
         a = a - a_mean
         b = y - y_mean
+    from scipy.optimize import nnls  # here, not at import: scipy.optimize is a third of the package's import time
     coef, _ = nnls(a, b, maxiter=50 * n_cols)
     c = float(y_mean - a_mean @ coef) if offset else 0.0
     if has_zero:
