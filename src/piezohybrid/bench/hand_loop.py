@@ -129,8 +129,9 @@ def stack_dca_loop(ref, dstate, dp, PhiT, GamT, CrT, DrT, eidx, hk, hf, hfk, hs,
             q0 = z[iq]
             u[ih2] = shfrac[0] * (pi_step(q0, shr[0, :nsh], shw[0, :nsh], shs[0, :nsh]) - q0)
         outputs(PhiT, GamT, z, u, znew)  # Phi z + Gamma u, the same dense product
-        q, vh, slope = _solve_hysteresis(znew[iq] + (1.0 - th) * g * vh0, th * g, hk[0, :nh], hf[0, :nh],
-                                         hfk[0, :nh], hs[0, :nh], hs_next[0, :nh], hmax[0], z[iq], vh0, slope)
+        q, vh, slope = _solve_hysteresis(znew[iq] + (1.0 - th) * g * vh0, th * g,
+                                         (hk[0, :nh], hf[0, :nh], hfk[0, :nh], hs[0, :nh], hs_next[0, :nh]), hmax[0],
+                                         (z[iq], vh0, slope))
         vmean = (1.0 - th) * vh0 + th * vh
         for r in range(nz):
             znew[r] = znew[r] + GamT[ivh, r] * vmean

@@ -481,9 +481,9 @@ def _kernel(blk, terms, eidx, rec_src, stride):
                 q_free = fx[3, j]
                 rres = q - q_free - fx[4, j] * fx[1, j]
                 if not slip_converged(rres, q, q_free):
-                    q, v, dv = newton_finish(q, q_free, fx[4, j], fx[5, j], fx[6, j], rres, fx[1, j],
-                                             fx[2, j], hkl[:nh, j], hfl[:nh, j], hfkl[:nh, j], hsb[co:co + nh, j],
-                                             hsb[no:no + nh, j])
+                    q, v, dv = newton_finish(q_free, fx[4, j], (fx[5, j], fx[6, j]), (q, rres, fx[1, j], fx[2, j]),
+                                             (hkl[:nh, j], hfl[:nh, j], hfkl[:nh, j], hsb[co:co + nh, j],
+                                              hsb[no:no + nh, j]))
                     fx[0, j] = q
                     fx[1, j] = v
                     fx[2, j] = dv
@@ -527,8 +527,9 @@ def _kernel(blk, terms, eidx, rec_src, stride):
             st[S_AVG, j] = avg
             st[S_LIM, j] = current_limit(avg, P[K_IPEAK, j], P[K_IAVG, j])
             cnt[EV_NEAR_RAIL, j] += outside(st[S_VH0, j], P[K_NEAR_LO, j], P[K_NEAR_HI, j])
-            st[S_XS0, j], st[S_XS1, j] = sensor_lowpass(st[S_XS0, j], st[S_XS1, j], yl[4, j], P[K_PH0, j], P[K_PH1, j],
-                                                        P[K_PH2, j], P[K_PH3, j], P[K_GS0, j], P[K_GS1, j])
+            st[S_XS0, j], st[S_XS1, j] = sensor_lowpass(st[S_XS0, j], st[S_XS1, j], yl[4, j],
+                                                        (P[K_PH0, j], P[K_PH1, j], P[K_PH2, j], P[K_PH3, j]),
+                                                        (P[K_GS0, j], P[K_GS1, j]))
         if rec_due == 0:
             for c in range(rec_src.shape[0]):
                 s = rec_src[c]

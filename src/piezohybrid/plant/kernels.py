@@ -56,15 +56,18 @@ def outputs(CT, DT, z, u, y):
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def _solve_hysteresis(q_free, g, k, f, fk, s, s_next, hmax, q_prev, v_prev, slope_prev):
+def _solve_hysteresis(q_free, g, elements, hmax, previous):
     """Root of q = q_free + g * H(q) for the Maxwell-slip H (g <= 0). Returns (q, v_h, dv_h/dq).
 
-    The first guess linearises H about the previous step (value ``v_prev``, slope
+    ``elements`` = (k, f, fk, s, s_next): the elements' elastances [V/C], break-away voltages [V],
+    f / k [C], slider positions [C] and the array that receives the positions at the returned charge;
+    ``previous`` = (q_prev, v_prev, slope_prev) of the previous step [C, V, V/C]. The first guess linearises H about the previous step (value ``v_prev``, slope
     ``slope_prev`` at ``q_prev``); it is exact unless an element changes between
     elastic and slipping within the step, so one trial evaluation usually
     confirms it. Otherwise a bracketed Newton iteration on the piecewise-linear H finishes.
-    ``s_next`` receives the slider positions at the returned charge; ``fk`` = f / k [C].
     """
+    k, f, fk, s, s_next = elements
+    q_prev, v_prev, slope_prev = previous
     if k.shape[0] == 0:
         return q_free, 0.0, 0.0
     if g == 0.0:  # the charge does not depend on v_h (current source without a leakage path)
@@ -75,17 +78,21 @@ def _solve_hysteresis(q_free, g, k, f, fk, s, s_next, hmax, q_prev, v_prev, slop
     r = q - q_free - g * v
     if slip_converged(r, q, q_free):
         return q, v, dv
-    return newton_finish(q, q_free, g, q_free + g * hmax, q_free - g * hmax, r, v, dv, k, f, fk, s, s_next)
+    return newton_finish(q_free, g, (q_free + g * hmax, q_free - g * hmax), (q, r, v, dv), elements)
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def newton_finish(q, q_free, g, lo, hi, r, v, dv, k, f, fk, s, s_next):
+def newton_finish(q_free, g, bracket, trial, elements):
     """The bracketed Newton iterations of :func:`_solve_hysteresis` after a first trial that failed.
 
-    ``q`` is the trial charge [C], ``r`` its residual [C], ``v, dv`` the slip voltage [V] and slope
-    [V/C] there, ``[lo, hi]`` the bracket [C]. At most 59 more trials (60 with the first); if none
-    converges, the last Newton step is returned with the last trial's ``v, dv``.
+    ``bracket`` = (lo, hi) [C]; ``trial`` = (q, r, v, dv): the trial charge [C], its residual [C], the
+    slip voltage [V] and slope [V/C] there; ``elements`` as for :func:`_solve_hysteresis`. At most 59
+    more trials (60 with the first); if none converges, the last Newton step is returned with the last
+    trial's ``v, dv``.
     """
+    lo, hi = bracket
+    q, r, v, dv = trial
+    k, f, fk, s, s_next = elements
     for _ in range(59):
         q, lo, hi = _newton_step(q, r, g, dv, lo, hi)
         v, dv = maxwell_slip_trial_next(q, k, f, fk, s, s_next)
@@ -153,8 +160,8 @@ def plant_substep(p, st, hs_next, znew, qsol, hslope, vh_prev):
         th = htheta[e]
         vh0 = vh_prev[e]
         q_free, gg = theta_free_charge(znew[iq], th, GamT[ivh, iq], vh0)
-        q, vh, slope = _solve_hysteresis(q_free, gg, p.hk[e, :nh], p.hf[e, :nh], p.hfk[e, :nh], hs[e, :nh],
-                                         hs_next[e, :nh], p.hmax[e], z[iq], vh0, hslope[e])
+        q, vh, slope = _solve_hysteresis(q_free, gg, (p.hk[e, :nh], p.hf[e, :nh], p.hfk[e, :nh], hs[e, :nh],
+                                                      hs_next[e, :nh]), p.hmax[e], (z[iq], vh0, hslope[e]))
         hslope[e] = slope
         vmean = theta_mean(th, vh0, vh)
         for r in range(nz):
@@ -176,5 +183,5 @@ def plant_commit(eidx, hs, hs_next, z, znew):
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def sensor_step(phis, gams, xs, x_true):
     """Advance the displacement sensor's second-order low-pass (exact ZOH) and return its output [m]."""
-    xs[0], xs[1] = sensor_lowpass(xs[0], xs[1], x_true, phis[0], phis[1], phis[2], phis[3], gams[0], gams[1])
+    xs[0], xs[1] = sensor_lowpass(xs[0], xs[1], x_true, (phis[0], phis[1], phis[2], phis[3]), (gams[0], gams[1]))
     return xs[0]

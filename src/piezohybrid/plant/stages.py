@@ -84,11 +84,13 @@ def sensor_reading(x_filtered, noise, resolution):
 
 
 @njit(**_OPTS)
-def sensor_lowpass(x0, x1, x_true, p0, p1, p2, p3, g0, g1):
+def sensor_lowpass(x0, x1, x_true, phi, gam):
     """One exact-ZOH step of the sensor's second-order low-pass: (x0, x1) -> new (x0, x1) [m, m/s].
 
-    ``p0..p3`` is the row-major 2x2 transition matrix, ``g0, g1`` its input column.
+    ``phi`` = (p0, p1, p2, p3) is the row-major 2x2 transition matrix, ``gam`` = (g0, g1) its input column.
     """
+    p0, p1, p2, p3 = phi
+    g0, g1 = gam
     a0 = p0 * x0 + p1 * x1 + g0 * x_true
     a1 = p2 * x0 + p3 * x1 + g1 * x_true
     return flush(a0), flush(a1)
