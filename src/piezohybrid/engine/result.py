@@ -394,6 +394,7 @@ class BatchResult(Trace):
     _strict_names = True
     _read_only = True
     _allow_nonfinite = True
+    _allow_empty = True  # record=() keeps the event counts only
     _units_required = True
     _min_samples = 1
 
@@ -401,6 +402,7 @@ class BatchResult(Trace):
                  rerun: tuple = (), *, units=None, dt=None, copy: bool = False):
         if units is None and isinstance(signals, Mapping):
             units = {name: BATCH_UNITS.get(name, "") for name in signals}
+        self._counts_in = event_counts
         super().__init__(signals, units, dt, time=time, member_axis=True, copy=copy)
         kinds = tuple(event_kinds)
         if not all(isinstance(k, str) and k for k in kinds):
@@ -414,6 +416,10 @@ class BatchResult(Trace):
         self.kernel = str(kernel)
         self.kernel_note = str(kernel_note)
         self.rerun = tuple(int(b) for b in rerun)
+
+    def _empty_members(self) -> int:
+        """The member count of a batch that recorded no signal: the rows of its event counts."""
+        return int(np.asarray(self._counts_in).shape[0]) if hasattr(self, "_counts_in") else 0
 
     def events(self, member: int) -> dict[str, int]:
         """Event counts of one member by kind (kinds with no event left out)."""

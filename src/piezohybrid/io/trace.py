@@ -259,6 +259,7 @@ class Trace:
     #: type name in files ("piezohybrid." + this)
     kind = "Trace"
     _container = "columns"
+    _allow_empty = False  # a trace with no signals (only a time base): a batch that records events only
     _strict_names = False
     _read_only = False
     _allow_nonfinite = False
@@ -322,7 +323,7 @@ class Trace:
         c = self._container
         if not isinstance(signals, Mapping):
             raise PiezoTypeError(f"{where}{c}: expected a dict of name -> 1-D array, got {type(signals).__name__}")
-        if not signals:
+        if not signals and not self._allow_empty:
             raise PiezoValueError(f"{where}{c}: expected a non-empty dict of name -> 1-D array, got an empty one")
         ndim = 2 if self._member_axis else 1
         out: dict[str, np.ndarray] = {}
@@ -439,11 +440,15 @@ class Trace:
         """Number of members (None without a member axis)."""
         if not self._member_axis:
             return None
+        if not self._signals:  # only with _allow_empty; the subclass knows its members
+            return self._empty_members()
         return int(next(iter(self._signals.values())).shape[0])
 
     @property
     def n_samples(self) -> int:
         """Number of samples (per member)."""
+        if not self._signals:  # only with _allow_empty, which needs a time base
+            return int(self._time.shape[0])
         return int(next(iter(self._signals.values())).shape[-1])
 
     @property
