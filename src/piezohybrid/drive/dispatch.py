@@ -9,9 +9,10 @@ from numba import njit
 
 from .charge_amp import charge_amp_step, comstock_step
 from .dca import dca_step
+from .drift import fused_step, leaky_step, lpf_step, reset_step
 from .feedforward import inverse_pi_step
-from .layout import (CHARGE_AMP, COMSTOCK, DCA, INVERSE_PI, OUT_AUX, OUT_DAC, OUT_IINJ,
-                     OUT_VSENSE, PID, VOLTAGE)
+from .layout import (CHARGE_AMP, COMSTOCK, DCA, DRIFT_LEAKY, DRIFT_LPF, DRIFT_RESET, FUSED, INVERSE_PI, OUT_AUX,
+                     OUT_DAC, OUT_IINJ, OUT_VSENSE, PID, VOLTAGE)
 from .pid import pid_step
 from .voltage import voltage_step
 
@@ -35,3 +36,11 @@ def drive_step(kind, state, params, ref, vs, disp, t, out):
         out[OUT_IINJ] = 0.0
         out[OUT_VSENSE] = 0.0
         out[OUT_AUX] = v
+    elif kind == DRIFT_LPF:
+        lpf_step(state, params, ref, vs, disp, t, out)
+    elif kind == DRIFT_RESET:
+        reset_step(state, params, ref, vs, disp, t, out)
+    elif kind == DRIFT_LEAKY:
+        leaky_step(state, params, ref, vs, disp, t, out)
+    elif kind == FUSED:
+        fused_step(state, params, ref, vs, disp, t, out)

@@ -28,6 +28,11 @@ CHARGE_AMP = 2
 COMSTOCK = 3
 PID = 4
 INVERSE_PI = 5
+DRIFT_LPF = 6
+DRIFT_RESET = 7
+DRIFT_LEAKY = 8
+FUSED = 9
 
 CODES = {"voltage": VOLTAGE, "dca": DCA, "charge_amp": CHARGE_AMP, "comstock": COMSTOCK,
-         "pid": PID, "inverse_pi": INVERSE_PI}
+         "pid": PID, "inverse_pi": INVERSE_PI,
+         "dca_lpf": DRIFT_LPF, "dca_reset": DRIFT_RESET, "dca_leaky": DRIFT_LEAKY, "dca_fused": FUSED}
