@@ -191,3 +191,65 @@ def horizon_figure(horizons, curves: dict, title: str, unit: str = "um") -> Figu
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, ncol=3)
     return fig
+
+
+def drift_figure(traces: dict, x_range: float) -> Figure:
+    """ch5-drift: displacement against time per drive and the slow error [m]; ``traces[name] = (t, x, t_slow, e_slow)``."""
+    fig, (ax, ax2) = _fig(nrows=2, height=3.4)
+    for name, (t, x, ts_, es) in traces.items():
+        ax.plot(t, np.asarray(x) * UM, lw=0.5, label=name)
+        ax2.plot(ts_, np.asarray(es) * UM, label=name)
+    ax.set_ylabel("displacement [um]")
+    ax.set_title("10 Hz sine with the ADC offset on (twin, ch5 Fig 5)")
+    ax2.axhspan(-0.1 * x_range * UM, 0.1 * x_range * UM, color="0.9", label="10 % of range")
+    ax2.set_ylabel("slow error [um]")
+    ax2.set_xlabel("time [s]")
+    for a in (ax, ax2):
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=7, ncol=3)
+    return fig
+
+
+def fusion_mse_figure(w, mse_eq, mse_sim, w_opt: float) -> Figure:
+    """ch5-fusion-weight: MSE of the fused charge against w_a, eqs 29-31 and simulation [C^2] (ch5 Fig 6)."""
+    fig, (ax,) = _fig()
+    x = 1.0 - np.asarray(w, dtype=float)
+    ax.loglog(np.maximum(x, 1e-6), mse_eq, "o-", label="eqs 29-31, twin statistics")
+    ax.loglog(np.maximum(x, 1e-6), mse_sim, "s--", label="closed-loop simulation")
+    ax.axvline(1.0 - w_opt, color="k", lw=0.8, label=f"optimum w_a = {w_opt:.5g}")
+    ax.set_xlabel("1 - w_a")
+    ax.set_ylabel("MSE of the fused charge [C^2]")
+    ax.set_title("Fusion weight (twin, ch5 Fig 6)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    return fig
+
+
+def tracking_figure(traces: dict) -> Figure:
+    """ch5-tracking: reference, model alone and fused per frequency; ``traces[key] = {t, ref, model, fused, dca}`` [m]."""
+    fig, axes = _fig(ncols=len(traces), width=4.6)
+    for ax, (key, tr) in zip(axes, traces.items()):
+        ax.plot(tr["t"], tr["ref"] * UM, "k", lw=1.2, label="desired")
+        for name in ("model", "fused"):
+            ax.plot(tr["t"], tr[name] * UM, lw=0.8, label=name)
+        ax.set_title(key.replace("f", "").replace("p", ".") + " Hz")
+        ax.set_xlabel("time [s]")
+        ax.grid(True, alpha=0.3)
+    axes[0].set_ylabel("displacement [um]")
+    axes[0].legend(fontsize=7)
+    return fig
+
+
+def decaying_triangle_figure(runs: dict, ref) -> Figure:
+    """ch5-decaying-triangle: desired and actual displacement of each scenario; ``runs[name] = (t, x, per_s)`` [m]."""
+    fig, (ax,) = _fig(width=8.0)
+    t0 = next(iter(runs.values()))[0]
+    ax.plot(t0, np.asarray(ref) * UM, "k", lw=1.2, label="desired")
+    for name, (t, x, _) in runs.items():
+        ax.plot(t, np.asarray(x) * UM, lw=0.7, label=name)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("displacement [um]")
+    ax.set_title("Decaying 5 Hz triangle (twin, ch5 Fig 10)")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    return fig
