@@ -23,7 +23,7 @@ import numpy as np
 from ..errors import PiezoValueError, require_choice, require_finite, require_positive
 
 __all__ = ["drift_rate", "time_to_limit", "lpf_offset_charge", "leaky_offset_charge", "remedy_coefficient",
-           "tracking_error", "lowest_tracking_frequency", "reset_error_bound"]
+           "tracking_error", "loop_tracking_ratio", "lowest_tracking_frequency", "reset_error_bound"]
 
 _KINDS = ("lpf", "leaky")
 
@@ -89,6 +89,28 @@ def tracking_error(kind: str, corner: float, ts: float, freq) -> np.ndarray:
     if np.any(f <= 0) or np.any(f >= 0.5 / ts):
         raise PiezoValueError(f"freq: expected frequencies in (0, {0.5 / ts:g}) Hz, got {freq!r}")
     return c / (1.0 - np.exp(-2j * np.pi * f * ts))
+
+
+def loop_tracking_ratio(kind: str, corner: float, ts: float, c_load: float, r_total: float, k: float,
+                        freq) -> np.ndarray:
+    """Charge response of the remedy's loop over the plain DCA's, (z - a + b) / (z - a + b H(z)), at ``freq`` [Hz].
+
+    The loop of ch3 eq 10 (a = exp(-Ts / (R C)), b = Ts k / R) with the
+    remedy's H(z) in place of the integrator's unit gain: q / q_d = b / (z - a + b H).
+    kind, corner, ts as :func:`tracking_error`; c_load C [F], r_total R [Ohm]
+    (the whole series path), k loop gain [V/C]. For b much larger than
+    |z - a| it tends to 1 / H = 1 + :func:`tracking_error`.
+    """
+    c = remedy_coefficient(kind, corner, ts)
+    f = np.asarray(freq, dtype=float)
+    if np.any(f <= 0) or np.any(f >= 0.5 / ts):
+        raise PiezoValueError(f"freq: expected frequencies in (0, {0.5 / ts:g}) Hz, got {freq!r}")
+    rc = require_positive("r_total", r_total) * require_positive("c_load", c_load)
+    a = np.exp(-ts / rc)
+    b = ts * require_positive("k", k) / r_total
+    z = np.exp(2j * np.pi * f * ts)
+    h = 1.0 / (1.0 + c / (1.0 - 1.0 / z))
+    return (z - a + b) / (z - a + b * h)
 
 
 def lowest_tracking_frequency(kind: str, corner: float, ts: float, tolerance: float) -> float:
