@@ -6,6 +6,7 @@ from piezohybrid.analysis import drift as adrift
 from piezohybrid.analysis import fusion as afusion
 from piezohybrid.drive import ChargeMap, FusedDCA
 from piezohybrid.drive import drift as D
+from piezohybrid.drive import drift_model as DM
 from piezohybrid.drive.dca import dca_params
 from piezohybrid.errors import PiezoValueError
 
@@ -83,16 +84,16 @@ def test_charge_model_step_matches_independent_free_run():
     u = np.sin(np.linspace(0, 20, 500)) * 10 + 3
     blk = cm.block()
     p = np.concatenate(([0.0] * 4, blk))
-    st = np.concatenate(([0.0] * 2, D.charge_model_state(blk, u[0])))
-    y = np.array([D.charge_model_step(p, 4, st, 2, uk) for uk in u])
+    st = np.concatenate(([0.0] * 2, DM.charge_model_state(blk, u[0])))
+    y = np.array([DM.charge_model_step(p, 4, st, 2, uk) for uk in u])
     np.testing.assert_allclose(y, cm.simulate(u), rtol=1e-12)
 
 
 def _fused(w, every=1, model=None):
     model = model or ChargeMap((), (1.0,), 0.0, TS * every)   # q_model = u: the test sets V_p
     blk = model.block()
-    p = D.fused_params(_dca(), w, blk, every, -1e9, 1e9)
-    st = D.fused_init_state(p, D.charge_model_state(blk, 0.0))
+    p = DM.fused_params(_dca(), w, blk, every, -1e9, 1e9)
+    st = DM.fused_init_state(p, DM.charge_model_state(blk, 0.0))
     return p, st
 
 
@@ -104,8 +105,8 @@ def _inject(w, e_i, e_m, i_true):
     err = np.empty(e_i.size)
     for k in range(e_i.size):
         vs = RT * (i_true[k] + e_i[k])
-        st[D.F_S_VO] = q_act[k] + e_m[k] + vs        # so that V_p = V_o - V_s = q_actual + e_m
-        D.fused_step(st, p, 0.0, vs, 0.0, 0.0, out)
+        st[DM.F_S_VO] = q_act[k] + e_m[k] + vs        # so that V_p = V_o - V_s = q_actual + e_m
+        DM.fused_step(st, p, 0.0, vs, 0.0, 0.0, out)
         err[k] = out[3] - q_act[k]
     return err
 
@@ -153,9 +154,9 @@ def test_fused_model_held_between_updates():
     u = np.arange(1.0, 10.0)
     held = []
     for k, uk in enumerate(u):
-        st[D.F_S_VO] = uk           # V_s = 0: V_p = uk
-        D.fused_step(st, p, 0.0, 0.0, 0.0, 0.0, out)
-        held.append(st[D.F_S_QM])
+        st[DM.F_S_VO] = uk           # V_s = 0: V_p = uk
+        DM.fused_step(st, p, 0.0, 0.0, 0.0, 0.0, out)
+        held.append(st[DM.F_S_QM])
     expected = np.repeat(cm.simulate(u[::3] * 1.0)[:3], 3)
     # the model starts at rest at 0 V, not at u[0]: rebuild from rest
     y, ys = 0.0, []
@@ -168,11 +169,11 @@ def test_fused_model_held_between_updates():
 
 def test_fused_clamps_to_the_amplifier_reach():
     blk = ChargeMap((), (0.0,), 0.0, TS).block()
-    p = D.fused_params(_dca(), 1.0, blk, 1, -20.0, 120.0)
-    st = D.fused_init_state(p, D.charge_model_state(blk))
+    p = DM.fused_params(_dca(), 1.0, blk, 1, -20.0, 120.0)
+    st = DM.fused_init_state(p, DM.charge_model_state(blk))
     out = np.zeros(5)
-    D.fused_step(st, p, 1.0, 0.0, 0.0, 0.0, out)
-    assert out[0] == pytest.approx(12.0) and out[4] == 1.0 and st[D.F_S_VO] == 120.0
+    DM.fused_step(st, p, 1.0, 0.0, 0.0, 0.0, out)
+    assert out[0] == pytest.approx(12.0) and out[4] == 1.0 and st[DM.F_S_VO] == 120.0
 
 
 def test_fused_refuses_a_model_at_another_interval():
@@ -182,3 +183,14 @@ def test_fused_refuses_a_model_at_another_interval():
         d.params(Twin("nec-ae0505d44h40"), 1e-4)
     with pytest.raises(PiezoValueError, match="w_a"):
         FusedDCA(ChargeMap((), (1e-6,), 0.0, 1e-4), 1.5)
+
+
+def test_each_remedy_is_registered_with_its_own_step():
+    from piezohybrid.drive import DRIVES, LeakyDCA, LowPassBiasDCA, ResetDCA
+    from piezohybrid.drive.dca import dca_step
+    expected = {LowPassBiasDCA: D.lpf_step, ResetDCA: D.reset_step, LeakyDCA: D.leaky_step,
+                FusedDCA: DM.fused_step}
+    for cls, step in expected.items():
+        assert cls.step is step and DRIVES[cls.name] is cls, cls
+    keys = {cls.tag().key for cls in expected} | {DRIVES["dca"].tag().key}
+    assert len(keys) == 5 and DRIVES["dca"].step is dca_step

@@ -1,7 +1,18 @@
-"""Drives and estimators as per-sample step functions, and the thin classes that configure them."""
-from .base import (DCA, CapacitorInsertion, ChargeAmplifier, Comstock, Drive, InversePIDrive, PIDDrive,
-                   VoltageDrive)
-from .drift_classes import ChargeMap, FusedDCA, LeakyDCA, LowPassBiasDCA, ResetDCA, charge_map_from_model
+"""Drives and estimators as per-sample step functions, and the thin classes that configure them.
 
-__all__ = ["Drive", "VoltageDrive", "CapacitorInsertion", "DCA", "ChargeAmplifier", "Comstock", "PIDDrive",
-           "InversePIDrive", "LowPassBiasDCA", "ResetDCA", "LeakyDCA", "FusedDCA", "ChargeMap", "charge_map_from_model"]
+Each drive is one module (its step, params layout and class); the lines below register the
+built-in ones (a class with a ``step`` registers itself when it is created, see ``registry``).
+"""
+from . import layout
+from .base import DRIVES, Drive
+from .charge_amp import ChargeAmplifier, Comstock
+from .dca import DCA
+from .drift import LeakyDCA, LowPassBiasDCA, ResetDCA
+from .drift_model import ChargeMap, FusedDCA, charge_map_from_model
+from .feedforward import InversePIDrive
+from .pid import PIDDrive
+from .voltage import CapacitorInsertion, VoltageDrive
+
+__all__ = ["Drive", "DRIVES", "layout", "VoltageDrive", "CapacitorInsertion", "DCA", "ChargeAmplifier",
+           "Comstock", "PIDDrive", "InversePIDrive", "LowPassBiasDCA", "ResetDCA", "LeakyDCA", "FusedDCA",
+           "ChargeMap", "charge_map_from_model"]

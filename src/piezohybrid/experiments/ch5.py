@@ -142,8 +142,8 @@ def long_run(tw: Twin, drive, native: np.ndarray, ts: float, seed: int, stride: 
     Returns ({name: array}, events). For runs of millions of samples, where a
     full record of every signal would not fit in memory.
     """
-    from ..engine.loop import closed_loop
-    from ..engine.runner import _events, loop_arguments
+    from ..engine.loop import Record, closed_loop, scratch_for
+    from ..engine.runner import _events
     cp = tw.compile(ts, drive.plant_config())
     dparams = drive.params(tw, cp.ts)
     dstate = drive.init_state(dparams)
@@ -155,10 +155,9 @@ def long_run(tw: Twin, drive, native: np.ndarray, ts: float, seed: int, stride: 
     evc = np.zeros(el.N_EV, dtype=np.int64)
     evf = np.zeros(el.N_EV)
     eve = np.zeros(el.N_EV)
-    args = list(loop_arguments(cp, st, np.ascontiguousarray(native, dtype=np.float64), drive.code, dstate, dparams,
-                               -1 if seed is None else seed, rec, evc, evf, eve))
-    args[-1] = src
-    closed_loop(*args, stride)
+    record = Record(rec, src, stride, evc, evf, eve)
+    closed_loop(drive.tag(), np.ascontiguousarray(native, dtype=np.float64), dstate, dparams, cp.arrays, st,
+                scratch_for(cp.arrays, -1 if seed is None else seed), record)
     out = {s: rec[:, k] for k, s in enumerate(signals)}
     out["time"] = np.arange(rows) * ts * stride
     return out, _events(evc, evf, eve, cp)
