@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
-from piezohybrid.ident.anfis import Anfis, fit_sugeno_narx
+from piezohybrid.ident.anfis import Anfis
 from piezohybrid.ident.arx import ARX
 from piezohybrid.ident.hybrid import HybridVelocity
 from piezohybrid.ident.modelfile import FORMAT, FORMAT_VERSION, ModelFileError, load_model, model_paths, save_model
@@ -82,9 +82,9 @@ def test_round_trip_keeps_training_histories(models, tmp_path):
     assert back.estimator.seed == 4 and back.estimator.n_sigmoid == 2
 
 
-def test_sugeno_narx_and_hybrid_round_trip(data, tmp_path):
+def test_sugeno_and_hybrid_round_trip(data, tmp_path):
     u, y = data
-    sn, _ = fit_sugeno_narx(SPEC, u, y, radii=0.7, dt=1e-3)
+    sn = NarxModel(SPEC, SugenoEstimator(radii=0.7), dt=1e-3).fit(u, y)
     back = load_model(save_model(sn, tmp_path / "sn.json")[0])      # a .json ending is dropped
     for h in (None, 1):
         np.testing.assert_array_equal(back.predict(u, y, steps_ahead=h), sn.predict(u, y, steps_ahead=h))
@@ -286,3 +286,19 @@ def test_files_are_json_and_plain_npz(saved):
     json.loads(jpath.read_text(), parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
     with zipfile.ZipFile(npath) as zf:
         assert all(name.endswith(".npy") for name in zf.namelist())
+
+
+@pytest.mark.parametrize("which", ["arx", "semilinear", "anfis"])
+def test_each_map_refuses_a_description_of_another_map_or_version(models, which):
+    """The maps' from_dict check the same three fields (errors.require_model_dict), each named in the error."""
+    est = models[which].estimator_
+    d = est.to_dict()
+    name = type(est).__name__
+    assert type(est).from_dict(d).to_dict() == d
+    with pytest.raises(PiezoTypeError, match=rf"^d: expected a dict from {name}\.to_dict\(\), got list$"):
+        type(est).from_dict([d])
+    other = models["semilinear" if which == "arx" else "arx"].estimator_.to_dict()
+    with pytest.raises(PiezoValueError, match=rf"^d\['model'\]: expected '{name}', got '{other['model']}'$"):
+        type(est).from_dict(other)
+    with pytest.raises(PiezoValueError, match=rf"^d\['format_version'\]: expected {d['format_version']}, got 99$"):
+        type(est).from_dict({**d, "format_version": 99})
