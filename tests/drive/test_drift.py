@@ -4,11 +4,13 @@ import pytest
 
 from piezohybrid.analysis import drift as adrift
 from piezohybrid.analysis import fusion as afusion
-from piezohybrid.drive import ChargeMap, FusedDCA
+from piezohybrid.drive import FusedDCA
 from piezohybrid.drive import drift as D
 from piezohybrid.drive import drift_model as DM
 from piezohybrid.drive.dca import dca_params
 from piezohybrid.errors import PiezoValueError
+from piezohybrid.ident import NarxModel, NarxSpec, kernel
+from piezohybrid.ident.arx import ARX
 
 TS = 1e-4
 RT = 55.0
@@ -79,21 +81,24 @@ def test_reset_crossing_logic():
     assert st[D.R_S_COUNT] == 3
 
 
-def test_charge_model_step_matches_independent_free_run():
-    cm = ChargeMap((1.2, -0.3), (2e-6, -1e-6, 0.5e-6), 1e-7, TS)
-    u = np.sin(np.linspace(0, 20, 500)) * 10 + 3
-    blk = cm.block()
-    p = np.concatenate(([0.0] * 4, blk))
-    st = np.concatenate(([0.0] * 2, DM.charge_model_state(blk, u[0])))
-    y = np.array([DM.charge_model_step(p, 4, st, 2, uk) for uk in u])
-    np.testing.assert_allclose(y, cm.simulate(u), rtol=1e-12)
+def _arx(a, b, dt=TS, n=400, seed=0):
+    """A fitted ARX NarxModel of y[k] = sum a_i y[k-i] + sum b_j u[k-j] (exact data, no normaliser), V in, C out."""
+    rng = np.random.default_rng(seed)
+    u = rng.normal(0.0, 1.0, n)
+    y = np.zeros(n)
+    for k in range(n):
+        y[k] = sum(bj * u[k - j] for j, bj in enumerate(b) if k - j >= 0) \
+            + sum(ai * y[k - 1 - i] for i, ai in enumerate(a) if k - 1 - i >= 0)
+    spec = NarxSpec(input_lags=len(b) - 1, output_lags=len(a), delay=0)
+    model = NarxModel(spec, ARX(fit_intercept=False), dt=dt, normalise=None).fit(u, y)
+    return model.set_signals("v_piezo", "V", "charge", "C")
 
 
 def _fused(w, every=1, model=None):
-    model = model or ChargeMap((), (1.0,), 0.0, TS * every)   # q_model = u: the test sets V_p
-    blk = model.block()
-    p = DM.fused_params(_dca(), w, blk, every, -1e9, 1e9)
-    st = DM.fused_init_state(p, DM.charge_model_state(blk, 0.0))
+    model = model or _arx((), (1.0,), TS * every)   # q_model = u: the test sets V_p
+    pp, ps = kernel.pack(model)
+    p = DM.fused_params(_dca(), w, pp, every, -1e9, 1e9)
+    st = DM.fused_init_state(p, ps)
     return p, st
 
 
@@ -148,41 +153,41 @@ def test_fused_weight_optimum_agrees_with_optimal_fusion_weight():
 
 
 def test_fused_model_held_between_updates():
-    cm = ChargeMap((0.5,), (1.0,), 0.0, 3 * TS)
-    p, st = _fused(0.5, every=3, model=cm)
+    p, st = _fused(0.5, every=3, model=_arx((0.5,), (1.0,), 3 * TS))
     out = np.zeros(5)
     u = np.arange(1.0, 10.0)
     held = []
-    for k, uk in enumerate(u):
+    for uk in u:
         st[DM.F_S_VO] = uk           # V_s = 0: V_p = uk
         DM.fused_step(st, p, 0.0, 0.0, 0.0, 0.0, out)
         held.append(st[DM.F_S_QM])
-    expected = np.repeat(cm.simulate(u[::3] * 1.0)[:3], 3)
-    # the model starts at rest at 0 V, not at u[0]: rebuild from rest
-    y, ys = 0.0, []
+    y, ys = 0.0, []                  # the model from rest, updated at samples 0, 3, 6
     for uk in u[::3]:
         y = 0.5 * y + uk
         ys.append(y)
-    np.testing.assert_allclose(held, np.repeat(ys, 3))
-    assert expected.shape == (9,)
+    np.testing.assert_allclose(held, np.repeat(ys, 3), rtol=1e-9)
 
 
 def test_fused_clamps_to_the_amplifier_reach():
-    blk = ChargeMap((), (0.0,), 0.0, TS).block()
-    p = DM.fused_params(_dca(), 1.0, blk, 1, -20.0, 120.0)
-    st = DM.fused_init_state(p, DM.charge_model_state(blk))
+    pp, ps = kernel.pack(_arx((), (1.0,)))
+    p = DM.fused_params(_dca(), 1.0, pp, 1, -20.0, 120.0)
+    st = DM.fused_init_state(p, ps)
     out = np.zeros(5)
     DM.fused_step(st, p, 1.0, 0.0, 0.0, 0.0, out)
     assert out[0] == pytest.approx(12.0) and out[4] == 1.0 and st[DM.F_S_VO] == 120.0
 
 
-def test_fused_refuses_a_model_at_another_interval():
+def test_fused_refuses_a_model_at_another_interval_or_of_other_signals():
     from piezohybrid import Twin
-    d = FusedDCA(ChargeMap((), (1e-6,), 0.0, 1.5e-4), 0.9)
+    d = FusedDCA(_arx((), (1.0,), 1.5e-4), 0.9)
     with pytest.raises(PiezoValueError, match="model.dt"):
         d.params(Twin("nec-ae0505d44h40"), 1e-4)
     with pytest.raises(PiezoValueError, match="w_a"):
-        FusedDCA(ChargeMap((), (1e-6,), 0.0, 1e-4), 1.5)
+        FusedDCA(_arx((), (1.0,)), 1.5)
+    with pytest.raises(PiezoValueError, match="model.input_unit"):
+        FusedDCA(_arx((), (1.0,)).set_signals("current", "A", "charge", "C"), 0.9)
+    with pytest.raises(PiezoValueError, match="model.output_unit"):
+        FusedDCA(_arx((), (1.0,)).set_signals("v_piezo", "V", "x", "m"), 0.9)
 
 
 def test_each_remedy_is_registered_with_its_own_step():
@@ -194,3 +199,41 @@ def test_each_remedy_is_registered_with_its_own_step():
         assert cls.step is step and DRIVES[cls.name] is cls, cls
     keys = {cls.tag().key for cls in expected} | {DRIVES["dca"].tag().key}
     assert len(keys) == 5 and DRIVES["dca"].step is dca_step
+
+
+@pytest.fixture(scope="module")
+def charge_models():
+    """An ARX and a semi-linear ANN charge model (V_p -> measured charge) fitted on a short twin chirp."""
+    from piezohybrid import Twin
+    from piezohybrid.drive import VoltageDrive
+    from piezohybrid.engine import signals as sg
+    from piezohybrid.engine.runner import simulate
+    from piezohybrid.experiments.ch5 import dsp_records
+    from piezohybrid.ident.semilinear import SemiLinearANN
+    tw = Twin("nec-ae0505d44h40").with_mechanisms(quantization=False)
+    v = sg.chirp(0.6, TS, 1.0, 100.0, 20.0, offset=15.0)
+    res = simulate(tw, VoltageDrive(), v, ts=TS, seed=None)
+    vp, q = dsp_records(res, TS, 0.0, 1, tw.value("amplifier.gain"), tw.derived()["r_total"])
+    spec = NarxSpec(input_lags=2, output_lags=2, delay=0)
+    models = {"arx": NarxModel(spec, ARX(), dt=TS).fit(vp, q),
+              "semilinear": NarxModel(spec, SemiLinearANN(n_sigmoid=3, max_epochs=15, seed=0), dt=TS).fit(vp, q)}
+    return tw, {k: m.set_signals("v_piezo", "V", "charge", "C") for k, m in models.items()}
+
+
+@pytest.mark.parametrize("kind", ["arx", "semilinear"])
+def test_in_loop_model_is_the_models_own_free_run(charge_models, kind):
+    """With w_a = 0 the drive's charge is its model's: on the twin it equals NarxModel.predict's free run
+    (from rest) on the piezo voltage the DSP computed, V_p[k] = G dac[k-1] - V_s[k]."""
+    from piezohybrid.engine import signals as sg
+    from piezohybrid.engine.runner import simulate
+    from piezohybrid.experiments.ch5 import dsp_records
+    tw, models = charge_models
+    model = models[kind]
+    d = FusedDCA(model, 0.0)
+    x = sg.sine(0.15, TS, 10.0, 2.5e-6, offset=2.5e-6, phase=-np.pi / 2)
+    res = simulate(tw, d, d.reference_from_displacement(tw, x, TS), ts=TS, seed=None)
+    vp, _ = dsp_records(res, TS, 0.0, 1, tw.value("amplifier.gain"), tw.derived()["r_total"])
+    first = model.spec.first_index
+    free = model.predict(np.concatenate((np.zeros(first), vp)))[first:]
+    assert np.ptp(free) > 1e-7        # the model moved (charge of a few um)
+    np.testing.assert_allclose(res["drive_aux"], free, rtol=1e-9, atol=1e-15)

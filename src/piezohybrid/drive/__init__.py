@@ -8,11 +8,10 @@ from .base import DRIVES, Drive
 from .charge_amp import ChargeAmplifier, Comstock
 from .dca import DCA
 from .drift import LeakyDCA, LowPassBiasDCA, ResetDCA
-from .drift_model import ChargeMap, FusedDCA, charge_map_from_model
+from .drift_model import FusedDCA
 from .feedforward import InversePIDrive
 from .pid import PIDDrive
 from .voltage import CapacitorInsertion, VoltageDrive
 
 __all__ = ["Drive", "DRIVES", "layout", "VoltageDrive", "CapacitorInsertion", "DCA", "ChargeAmplifier",
-           "Comstock", "PIDDrive", "InversePIDrive", "LowPassBiasDCA", "ResetDCA", "LeakyDCA", "FusedDCA",
-           "ChargeMap", "charge_map_from_model"]
+           "Comstock", "PIDDrive", "InversePIDrive", "LowPassBiasDCA", "ResetDCA", "LeakyDCA", "FusedDCA"]

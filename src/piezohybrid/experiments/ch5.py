@@ -22,8 +22,9 @@ from typing import Mapping
 import numpy as np
 
 from ..analysis import fusion as afusion
-from ..drive import DCA, ChargeMap, FusedDCA, LeakyDCA, LowPassBiasDCA, ResetDCA, VoltageDrive, charge_map_from_model
+from ..drive import DCA, FusedDCA, LeakyDCA, LowPassBiasDCA, ResetDCA, VoltageDrive
 from ..engine import signals as sg
+from ..errors import PiezoValueError
 from ..engine.runner import simulate
 from ..plant import electronics as el
 from ..plant.twin import Twin
@@ -106,27 +107,49 @@ def charge_training_data(tw: Twin, ts: float = TS, seed: int = 0, model_dt: floa
     return us, ys, res
 
 
+MAP_KINDS = ("arx", "semilinear", "sugeno")
+
+
+def _estimator(kind: str, seed: int):
+    from ..ident.arx import ARX
+    from ..ident.narx import SugenoEstimator
+    from ..ident.semilinear import SemiLinearANN
+    if kind == "arx":
+        return ARX()
+    if kind == "semilinear":
+        return SemiLinearANN(n_sigmoid=4, n_linear=1, max_epochs=60, seed=seed)
+    if kind == "sugeno":
+        return SugenoEstimator(radii=0.5)
+    raise PiezoValueError(f"kind: expected one of {MAP_KINDS}, got {kind!r}")
+
+
 def train_charge_model(tw: Twin, ts: float = TS, seed: int = 0, model_dt: float = MODEL_DT,
-                       input_lags: int = 2, output_lags: int = 2):
-    """Fit the charge model (ARX NARX, ch5 section 3.1) on the twin; returns (NarxModel, ChargeMap).
+                       input_lags: int = 2, output_lags: int = 2, kind: str = "arx"):
+    """Fit the NARX charge model (ch5 section 3.1) on the twin; returns the fitted NarxModel (V_p [V] -> q [C]).
 
     Regressors V_p[k..k-input_lags] and q[k-1..k-output_lags]: the present and
-    past piezo voltages and the model's own past charge (ch5 section 3.1).
+    past piezo voltages and the model's own past charge (ch5 section 3.1). ``kind``
+    names the map: "arx", "semilinear" (ANN of ch6 eq 23) or "sugeno" (fuzzy).
     """
-    from ..ident.arx import ARX
     from ..ident.narx import NarxModel
     from ..ident.regressors import NarxSpec
     us, ys, _ = charge_training_data(tw, ts, seed, model_dt)
     spec = NarxSpec(input_lags=input_lags, output_lags=output_lags, delay=0)
-    model = NarxModel(spec, ARX(), dt=model_dt).fit(us, ys)
-    model.training_.update({"input_name": "v_piezo", "output_name": "charge", "input_unit": "V",
-                            "output_unit": "C", "source": "twin ch5 section 3.1 training run"})
-    return model, charge_map_from_model(model)
+    model = NarxModel(spec, _estimator(kind, seed), dt=model_dt).fit(us, ys)
+    model.set_signals("v_piezo", "V", "charge", "C")
+    model.training_["source"] = "twin ch5 section 3.1 training run"
+    return model
 
 
 @functools.lru_cache(maxsize=4)
-def _cached_model(seed: int) -> ChargeMap:
-    return train_charge_model(twin(), TS, seed)[1]
+def _cached_model(seed: int, kind: str = "arx"):
+    return train_charge_model(twin(), TS, seed, kind=kind)
+
+
+def free_run(model, u: np.ndarray) -> np.ndarray:
+    """The model's free run over ``u`` [V] from rest (zero history), as the drive runs it [C]."""
+    first = model.spec.first_index
+    return model.predict(np.concatenate((np.zeros(first), np.asarray(u, dtype=float))))[first:]
 
 
 # ---------------------------------------------------------------------------
@@ -225,7 +248,7 @@ def drift_slope(t: np.ndarray, e: np.ndarray, t_stop: float | None) -> float:
 # ---------------------------------------------------------------------------
 # error statistics of ch5 section 4.3 and the fusion weight
 # ---------------------------------------------------------------------------
-def error_statistics(tw: Twin, cm: ChargeMap, ts: float = TS, seed: int = 0, duration: float = 2.0,
+def error_statistics(tw: Twin, cm, ts: float = TS, seed: int = 0, duration: float = 2.0,
                      t_skip: float = 0.5) -> dict:
     """mu1, sigma1 [A] of the current error and mu2, sigma2 [C] of the model error under a 10 Hz triangle.
 
@@ -244,7 +267,7 @@ def error_statistics(tw: Twin, cm: ChargeMap, ts: float = TS, seed: int = 0, dur
     vp, _ = dsp_records(res, ts, 0.0, 1, tw.value("amplifier.gain"), r_t)
     q = res["q_delivered"]
     e_i = res["vs_meas"][1:] / r_t - np.diff(q) / ts
-    qm = np.repeat(cm.simulate(vp[::every]), every)[:q.size]
+    qm = np.repeat(free_run(cm, vp[::every]), every)[:q.size]
     e_m = qm - q
     m = res.time >= t_skip
     return {"mu1": float(np.mean(e_i[m[1:]])), "sigma1": float(np.std(e_i[m[1:]])),
@@ -252,7 +275,7 @@ def error_statistics(tw: Twin, cm: ChargeMap, ts: float = TS, seed: int = 0, dur
 
 
 @functools.lru_cache(maxsize=4)
-def _fusion_setup(seed: int) -> tuple[ChargeMap, dict, float, float]:
+def _fusion_setup(seed: int) -> tuple:
     tw = twin()
     cm = _cached_model(seed)
     stats = error_statistics(tw, cm, TS, seed)
@@ -263,7 +286,7 @@ def _fusion_setup(seed: int) -> tuple[ChargeMap, dict, float, float]:
 W_GRID = (0.0, 0.5, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.998, 0.999, 0.9995, 0.9999)
 
 
-def simulated_mse(tw: Twin, cm: ChargeMap, w_a: float, ts: float, seed: int, duration: float,
+def simulated_mse(tw: Twin, cm, w_a: float, ts: float, seed: int, duration: float,
                   cal: tuple[float, float]) -> float:
     """MSE [C^2] of the fused charge against the delivered charge, 10 Hz triangle, over the second half of the run."""
     d = FusedDCA(cm, w_a)
@@ -316,7 +339,7 @@ def fusion_weight(quick: bool = False, seed: int = 0) -> ExperimentResult:
         "The twin's current error is dominated by the preset's 0.5 mV ADC offset (mu1 about 0.5 mV / R_T = 9 uA); "
         "the thesis's mu1 = -0.41 mA would be a 22 mV error on 55 Ohm."]
     params = {"w_grid": grid, "mse_eq_c2": mse_eq, "mse_sim_c2": mse_sim, "duration_s": duration, "ts_s": TS,
-              "model": {"a": list(cm.a), "b": list(cm.b), "c": cm.c, "dt": cm.dt}}
+              "model": FusedDCA(cm, w_opt).describe()["model"]}
 
     def figures():
         from ..report.figures import fusion_mse_figure
@@ -330,7 +353,7 @@ def fusion_weight(quick: bool = False, seed: int = 0) -> ExperimentResult:
 DRIFT_DRIVES = ("dca", "lpf", "reset", "leaky", "fused")
 
 
-def drift_drives(tw: Twin, cal: tuple[float, float], w_a: float, cm: ChargeMap) -> dict:
+def drift_drives(tw: Twin, cal: tuple[float, float], w_a: float, cm) -> dict:
     """The five drives of ch5-drift; the reset level is the reference's mid-level charge."""
     mid = DCA().reference_from_displacement(tw, np.array([cal[0] * CENTRE + cal[1]]), TS)[0]
     return {"dca": DCA(), "lpf": LowPassBiasDCA(LPF_CUTOFF), "reset": ResetDCA(mid), "leaky": LeakyDCA(LEAKY_EPS),
