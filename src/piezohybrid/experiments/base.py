@@ -85,7 +85,8 @@ def get(exp_id: str) -> Experiment:
 def ids() -> list[str]:
     """All registered experiment ids, in thesis order."""
     _load_all()
-    return list(REGISTRY)
+    # by chapter, registration order within one (a chapter's module imported on its own registers first)
+    return sorted(REGISTRY, key=lambda e: int(e[2:e.index("-")]) if e[2:e.index("-")].isdigit() else 0)
 
 
 def _load_all() -> None:

@@ -10,9 +10,9 @@ the DCA's gain, k C = 1.6 > 1 per update, that loop is unstable.) It is trained 
 under voltage drive, the charge integrated from the sensing voltage after the
 start-up auto-zero.
 
-Drift sources are preset fields: ``adc.offset`` (on by default). Further
-fields (an offset drift, an input bias current) enter through ``overrides``
-of :func:`twin`, so each experiment runs unchanged when the preset gains them.
+Drift sources are preset fields: ``adc.offset`` (on by default), ``adc.offset_drift``
+[V/s] and ``adc.bias_current`` [A] (off by default; ``overrides`` of :func:`twin` and of
+ch5-drift switch them on), and the piezo's leakage.
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ import numpy as np
 from ..analysis import fusion as afusion
 from ..drive import DCA, FusedDCA, LeakyDCA, LowPassBiasDCA, ResetDCA, VoltageDrive
 from ..engine import signals as sg
-from ..errors import PiezoValueError
+from ..errors import PiezoValueError, require_positive
 from ..engine.runner import simulate
 from ..plant import electronics as el
 from ..plant.twin import Twin
@@ -362,11 +362,16 @@ def drift_drives(tw: Twin, cal: tuple[float, float], w_a: float, cm) -> dict:
 
 @experiment("ch5-drift", "Drift of the DCA with the ADC offset on, and its removal, 10 Hz sine of +/-5 um "
             "(ch5 section 4.3, Fig 5)")
-def drift(quick: bool = False, seed: int = 0, overrides: Mapping | None = None) -> ExperimentResult:
+def drift(quick: bool = False, seed: int = 0, overrides: Mapping | None = None,
+          duration: float | None = None) -> ExperimentResult:
+    """``overrides``: preset fields of the drift sources (e.g. ``{"adc.offset_drift": 1e-7}`` [V/s],
+    ``{"adc.bias_current": 1e-9}`` [A]); ``duration`` [s] replaces the run's 600 s (120 s with ``quick``)."""
     tw = twin(overrides)
     cm, stats, w_opt, _ = _fusion_setup(seed)
     cal = displacement_calibration(tw, TS, seed)
-    duration = 40.0 if quick else 600.0
+    if duration is None:
+        duration = 120.0 if quick else 600.0
+    duration = require_positive("duration", duration)
     stride = 10
     x = sg.sine(duration, TS, 10.0, RANGE / 2, offset=CENTRE, phase=-np.pi / 2)
     metrics, traces = {}, {}
@@ -400,11 +405,14 @@ def drift(quick: bool = False, seed: int = 0, overrides: Mapping | None = None) 
         "(ch5-fusion-weight).",
         "The reference is calibrated once (gain and offset against the strain gauge of an offset-free DCA run at "
         "10 Hz), the same for every drive.",
-        "Further drift sources (an ADC offset drift, an input bias current) enter through 'overrides' once the "
-        "preset has those fields."]
+        "Further drift sources are preset fields, off by default: adc.offset_drift [V/s] (a slow drift of the "
+        "offset) and adc.bias_current [A] (through the resistance the ADC input sees); pass them as 'overrides'.",
+        "ch5 gives no numbers for this run (its Fig 5 shows the DCA's drift and states that the model-based "
+        "correction removes it completely): nothing is published."]
     params = {"duration_s": duration, "ts_s": TS, "record_stride": stride, "w_a": w_opt,
               "lpf_cutoff_hz": LPF_CUTOFF, "leaky_eps_per_s": LEAKY_EPS, "calibration": list(cal),
-              "adc_offset_v": tw.value("adc.offset")}
+              "adc_offset_v": tw.value("adc.offset"), "adc_offset_drift_v_per_s": tw.value("adc.offset_drift"),
+              "adc_bias_current_a": tw.value("adc.bias_current")}
 
     def figures():
         from ..report.figures import drift_figure
