@@ -78,7 +78,7 @@ def cmd_presets(args) -> int:
     return 0
 
 
-_DRIVES = ("voltage", "dca", "capacitor_insertion", "charge_amp", "comstock")
+_DRIVES = ("voltage", "dca", "capacitor_insertion", "charge_amp", "comstock", "lpf", "reset", "leaky", "fused")
 _SIGNALS = ("sine", "triangle", "step", "chirp")
 
 
@@ -97,7 +97,12 @@ def cmd_simulate(args) -> int:
     drive = {"voltage": lambda: drives.VoltageDrive(), "dca": lambda: drives.DCA(),
              "capacitor_insertion": lambda: drives.CapacitorInsertion(args.c_series),
              "charge_amp": lambda: drives.ChargeAmplifier(args.c_sense),
-             "comstock": lambda: drives.Comstock(args.c_sense)}[args.drive]()
+             "comstock": lambda: drives.Comstock(args.c_sense),
+             "lpf": lambda: drives.LowPassBiasDCA(args.cutoff),
+             "leaky": lambda: drives.LeakyDCA(args.eps),
+             "reset": lambda: drives.ResetDCA(float(drives.DCA().reference_from_displacement(
+                 twin, np.array([offset]), ts)[0])),
+             "fused": lambda: _fused_drive(args, twin, ts)}[args.drive]()
     res = simulate(twin, drive, ref, reference_kind="displacement", ts=ts, seed=args.seed)
     x = res["x_sensor"]
     print(f"{args.drive} on {twin.preset.name}: {res.n_samples} samples at {ts:g} s; "
@@ -108,6 +113,32 @@ def cmd_simulate(args) -> int:
         (res.to_hdf5 if out.suffix in (".h5", ".hdf5") else res.to_csv)(out)
         print(f"written {out}")
     return 0
+
+
+def _fused_drive(args, twin, ts):
+    """The model-based drift correction (ch5 eqs 12-13) with the charge model of ``--model`` and ``--wa``.
+
+    ``--wa auto``: w_a from eqs 29-31 with the error statistics measured on the twin under a 10 Hz
+    triangle (ch5 section 4.3, ``experiments.ch5.error_statistics``).
+    """
+    from .analysis.fusion import optimal_fusion_weight
+    from .drive import FusedDCA
+    from .ident.modelfile import load_model
+    if not args.model:
+        raise PiezoValueError("--model: expected a charge model file (piezo voltage [V] in, charge [C] out; "
+                              "fit one with 'identify'), got none")
+    model = load_model(args.model)
+    FusedDCA(model, 1.0).params(twin, ts)  # a model at another dt or of other signals is refused here
+    if args.wa == "auto":
+        from .experiments.ch5 import error_statistics
+        w_a, _ = optimal_fusion_weight(**error_statistics(twin, model, ts, args.seed or 0))
+        print(f"w_a = {w_a:.6g} from eqs 29-31 with the twin's error statistics")
+    else:
+        try:
+            w_a = float(args.wa)
+        except ValueError:
+            raise PiezoValueError(f"--wa: expected 'auto' or a weight in [0, 1], got {args.wa!r}") from None
+    return FusedDCA(model, w_a)
 
 
 def _quantity(flag: str, text: str) -> float:
@@ -287,6 +318,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--ts", type=float, default=None, help="controller period [s] (default: the preset's)")
     s.add_argument("--c-series", type=float, default=1e-6, help="capacitor insertion [F]")
     s.add_argument("--c-sense", type=float, default=30e-6, help="charge amplifier sensing capacitor [F]")
+    s.add_argument("--cutoff", type=float, default=0.5, help="lpf: bias estimator cut-off [Hz]")
+    s.add_argument("--eps", type=float, default=3.0, help="leaky: leak rate of 1/(s + eps) [1/s]")
+    s.add_argument("--model", help="fused: charge model file (from 'identify': piezo voltage [V] -> charge [C])")
+    s.add_argument("--wa", default="auto", help="fused: integrator weight w_a in [0, 1] or 'auto' (ch5 eqs 29-31)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE", help="override a preset field")
     s.add_argument("--out", help="write the result (.csv or .h5)")
