@@ -26,7 +26,11 @@
   targets: at least 3x on one core, end to end and for the simulation alone, and
   faster still on all cores (end to end);
 - cold start: a fresh process that imports the package and runs a short simulation
-  with the kernels already cached.
+  with the kernels already cached;
+- fused drive (issue 12): the model-based drift correction of ch5 with a semi-linear ANN
+  charge model in the loop (``ident.kernel.step``, 4 tanh and 1 linear neuron over
+  V_p[k..k-2], q[k-1..k-2]) against the plain DCA on the same twin at Ts = 1e-4 s, kernel
+  time per step; the target: at most twice the DCA's.
 Timings are never asserted in tests; the targets are reported as met or missed.
 """
 from __future__ import annotations
@@ -43,7 +47,10 @@ import numpy as np
 ROUNDS = 3
 
 TARGETS = {"compiled_vs_python": 150.0, "compiled_vs_control_per_step": 500.0, "real_time_factor": 500.0,
-           "batch_vs_single_per_member_step": 3.0, "batch_all_cores_vs_one_core": 1.0, "cold_start_s": 2.0}
+           "batch_vs_single_per_member_step": 3.0, "batch_all_cores_vs_one_core": 1.0, "cold_start_s": 2.0,
+           "fused_vs_dca_per_step": 2.0}
+#: Targets met at or below their goal (the others at or above).
+AT_MOST = ("cold_start_s", "fused_vs_dca_per_step")
 #: Batch kernels the bench times (``engine.batch``); "auto" takes the first that covers the batch.
 BATCH_KERNELS = ("stack8", "members")
 
@@ -274,6 +281,49 @@ def bench_cold_start() -> float:
     return time.perf_counter() - t0
 
 
+def bench_fused(duration: float, repeats: int = 3) -> dict[str, float]:
+    """Kernel time per step [s] of the fused DCA (semi-linear charge model in the loop) and of the plain DCA.
+
+    The model is fitted on a 0.5 s chirp under voltage drive, 40 epochs: enough to stay bounded in the
+    loop (a model fitted for 5 epochs diverges there, and NaN arithmetic doubles the step's cost); its
+    structure sets the timing. Both drives follow the ch5 10 Hz sine on the stack twin at Ts = 1e-4 s.
+    """
+    from ..drive import DCA, FusedDCA, VoltageDrive
+    from ..engine import signals as sg
+    from ..engine.runner import run_compiled, simulate
+    from ..ident.narx import NarxModel
+    from ..ident.regressors import NarxSpec
+    from ..ident.semilinear import SemiLinearANN
+    from ..plant import electronics as el
+    from ..plant.twin import Twin
+    ts = 1e-4
+    twin = Twin("nec-ae0505d44h40")
+    v = sg.chirp(0.5, ts, 1.0, 100.0, 20.0, offset=15.0)
+    res = simulate(twin, VoltageDrive(), v, ts=ts, seed=None)
+    vp = twin.value("amplifier.gain") * np.concatenate(([0.0], res["dac"][:-1])) - res["vs_meas"]
+    q = np.cumsum(res["vs_meas"]) * ts / twin.derived()["r_total"]
+    model = NarxModel(NarxSpec(input_lags=2, output_lags=2, delay=0),
+                      SemiLinearANN(n_sigmoid=4, n_linear=1, max_epochs=40, seed=0), dt=ts).fit(vp, q)
+    model.set_signals("v_piezo", "V", "charge", "C")
+    x = sg.sine(duration, ts, 10.0, 5e-6, offset=5e-6, phase=-np.pi / 2)
+    out = {}
+    for name, drive in (("dca", DCA()), ("fused", FusedDCA(model, 0.999))):
+        native = drive.reference_from_displacement(twin, x, ts)
+        cp = twin.compile(ts, drive.plant_config())
+        simulate(twin, drive, native[:100], ts=ts, compiled=cp)  # compile or load the cache
+        rec = np.zeros((x.size, el.N_REC_BASE + len(cp.mode_names)), order="F")
+        best = np.inf
+        for _ in range(repeats):
+            st = cp.init_state()
+            dp = drive.params(twin, ts)
+            t0 = time.perf_counter()
+            run_compiled(cp, st, native, drive, drive.init_state(dp), dp, 0, rec, np.zeros(el.N_EV, np.int64),
+                         np.zeros(el.N_EV), np.zeros(el.N_EV))
+            best = min(best, time.perf_counter() - t0)
+        out[f"{name}_s_per_step"] = best / x.size
+    return out
+
+
 def run_bench(quick: bool = False) -> dict:
     """All measurements, their ratios, and whether each target is met."""
     import numba
@@ -288,6 +338,7 @@ def run_bench(quick: bool = False) -> dict:
         ctl = min(ctl, bench_control_python(100 if quick else 500))
         ctl_overhead = min(ctl_overhead, bench_control(200 if quick else 1000))
     batch = bench_batch(64 if quick else 256, 400 if quick else 8000)
+    fused = bench_fused(0.5 if quick else 2.0)
     cold = bench_cold_start()
     k = comp["kernel_s_per_step"]
     e2e_step = comp["simulate_s_per_step"]
@@ -307,7 +358,10 @@ def run_bench(quick: bool = False) -> dict:
            **{f"{key.replace('_s_per_member_step', '')}_ns_per_member_step": v * 1e9 for key, v in batch.items()
               if key.endswith("_s_per_member_step")},
            "batch_setup_ms_per_member": batch["batch_setup_s_per_member"] * 1e3,
-           "cold_start_s": cold}
+           "cold_start_s": cold,
+           "fused_semilinear_ns_per_step": fused["fused_s_per_step"] * 1e9,
+           "dca_ts1e-4_ns_per_step": fused["dca_s_per_step"] * 1e9,
+           "fused_vs_dca_per_step": fused["fused_s_per_step"] / fused["dca_s_per_step"]}
     n_all = numba.get_num_threads()  # bench_batch times one thread and this many
 
     def best_kernel(threads: int, sim: bool) -> float:
@@ -325,7 +379,7 @@ def run_bench(quick: bool = False) -> dict:
     res["batch_vs_single_target_ratio"] = min(res["batch_vs_single_per_member_step"],
                                               res["batch_vs_single_simulation_only_per_member_step"])
     checked = {"batch_vs_single_per_member_step": "batch_vs_single_target_ratio"}
-    targets = {name: (res[checked.get(name, name)] >= goal if name != "cold_start_s" else res[name] <= goal)
+    targets = {name: (res[checked.get(name, name)] >= goal if name not in AT_MOST else res[name] <= goal)
                for name, goal in TARGETS.items()}
     # "faster still on all cores" is strict, and cannot be judged with one thread (None: not measurable)
     targets["batch_all_cores_vs_one_core"] = (None if n_all == 1 else
