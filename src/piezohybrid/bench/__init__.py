@@ -360,7 +360,7 @@ def run_bench(quick: bool = False) -> dict:
            "batch_setup_ms_per_member": batch["batch_setup_s_per_member"] * 1e3,
            "cold_start_s": cold,
            "fused_semilinear_ns_per_step": fused["fused_s_per_step"] * 1e9,
-           "dca_ts1e-4_ns_per_step": fused["dca_s_per_step"] * 1e9,
+           "dca_ch5_ns_per_step": fused["dca_s_per_step"] * 1e9,
            "fused_vs_dca_per_step": fused["fused_s_per_step"] / fused["dca_s_per_step"]}
     n_all = numba.get_num_threads()  # bench_batch times one thread and this many
 
