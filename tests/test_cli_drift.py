@@ -12,7 +12,7 @@ from piezohybrid import Twin
 from piezohybrid.analysis.fusion import optimal_fusion_weight
 from piezohybrid.cli import _signal, main
 from piezohybrid.drive import FusedDCA, LeakyDCA, LowPassBiasDCA
-from piezohybrid.engine import signals as sg
+from piezohybrid import signals as sg
 from piezohybrid.engine.result import SimulationResult
 from piezohybrid.engine.runner import simulate
 from piezohybrid.experiments import ch5

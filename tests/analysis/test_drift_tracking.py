@@ -5,7 +5,7 @@ import pytest
 from piezohybrid import Twin, metrics
 from piezohybrid.analysis import drift as adrift
 from piezohybrid.drive import DCA, LeakyDCA, LowPassBiasDCA
-from piezohybrid.engine import signals as sg
+from piezohybrid import signals as sg
 from piezohybrid.engine.runner import simulate
 
 TS = 1e-4

@@ -206,7 +206,7 @@ def charge_models():
     """An ARX and a semi-linear ANN charge model (V_p -> measured charge) fitted on a short twin chirp."""
     from piezohybrid import Twin
     from piezohybrid.drive import VoltageDrive
-    from piezohybrid.engine import signals as sg
+    from piezohybrid import signals as sg
     from piezohybrid.engine.runner import simulate
     from piezohybrid.experiments.ch5 import dsp_records
     from piezohybrid.ident.semilinear import SemiLinearANN
@@ -224,7 +224,7 @@ def charge_models():
 def test_in_loop_model_is_the_models_own_free_run(charge_models, kind):
     """With w_a = 0 the drive's charge is its model's: on the twin it equals NarxModel.predict's free run
     (from rest) on the piezo voltage the DSP computed, V_p[k] = G dac[k-1] - V_s[k]."""
-    from piezohybrid.engine import signals as sg
+    from piezohybrid import signals as sg
     from piezohybrid.engine.runner import simulate
     from piezohybrid.experiments.ch5 import dsp_records
     tw, models = charge_models

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..analysis import fusion as afusion
 from ..drive import DCA, FusedDCA, LeakyDCA, LowPassBiasDCA, ResetDCA, VoltageDrive
-from ..engine import signals as sg
+from .. import signals as sg
 from ..errors import PiezoValueError, require_positive
 from ..engine.runner import simulate
 from ..plant import electronics as el
