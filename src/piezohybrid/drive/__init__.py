@@ -7,9 +7,11 @@ from . import layout
 from .base import DRIVES, Drive
 from .charge_amp import ChargeAmplifier, Comstock
 from .dca import DCA
+from .drift import LeakyDCA, LowPassBiasDCA, ResetDCA
+from .drift_model import FusedDCA
 from .feedforward import InversePIDrive
 from .pid import PIDDrive
 from .voltage import CapacitorInsertion, VoltageDrive
 
 __all__ = ["Drive", "DRIVES", "layout", "VoltageDrive", "CapacitorInsertion", "DCA", "ChargeAmplifier",
-           "Comstock", "PIDDrive", "InversePIDrive"]
+           "Comstock", "PIDDrive", "InversePIDrive", "LowPassBiasDCA", "ResetDCA", "LeakyDCA", "FusedDCA"]

@@ -85,8 +85,9 @@ def get(exp_id: str) -> Experiment:
 def ids() -> list[str]:
     """All registered experiment ids, in thesis order."""
     _load_all()
-    return list(REGISTRY)
+    # by chapter, registration order within one (a chapter's module imported on its own registers first)
+    return sorted(REGISTRY, key=lambda e: int(e[2:e.index("-")]) if e[2:e.index("-")].isdigit() else 0)
 
 
 def _load_all() -> None:
-    from . import ch3, ch4  # noqa: F401  (register on import)
+    from . import ch3, ch4, ch5  # noqa: F401  (register on import)
