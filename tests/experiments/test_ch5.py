@@ -77,7 +77,8 @@ def test_ch5_fusion_weight_model_alone_is_worse_and_optima_agree(fusion):
 
 
 @pytest.mark.xfail(strict=True, reason="eqs 29-31 assume white, independent errors; the twin's model error "
-                   "follows the 10 Hz loop, and the simulated MSE departs by up to ~44 % below w_a = 0.999")
+                   "follows the 10 Hz loop: the simulated MSE departs by 44 % below w_a = 0.999 (quick, seed 0), "
+                   "eq 19 on the recorded errors by 13 % (the test below)")
 def test_ch5_fusion_weight_simulation_agrees_with_eqs_within_20pct(fusion):
     assert fusion.metrics["mse_eq_vs_sim_max_rel_diff_below_0p999"] <= 0.2
 
@@ -105,8 +106,17 @@ def test_ch5_tracking_names_and_fused_beats_the_model_at_1_and_100hz(tracking):
     _json_safe(tracking)
 
 
-@pytest.mark.xfail(strict=True, reason="the ARX charge model misses hysteresis and creep: fused MAE is about "
-                   "2-3 % at 1 and 10 Hz and 5 % at 100 Hz (the twin's charge-to-strain phase lag)")
+def test_ch5_tracking_100hz_floor_of_any_charge_drive(tracking):
+    # a charge drive controls charge, not strain: the plain DCA on the offset-free twin measures the
+    # charge-to-displacement error, and the fused drive (a charge drive too) does not go below it
+    m = tracking.metrics
+    assert m["mae_pct_dca_no_offset_f100"] > 1.5
+    assert m["mae_pct_fused_f100"] >= 0.95 * m["mae_pct_dca_no_offset_f100"]
+
+
+@pytest.mark.xfail(strict=True, reason="fused MAE 2.8/2.2/5.3 % at 1/10/100 Hz (quick, seed 0); at 100 Hz the "
+                   "plain DCA without any ADC offset already makes 5.2 % (the twin's charge-to-strain phase lag), "
+                   "a floor no charge drive goes below")
 def test_ch5_tracking_fused_within_1p5pct_at_every_frequency(tracking):
     assert all(tracking.metrics[f"mae_pct_fused_{f}"] <= 1.5 for f in ("f1", "f10", "f100"))
 
@@ -122,6 +132,27 @@ def test_ch5_decaying_triangle_names_and_first_second(triangle):
 
 
 @pytest.mark.xfail(strict=True, reason="the model alone is better than the fused drive after the first second "
-                   "on the twin (the fused drive keeps the DCA's slow offset for about Ts / (1 - w_a) = 0.9 s)")
+                   "on the twin (quick, seed 0: whole-run MAE 2.40 % fused vs 1.55 % model; final offset -0.215 vs "
+                   "-0.012 um): the fused drive keeps the DCA's integrated ADC offset, leaked over Ts / (1 - w_a) "
+                   "= 0.9 s, and eqs 29-31 (white errors) put w_a near 1")
 def test_ch5_decaying_triangle_fused_better_than_model_throughout(triangle):
     assert triangle.metrics["fused_better_than_model_every_second"] == 1.0
+
+
+def test_ch5_eq19_on_white_errors_matches_eqs_29_31():
+    # eq 19 run on white errors of known statistics has the stationary MSE eqs 29-31 give in closed form
+    rng = np.random.default_rng(1)
+    n, st = 400_000, {"mu1": 2e-5, "sigma1": 3e-4, "mu2": -1e-6, "sigma2": 4e-6}
+    e_i = rng.normal(st["mu1"], st["sigma1"], n)
+    e_m = rng.normal(st["mu2"], st["sigma2"], n)
+    keep = np.arange(n) >= n // 2
+    for w in (0.5, 0.99, 0.999):
+        mse = afusion.fusion_error_stats(w, ch5.TS, **st)[2]
+        assert ch5.eq19_mse(w, ch5.TS, e_i, e_m, keep) == pytest.approx(mse, rel=0.03), w
+
+
+def test_ch5_fusion_weight_eq19_on_recorded_errors_follows_the_simulation(fusion):
+    # the gap of eqs 29-31 is the errors' colour: eq 19 on the twin's recorded errors follows the simulation
+    m = fusion.metrics
+    assert m["mse_eq19_recorded_vs_sim_max_rel_diff_below_0p999"] <= 0.2
+    assert m["mse_eq19_recorded_vs_sim_max_rel_diff_below_0p999"] < m["mse_eq_vs_sim_max_rel_diff_below_0p999"]

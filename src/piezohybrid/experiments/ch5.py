@@ -124,17 +124,21 @@ def _estimator(kind: str, seed: int):
 
 
 def train_charge_model(tw: Twin, ts: float = TS, seed: int = 0, model_dt: float = MODEL_DT,
-                       input_lags: int = 2, output_lags: int = 2, kind: str = "arx"):
+                       input_lags: int = 2, output_lags: int = 2, kind: str = "arx",
+                       use_u_ext: bool = False, use_y_ext: bool = False, extremum_threshold: float = 0.5):
     """Fit the NARX charge model (ch5 section 3.1) on the twin; returns the fitted NarxModel (V_p [V] -> q [C]).
 
     Regressors V_p[k..k-input_lags] and q[k-1..k-output_lags]: the present and
     past piezo voltages and the model's own past charge (ch5 section 3.1). ``kind``
-    names the map: "arx", "semilinear" (ANN of ch6 eq 23) or "sugeno" (fuzzy).
+    names the map: "arx", "semilinear" (ANN of ch6 eq 23) or "sugeno" (fuzzy). ``use_u_ext`` /
+    ``use_y_ext`` add the last-extremum features of V_p and q (ch4.2 eqs 4-5) with a turning-point band
+    of ``extremum_threshold`` [V].
     """
     from ..ident.narx import NarxModel
     from ..ident.regressors import NarxSpec
     us, ys, _ = charge_training_data(tw, ts, seed, model_dt)
-    spec = NarxSpec(input_lags=input_lags, output_lags=output_lags, delay=0)
+    spec = NarxSpec(input_lags=input_lags, output_lags=output_lags, delay=0, use_u_ext=use_u_ext,
+                    use_y_ext=use_y_ext, extremum_threshold=extremum_threshold)
     model = NarxModel(spec, _estimator(kind, seed), dt=model_dt).fit(us, ys)
     model.set_signals("v_piezo", "V", "charge", "C")
     model.training_["source"] = "twin ch5 section 3.1 training run"
@@ -248,15 +252,14 @@ def drift_slope(t: np.ndarray, e: np.ndarray, t_stop: float | None) -> float:
 # ---------------------------------------------------------------------------
 # error statistics of ch5 section 4.3 and the fusion weight
 # ---------------------------------------------------------------------------
-def error_statistics(tw: Twin, cm, ts: float = TS, seed: int = 0, duration: float = 2.0,
-                     t_skip: float = 0.5) -> dict:
-    """mu1, sigma1 [A] of the current error and mu2, sigma2 [C] of the model error under a 10 Hz triangle.
+def error_sequences(tw: Twin, cm, ts: float = TS, seed: int = 0,
+                    duration: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Time [s], current error e_i [A] and model error e_m [C] per loop sample under a 10 Hz triangle.
 
     The plain DCA (no offset correction) runs a 10 Hz triangle over 0-10 um.
-    Current error: the DSP's current (V_s - offset) / R_T minus the true mean
-    current of the sample, (q[k] - q[k-1]) / Ts with q the delivered charge.
+    Current error: the DSP's current V_s / R_T minus the true mean current of
+    the sample, (q[k] - q[k-1]) / Ts with q the delivered charge (0 at k = 0).
     Model error: the model's free run on the V_p the DSP computes, minus q.
-    Samples after ``t_skip`` [s].
     """
     cal = displacement_calibration(tw, ts, seed)
     dca = DCA()
@@ -266,12 +269,28 @@ def error_statistics(tw: Twin, cm, ts: float = TS, seed: int = 0, duration: floa
     every = int(round(cm.dt / ts))
     vp, _ = dsp_records(res, ts, 0.0, 1, tw.value("amplifier.gain"), r_t)
     q = res["q_delivered"]
-    e_i = res["vs_meas"][1:] / r_t - np.diff(q) / ts
+    e_i = np.concatenate(([0.0], res["vs_meas"][1:] / r_t - np.diff(q) / ts))
     qm = np.repeat(free_run(cm, vp[::every]), every)[:q.size]
-    e_m = qm - q
-    m = res.time >= t_skip
-    return {"mu1": float(np.mean(e_i[m[1:]])), "sigma1": float(np.std(e_i[m[1:]])),
+    return res.time, e_i, qm - q
+
+
+def error_statistics(tw: Twin, cm, ts: float = TS, seed: int = 0, duration: float = 2.0,
+                     t_skip: float = 0.5) -> dict:
+    """mu1, sigma1 [A] of the current error and mu2, sigma2 [C] of the model error (:func:`error_sequences`)
+    over the samples after ``t_skip`` [s]."""
+    t, e_i, e_m = error_sequences(tw, cm, ts, seed, duration)
+    m = t >= t_skip
+    m[0] = False
+    return {"mu1": float(np.mean(e_i[m])), "sigma1": float(np.std(e_i[m])),
             "mu2": float(np.mean(e_m[m])), "sigma2": float(np.std(e_m[m])), "ts": ts}
+
+
+def eq19_mse(w_a: float, ts: float, e_i: np.ndarray, e_m: np.ndarray, keep: np.ndarray) -> float:
+    """MSE [C^2] of ch5 eq 19's error recursion e[k] = w_a (e[k-1] + Ts e_i[k]) + (1 - w_a) e_m[k] run on
+    recorded error sequences (their colour kept, unlike eqs 29-31), over the samples ``keep``."""
+    from scipy.signal import lfilter
+    e = lfilter([1.0], [1.0, -w_a], w_a * ts * e_i + (1.0 - w_a) * e_m)
+    return float(np.mean(e[keep] ** 2))
 
 
 @functools.lru_cache(maxsize=4)
@@ -312,12 +331,18 @@ def fusion_weight(quick: bool = False, seed: int = 0) -> ExperimentResult:
     model_alone = float(stats["mu2"] ** 2 + stats["sigma2"] ** 2)
     below = grid < 0.999
     rel = np.abs(mse_sim[below] / mse_eq[below] - 1.0)
+    # the same eq 19 on the twin's recorded (coloured) errors: where it follows the simulation and eqs 29-31
+    # do not, the gap is the errors' colour, not the drive
+    t_e, e_i, e_m = error_sequences(tw, cm, TS, seed, duration)
+    mse_rec = np.array([eq19_mse(w, TS, e_i, e_m, t_e >= duration / 2) for w in grid])
+    rel_rec = np.abs(mse_sim[below] / mse_rec[below] - 1.0)
     th = afusion.THESIS_CH5_STATS
     w_th, mse_th = afusion.optimal_fusion_weight(**th)
     metrics = {"mu1_a": stats["mu1"], "sigma1_a": stats["sigma1"], "mu2_c": stats["mu2"], "sigma2_c": stats["sigma2"],
                "w_a_optimal": w_opt, "mse_optimal_c2": mse_opt, "mse_optimal_simulated_c2": mse_sim_opt,
                "mse_model_alone_c2": model_alone, "mse_ratio_model_over_fused": model_alone / mse_opt,
                "w_a_optimal_simulated_grid": w_sim, "mse_eq_vs_sim_max_rel_diff_below_0p999": float(np.max(rel)),
+               "mse_eq19_recorded_vs_sim_max_rel_diff_below_0p999": float(np.max(rel_rec)),
                "w_a_optimal_thesis_stats": w_th, "mse_optimal_thesis_stats_c2": mse_th}
     published = {"w_a_optimal": afusion.THESIS_CH5_PRINTED["w_a"], "mse_optimal_c2": afusion.THESIS_CH5_PRINTED["mse"],
                  "mse_model_alone_c2": afusion.THESIS_CH5_PRINTED["mse_model_alone"],
@@ -335,10 +360,16 @@ def fusion_weight(quick: bool = False, seed: int = 0) -> ExperimentResult:
         "mse_optimal_thesis_stats_c2 (0.9959, 4.06e-14).",
         "Eqs 29-31 assume white, independent errors; the model error of the twin is periodic (it follows the "
         "10 Hz loop), so the simulated MSE (the fused charge of the closed loop against the delivered charge, "
-        "second half of each run) departs from the formula where the model's share (1 - w_a) is large.",
+        "second half of each run) departs from the formula where the model's share (1 - w_a) is large: eq 19's "
+        "low-pass (1 - w_a) / (1 - w_a z^-1) averages a white error down but passes a 10 Hz one whole while its "
+        "corner (1 - w_a) / (2 pi Ts) is above 10 Hz (w_a below about 0.994). mse_eq19_recorded_c2 runs eq 19 on "
+        "the recorded errors of the plain DCA's run (their colour kept): it follows the simulation within "
+        f"{100 * float(np.max(rel_rec)):.0f} % below w_a = 0.999, where eqs 29-31 miss by {100 * float(np.max(rel)):.0f} %. "
+        "Meeting 20 % with eqs 29-31 themselves would need a model error that is white (an error made of noise, "
+        "not of the model's unmodelled hysteresis and creep).",
         "The twin's current error is dominated by the preset's 0.5 mV ADC offset (mu1 about 0.5 mV / R_T = 9 uA); "
         "the thesis's mu1 = -0.41 mA would be a 22 mV error on 55 Ohm."]
-    params = {"w_grid": grid, "mse_eq_c2": mse_eq, "mse_sim_c2": mse_sim, "duration_s": duration, "ts_s": TS,
+    params = {"w_grid": grid, "mse_eq_c2": mse_eq, "mse_sim_c2": mse_sim, "mse_eq19_recorded_c2": mse_rec, "duration_s": duration, "ts_s": TS,
               "model": FusedDCA(cm, w_opt).describe()["model"]}
 
     def figures():
@@ -432,6 +463,10 @@ def tracking(quick: bool = False, seed: int = 0) -> ExperimentResult:
     tw = twin()
     cm, _, w_opt, _ = _fusion_setup(seed)
     cal = displacement_calibration(tw, TS, seed)
+    # the same twin without the ADC offset: the plain DCA there shows the twin's own charge-to-displacement
+    # error (hysteresis-free charge drive, phase lag), a floor no charge drive goes below
+    tw0 = twin({"adc.offset": 0.0})
+    cal0 = displacement_calibration(tw0, TS, seed)
     metrics, traces = {}, {}
     for f, dur, tail in TRACK:
         if quick:
@@ -446,6 +481,11 @@ def tracking(quick: bool = False, seed: int = 0) -> ExperimentResult:
             traces[key]["t"] = res.time[m]
             traces[key]["ref"] = x[m]
             traces[key][name] = res["x_sensor"][m]
+        d = DCA()
+        res = simulate(tw0, d, native(d, tw0, x, TS, cal0), ts=TS, seed=seed)
+        m = res.time >= dur - tail
+        metrics[f"mae_pct_dca_no_offset_{key}"] = mae_pct(x[m], res["x_sensor"][m])
+    floor = {k: metrics[f"mae_pct_dca_no_offset_{k}"] for k in ("f1", "f10", "f100")}
     notes = [
         "Sines of +/-5 um on a 5 um offset; MAE over the last whole periods, % of the 10 um range. model: the "
         "drive with w_a = 0 (the loop closed on the model's charge); fused: w_a from eqs 29-31 "
@@ -454,7 +494,17 @@ def tracking(quick: bool = False, seed: int = 0) -> ExperimentResult:
         "(not the thesis's non-linear NARX): it misses the charge's hysteresis and its slow creep, so the model "
         "alone is poorest at 1 Hz.",
         "At 100 Hz the twin's charge-to-displacement phase lag (ch5 Fig 8) is an error no charge drive removes: "
-        "the plain DCA shows it too."]
+        "dca_no_offset (the plain DCA on the twin with adc.offset = 0, so without drift) measures it, "
+        f"{floor['f1']:.2f} / {floor['f10']:.2f} / {floor['f100']:.2f} % at 1 / 10 / 100 Hz; where it exceeds "
+        "1.5 % the fused drive (a charge drive too) cannot reach 1.5 %. Closing that needs a displacement-side "
+        "correction (the ch6 hybrid), not a better charge model.",
+        "Tried for the charge model (seed 0, quick sines): an ARX with 4 lags each is worse at 1 Hz "
+        "(fused 4.9 %, model 13.4 %); the semi-linear ANN (4 tanh + 1 linear, 60 epochs) is far worse in the "
+        "closed loop (model alone 38-47 % at 1 and 10 Hz); an ARX with the last-extremum features of V_p and q "
+        "(train_charge_model(use_u_ext=True, use_y_ext=True)) reaches fused 1.26 % at 1 Hz (model alone 3.14 %, "
+        "2.5x) but fused 2.53 % at 10 Hz (model alone 1.49 %) and 5.37 % at 100 Hz, and with V_p's extremum "
+        "only 2.53 / 2.12 / 5.27 %. No model tried meets 1.5 % at 10 Hz either: there the fused drive "
+        "carries the DCA's integrated ADC offset (see ch5-decaying-triangle), so the 2-lag ARX is kept."]
 
     def figures():
         from ..report.figures import tracking_figure
@@ -500,7 +550,16 @@ def decaying_triangle(quick: bool = False, seed: int = 0) -> ExperimentResult:
         f"model_only w_a = 0, fused w_a = {w_opt:.6g} (eqs 29-31).",
         "mae_pct over the whole run (% of the initial 10 um range), mae_pct_first_1s over the first second; "
         "final_offset_um the mean error over the last 0.5 s; fused_better_than_model_every_second is 1 when the "
-        "fused MAE is below the model's in every 1 s window."]
+        "fused MAE is below the model's in every 1 s window.",
+        "MAE per 1 s window, fused: " + " / ".join(f"{v:.2f}" for v in fused_s) + " %; model alone: "
+        + " / ".join(f"{v:.2f}" for v in model_s) + " %. Where the model alone wins, the fused drive carries "
+        f"the DCA's integrated ADC offset: eq 19 leaks it with the time constant Ts / (1 - w_a) = "
+        f"{TS / max(1.0 - w_opt, 1e-300):.3g} s, leaving a standing offset (final_offset_um_fused "
+        f"{metrics['final_offset_um_fused']:.3f} um against {metrics['final_offset_um_model_only']:.3f} um for the "
+        "model alone) that the shrinking triangle no longer hides. A smaller w_a would shed it faster, but "
+        "eqs 29-31, which treat the model error as white, put the optimum near 1; removing the offset before "
+        "integration (the start-up auto-zero the training run applies) or a model error statistic that is not white "
+        "would close it."]
 
     def figures():
         from ..report.figures import decaying_triangle_figure
