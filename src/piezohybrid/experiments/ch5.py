@@ -504,7 +504,10 @@ def tracking(quick: bool = False, seed: int = 0) -> ExperimentResult:
         "(train_charge_model(use_u_ext=True, use_y_ext=True)) reaches fused 1.26 % at 1 Hz (model alone 3.14 %, "
         "2.5x) but fused 2.53 % at 10 Hz (model alone 1.49 %) and 5.37 % at 100 Hz, and with V_p's extremum "
         "only 2.53 / 2.12 / 5.27 %. No model tried meets 1.5 % at 10 Hz either: there the fused drive "
-        "carries the DCA's integrated ADC offset (see ch5-decaying-triangle), so the 2-lag ARX is kept."]
+        "carries the DCA's integrated ADC offset (see ch5-decaying-triangle), so the 2-lag ARX is kept. "
+        "The in-loop model period M Ts does not help either: M = 2 gives fused 2.77 / 2.17 / 5.27 % (model alone "
+        "5.49 / 3.54 / 5.86 %), M = 10 fused 3.31 / 2.48 / 5.26 % with the model-alone loop unstable "
+        "(37-70 %, see the module docstring)."]
 
     def figures():
         from ..report.figures import tracking_figure
