@@ -657,3 +657,27 @@ def test_dca_dc_gain_is_the_steady_state_of_the_twin(preset, timing):
     res = ph.simulate(twin, dr, ref, ts=ts, seed=None)
     assert len(res.events) == 0
     assert res["q_core"][-1] / q_d == pytest.approx(dr.dc_gain(twin, ts), rel=1e-9)
+
+
+def test_a_drive_tag_changes_with_any_stage_the_loop_inlines(monkeypatch):
+    # numba's cache watches only the loop's own file: the tag's fingerprint must cover the stages it inlines
+    from pathlib import Path
+
+    from piezohybrid.drive import registry
+    from piezohybrid.drive.dca import dca_step
+    before = registry.drive_tag(dca_step).key
+    real = Path.read_bytes
+
+    def edited(self):
+        data = real(self)
+        return data + b"\n# edited\n" if self.name == "stages.py" and self.parent.name == "plant" else data
+
+    registry._package_fingerprint.cache_clear()
+    monkeypatch.setattr(Path, "read_bytes", edited)
+    try:
+        key = f"{dca_step.py_func.__module__}.{dca_step.py_func.__qualname__}:{registry._fingerprint(dca_step.py_func)}"
+        assert key != before
+    finally:
+        monkeypatch.undo()
+        registry._package_fingerprint.cache_clear()
+    assert registry.drive_tag(dca_step).key == before

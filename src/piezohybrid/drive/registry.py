@@ -8,9 +8,10 @@ compiled once per step function and inlines it (no call through a pointer, no
 integer dispatch), and numba caches that compilation like any other, because the
 tag's type is a plain name that is the same in every process.
 
-The tag's name carries a fingerprint of the source file that defines the step, so
-editing a drive's module compiles its loops afresh instead of loading a stale cache
-entry (numba's own cache tracks only the loop's file).
+The tag's name carries a fingerprint of the source file that defines the step and of
+the package's compiled code (plant/, drive/, engine/, ident/: the stages a loop inlines),
+so editing a drive's module or any stage compiles the loops afresh instead of loading a
+stale cache entry (numba's own cache tracks only the loop's file).
 
 Every ``Drive`` subclass that sets ``step`` is registered when the class is created;
 ``drive_tag(step)`` returns its tag. A user's drive written outside the package works the
@@ -18,8 +19,10 @@ same way: subclass ``Drive``, set ``step`` to an ``@njit`` function of the signa
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import inspect
+from pathlib import Path
 
 from numba import config, types
 from numba.core.extending import (NativeValue, models, overload, register_model, typeof_impl, unbox)
@@ -66,8 +69,25 @@ def _unbox_tag(typ, obj, c):
     return NativeValue(c.context.get_dummy_value())
 
 
+#: the subpackages whose numba functions a compiled loop may inline
+_COMPILED_PARTS = ("plant", "drive", "engine", "ident")
+
+
+@functools.lru_cache(maxsize=1)
+def _package_fingerprint() -> bytes:
+    """A hash of every source file of the package's compiled code (read once per process, a few ms)."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha1()
+    for part in _COMPILED_PARTS:
+        for path in sorted((root / part).rglob("*.py")):
+            h.update(path.relative_to(root).as_posix().encode())
+            h.update(path.read_bytes())
+    return h.digest()
+
+
 def _fingerprint(fn) -> str:
-    """A short hash of the source file that defines ``fn`` (of its code object where there is no file)."""
+    """A short hash of the source file that defines ``fn`` (of its code object where there is no file)
+    and of the package's compiled code."""
     try:
         src = inspect.getsourcefile(fn)
         data = open(src, "rb").read() if src else None
@@ -76,7 +96,7 @@ def _fingerprint(fn) -> str:
     if data is None:
         code = fn.__code__
         data = code.co_code + repr(code.co_consts).encode()
-    return hashlib.sha1(data).hexdigest()[:12]
+    return hashlib.sha1(data + _package_fingerprint()).hexdigest()[:12]
 
 
 def drive_tag(step) -> DriveTag:
