@@ -11,8 +11,9 @@ from .charge_amp import charge_amp_step, comstock_step
 from .dca import dca_step
 from .feedforward import inverse_pi_step
 from .layout import (CHARGE_AMP, COMSTOCK, DCA, INVERSE_PI, OUT_AUX, OUT_DAC, OUT_IINJ,
-                     OUT_VSENSE, PID, VOLTAGE)
+                     OUT_VSENSE, PID, SENSORLESS, VOLTAGE)
 from .pid import pid_step
+from .sensorless import sensorless_step
 from .voltage import voltage_step
 
 
@@ -29,6 +30,8 @@ def drive_step(kind, state, params, ref, vs, disp, t, out):
         comstock_step(state, params, ref, vs, disp, t, out)
     elif kind == PID:
         pid_step(state, params, ref, vs, disp, t, out)
+    elif kind == SENSORLESS:
+        sensorless_step(state, params, ref, vs, disp, t, out)
     elif kind == INVERSE_PI:
         v = inverse_pi_step(state, params[1:], ref)
         out[OUT_DAC] = v / params[0]

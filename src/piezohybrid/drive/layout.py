@@ -28,6 +28,7 @@ CHARGE_AMP = 2
 COMSTOCK = 3
 PID = 4
 INVERSE_PI = 5
+SENSORLESS = 9
 
 CODES = {"voltage": VOLTAGE, "dca": DCA, "charge_amp": CHARGE_AMP, "comstock": COMSTOCK,
-         "pid": PID, "inverse_pi": INVERSE_PI}
+         "pid": PID, "inverse_pi": INVERSE_PI, "sensorless": SENSORLESS}

@@ -1,0 +1,79 @@
+"""The ANN of ch6 section 5 trained on the tube twin as the thesis trained it on the rig.
+
+Records (ch6 section 5): voltage-drive triangles of 20, 40 and 60 V amplitude at 0.1
+and 0.5 Hz, 10 s each, x+ driven with +V and x- with -V, y grounded; the model's input
+is the x+ piezo voltage [V], its output the capacitive sensor's displacement [m],
+sampled at Ts = 1 ms. 40 V at 0.5 Hz is held out for validation; the other five
+records train the map. Model (ch6 eqs 22-23): NARX with t_d = Ts (delay 1),
+r_v = r_d = 7 (V_p(k-1) ... V_p(k-8) and d(k-1) ... d(k-7)), semi-linear ANN map
+(Nguyen-Widrow initialisation, Levenberg-Marquardt). The same fit runs from a user's
+recording with ``piezohybrid identify --model semilinear --input-lags 7 --output-lags 7``.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..drive import VoltageDrive
+from ..engine import signals as sg
+from ..engine.runner import simulate
+from ..ident.narx import NarxModel
+from ..ident.regressors import NarxSpec
+from ..ident.semilinear import SemiLinearANN
+from ..plant.twin import Twin
+
+TUBE = "pi-pt130.24"
+MODEL_TS = 1e-3
+AMPLITUDES_V = (20.0, 40.0, 60.0)
+FREQS_HZ = (0.1, 0.5)
+RECORD_S = 10.0
+VALIDATION = (40.0, 0.5)
+SPEC = NarxSpec(input_lags=7, output_lags=7, delay=1)
+
+
+@dataclass(frozen=True)
+class Record:
+    """One training record: x+ piezo voltage u [V] and displacement y [m] at dt [s]."""
+
+    amplitude_v: float
+    freq_hz: float
+    u: np.ndarray
+    y: np.ndarray
+    dt: float
+
+
+def record(twin: Twin, amplitude: float, freq: float, seed: int, duration: float = RECORD_S,
+           ts: float = MODEL_TS) -> Record:
+    """Voltage-drive triangle of ``amplitude`` [V] at ``freq`` [Hz] from rest, sampled at ``ts`` [s]."""
+    v = sg.triangle(duration, ts, freq, amplitude)
+    r = simulate(twin, VoltageDrive(), v, ts=ts, seed=seed)
+    return Record(amplitude, freq, np.array(r["v_piezo"]), np.array(r["x_sensor"]), ts)
+
+
+def records(seed: int = 0, duration: float = RECORD_S) -> tuple[list[Record], Record]:
+    """(training records, validation record) of ch6 section 5 on the tube twin."""
+    twin = Twin(TUBE)
+    train, val = [], None
+    for i, (a, f) in enumerate((a, f) for a in AMPLITUDES_V for f in FREQS_HZ):
+        rec = record(twin, a, f, seed + i, duration)
+        if (a, f) == VALIDATION:
+            val = rec
+        else:
+            train.append(rec)
+    return train, val
+
+
+def fit_ann(train: list[Record], n_sigmoid: int = 5, max_epochs: int = 30, seed: int = 0) -> NarxModel:
+    """Fit the NARX semi-linear ANN of ch6 eqs 22-23 on the training records (one-step regressors)."""
+    est = SemiLinearANN(n_sigmoid=n_sigmoid, n_linear=1, max_epochs=max_epochs, seed=seed)
+    return NarxModel(SPEC, est, dt=train[0].dt).fit([r.u for r in train], [r.y for r in train])
+
+
+@functools.lru_cache(maxsize=4)
+def trained_ann(seed: int = 0, quick: bool = False) -> tuple[NarxModel, tuple, Record]:
+    """The trained model with its records, computed once per (seed, quick) in a process."""
+    train, val = records(seed)
+    model = fit_ann(train, max_epochs=15 if quick else 30, seed=seed)
+    return model, tuple(train), val
