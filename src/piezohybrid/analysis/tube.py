@@ -24,6 +24,8 @@ __all__ = [
     "loop_corner_rad_s",
     "gdcde_loop_tf",
     "complementary_filters",
+    "complementary_filters_discrete",
+    "loop_dc_gain",
 ]
 
 THESIS_WC_RAD_S = math.pi
@@ -107,3 +109,51 @@ def complementary_filters(wc: float) -> tuple[control.TransferFunction, control.
     hpf = control.tf([1.0, 0.0], [1.0, wc])
     lpf = control.tf([wc], [1.0, wc])
     return hpf, lpf
+
+
+def complementary_filters_discrete(wc: float, ts: float) -> tuple[control.TransferFunction, control.TransferFunction]:
+    """The discrete pair the sensorless drive runs (ch6 eqs 4-7 with the restart of eq 10), period ``ts``.
+
+    With ``a = 1 - exp(-wc Ts)`` (the matched pole ``exp(-wc Ts)`` of ``wc / (s + wc)``):
+    ``W_ANN(z) = a z / (z - (1 - a))`` on the model estimate and
+    ``W_GDCDE(z) = (1 - a)(z - 1) / (z - (1 - a))`` on the plain integral of the current
+    (what the per-sample blend ``(1 - a) (d_hat(k-1) + K Ts i) + a d_ANN`` amounts to).
+    Their numerators sum to the common denominator, so ``W_ANN + W_GDCDE = 1`` exactly.
+
+    Parameters
+    ----------
+    wc : float
+        Cross-over frequency [rad/s], > 0.
+    ts : float
+        Sampling period of the filter [s], > 0.
+
+    Returns
+    -------
+    (hpf, lpf) : tuple of control.TransferFunction
+        Discrete-time filters [-] with ``dt = ts``.
+    """
+    wc = require_positive("wc", wc)
+    ts = require_positive("ts", ts)
+    a = -math.expm1(-wc * ts)
+    hpf = control.tf([1.0 - a, -(1.0 - a)], [1.0, -(1.0 - a)], ts)
+    lpf = control.tf([a, 0.0], [1.0, -(1.0 - a)], ts)
+    return hpf, lpf
+
+
+def loop_dc_gain(rs: float, c_load: float, kc: float, k: float) -> float:
+    """DC gain of ch6 eq 19, ``Kc K C_L / (1 + Kc K C_L)`` [1].
+
+    Parameters
+    ----------
+    rs : float
+        Sensing resistor [Ohm] (it sets the corner, not the DC gain).
+    c_load : float
+        Electrode capacitance C_L [F].
+    kc : float
+        Proportional gain Kc [V/m], >= 0.
+    k : float
+        Charge-to-displacement gain K [m/C], >= 0.
+    """
+    rs, c_load, kc, k = _validate_loop(rs, c_load, kc, k)
+    g = kc * k * c_load
+    return g / (1.0 + g)
