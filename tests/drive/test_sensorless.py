@@ -12,8 +12,7 @@ from scipy import signal
 
 import piezohybrid as ph
 from piezohybrid.analysis import tube
-from piezohybrid.drive import SensorlessDrive, layout
-from piezohybrid.drive.dispatch import drive_step
+from piezohybrid.drive import DRIVES, SensorlessDrive
 from piezohybrid.drive.layout import N_OUT, OUT_AUX, OUT_DAC, OUT_SAT
 from piezohybrid.drive.sensorless import (P_MODEL, S_DANN, S_DHAT, S_Q, complementary_blend, filter_weight,
                                           gdcde_charge, p_control, sensorless_init_state, sensorless_params,
@@ -85,13 +84,14 @@ def test_fused_estimate_is_the_complementary_pair_on_the_plain_integral():
     rng = np.random.default_rng(3)
     ts, k, rt, wc = 1e-3, 9.0, 2e4, math.pi
     n = 400
-    i = rng.normal(size=n) * 1e-7
+    vs = rng.normal(size=n) * 2e-3
+    i = vs * (1.0 / rt)
     d_ann = 1e-6 * np.sin(np.arange(n) * 0.05) + rng.normal(size=n) * 1e-8
     a = filter_weight(wc, ts)
     d_hat_prev, q = 0.0, 0.0
     d_hat = np.zeros(n)
     for j in range(n):
-        q = gdcde_charge(q, d_hat_prev, i[j], ts, k, True)
+        q = gdcde_charge(q, d_hat_prev, vs[j], 0.0, ts, rt, k, True)
         d_hat_prev = d_hat[j] = complementary_blend(k * q, d_ann[j], a)
     hpf, lpf = tube.complementary_filters_discrete(wc, ts)
     integral = k * ts * np.cumsum(i)
@@ -165,17 +165,11 @@ def test_ann_holds_between_updates():
     assert len(set(outs[:4, OUT_AUX])) == 1 and outs[4, OUT_AUX] != outs[3, OUT_AUX]
 
 
-def test_dispatch_runs_the_sensorless_step():
-    model = packed_linear(2, 1, 1, [1e-8, 2e-9, 0.3])
-    p = sensorless_params(2.3e8, 8.0, 2e4, 1e-5, 50.0, math.pi, "fused", -180, 180, model=model, decim=3)
-    s1, s2 = sensorless_init_state(p), sensorless_init_state(p)
-    o1, o2 = np.zeros(N_OUT), np.zeros(N_OUT)
-    for n in range(20):
-        vs = 0.01 * math.sin(n)
-        sensorless_step(s1, p, 1e-7, vs, 0.0, n * 1e-5, o1)
-        drive_step(layout.SENSORLESS, s2, p, 1e-7, vs, 0.0, n * 1e-5, o2)
-        np.testing.assert_array_equal(o1, o2)
-    assert layout.CODES["sensorless"] == layout.SENSORLESS
+def test_registered_by_its_step():
+    """Subclassing registered the drive under its name with its own step (the loops inline it)."""
+    assert DRIVES["sensorless"] is SensorlessDrive
+    assert SensorlessDrive.step is sensorless_step
+    assert "sensorless_step" in SensorlessDrive.tag().key
 
 
 # ----------------------------------------------------------------------------- the packed ANN

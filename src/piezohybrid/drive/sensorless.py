@@ -44,10 +44,12 @@ import numpy as np
 from numba import njit
 
 from ..errors import PiezoValueError, require_choice, require_finite, require_int, require_positive
+from ..plant.stages import clip, outside
 from ..plant.twin import Twin
-from . import layout
-from .base import Drive, PIDDrive
+from .base import Drive
+from .dca import dca_integrate
 from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_SAT, OUT_VSENSE
+from .pid import PIDDrive
 from .sensorless_ann import ann_update, model_state_size, pack_model, packed_size
 
 P_KC, P_K, P_RT, P_TS, P_GAIN, P_OFFSET, P_ALPHA, P_MODE, P_DECIM, P_UMIN, P_UMAX, P_D0 = range(12)
@@ -102,10 +104,13 @@ def sensorless_init_state(params: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
-def gdcde_charge(q_prev, d_hat_prev, i, ts, k, restart):
-    """Charge estimate: eq 9 ``q(k) = Ts i(k-1) + q(k-1)``, or with the restart eq 10 ``Ts i(k-1) + d_hat(k-1)/K``."""
+def gdcde_charge(q_prev, d_hat_prev, vs, offset, ts, r_total, k, restart):
+    """Charge estimate [C]: eq 9 ``q(k) = Ts i(k-1) + q(k-1)``, or with the restart eq 10 ``Ts i(k-1) + d_hat(k-1)/K``.
+
+    ``i = (V_s - offset) / R_T``: the DCA's integration (``dca.dca_integrate``, ch3 eq 5) from the chosen base.
+    """
     base = d_hat_prev * (1.0 / k) if restart else q_prev
-    return ts * i + base
+    return dca_integrate(base, vs, offset, ts, r_total)
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
@@ -118,11 +123,7 @@ def complementary_blend(d_gdcde, d_ann, a):
 def p_control(d_ref, d_hat, kc, u_min, u_max):
     """Proportional law V_i = Kc (d_r - d_hat) (ch6 eq 15) clipped to [u_min, u_max]; returns (V_i, clipped)."""
     v = kc * (d_ref - d_hat)
-    if v > u_max:
-        return u_max, 1.0
-    if v < u_min:
-        return u_min, 1.0
-    return v, 0.0
+    return clip(v, u_min, u_max), 1.0 if outside(v, u_min, u_max) else 0.0
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
@@ -139,10 +140,9 @@ def ann_stage(state, params, vs):
 def sensorless_step(state, params, ref, vs, disp, t, out):
     """One loop sample: GDCDE, ANN, complementary filter with restart, P control (module docstring)."""
     mode = params[P_MODE]
-    i = (vs - params[P_OFFSET]) * (1.0 / params[P_RT])
     k = params[P_K]
     fused = mode == 0.0
-    state[S_Q] = gdcde_charge(state[S_Q], state[S_DHAT], i, params[P_TS], k, fused)
+    state[S_Q] = gdcde_charge(state[S_Q], state[S_DHAT], vs, params[P_OFFSET], params[P_TS], params[P_RT], k, fused)
     d_g = k * state[S_Q]
     state[S_DG] = d_g
     if mode == 1.0:
@@ -184,7 +184,7 @@ class SensorlessDrive(Drive):
     The reference is the desired displacement [m]; ``drive_aux`` is the estimate d_hat [m].
     """
 
-    code = layout.SENSORLESS
+    step = sensorless_step
     reference_unit = "m"
     aux_unit = "m"
     name = "sensorless"
