@@ -1,8 +1,9 @@
-"""Tests of the sensorless drive of the tube (drive/sensorless, drive/sensorless_ann; thesis ch6 eqs 2-23).
+"""Tests of the sensorless drive of the tube (drive/sensorless; thesis ch6 eqs 2-23).
 
 Stages against hand-worked recursions (eqs 9 and 10), the complementary pair against
 its z-domain closed form (sum one), the loop on an ideal capacitor against eq 19/20,
-the plant's x-/y electrode wiring, and the packed ANN against ident's own free run.
+the plant's x-/y electrode wiring, and the in-loop ANN (ident.kernel.step at its own
+interval) against NarxModel.predict's free run on the same held voltage samples.
 """
 import math
 
@@ -14,10 +15,10 @@ import piezohybrid as ph
 from piezohybrid.analysis import tube
 from piezohybrid.drive import DRIVES, SensorlessDrive
 from piezohybrid.drive.layout import N_OUT, OUT_AUX, OUT_DAC, OUT_SAT
-from piezohybrid.drive.sensorless import (P_MODEL, S_DANN, S_DHAT, S_Q, complementary_blend, filter_weight,
+from piezohybrid.drive.sensorless import (P_MODEL, S_DANN, S_DHAT, S_MODEL, S_Q, S_VPREV, complementary_blend, filter_weight,
                                           gdcde_charge, p_control, sensorless_init_state, sensorless_params,
                                           sensorless_step)
-from piezohybrid.drive.sensorless_ann import ann_update, model_state_size, pack_model
+from piezohybrid.ident import kernel
 from piezohybrid.engine import signals as sg
 from piezohybrid.engine.runner import simulate
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
@@ -28,18 +29,20 @@ from piezohybrid.ident.semilinear import SemiLinearANN
 TUBE = "pi-pt130.24"
 
 
-def linear_map(w, b_l=0.0, r=1.0, b=0.0) -> np.ndarray:
-    """Semi-linear flat map (kind 2.0) with one linear neuron and identity normalisation: y = b + r (b_l + w . x)."""
-    w = np.asarray(w, dtype=float)
-    n = w.size
-    return np.concatenate(([2.0, n, 1, 0], -np.ones(n), np.ones(n), [-1.0, 1.0], w, [b_l], [r], [b]))
+@pytest.fixture(scope="module")
+def small_model():
+    rng = np.random.default_rng(0)
+    u = np.concatenate((np.zeros(10), 40 * np.sin(np.arange(590) * 0.02) + rng.normal(size=590)))
+    y = np.zeros_like(u)
+    for k in range(2, u.size):
+        y[k] = 0.6 * y[k - 1] + 0.1 * y[k - 2] + 1e-8 * u[k - 1] + 2e-9 * np.tanh(u[k - 2] / 20)
+    spec = NarxSpec(input_lags=2, output_lags=2, delay=1)
+    return NarxModel(spec, SemiLinearANN(n_sigmoid=2, max_epochs=3, seed=1), dt=1e-3).fit(u, y), u, y
 
 
-def packed_linear(n_u, r_y, delay, w, **kw) -> np.ndarray:
-    """Packed model (sensorless_ann layout) around :func:`linear_map`, unit normalisers."""
-    n = n_u + r_y
-    flat = linear_map(w, **kw)
-    return np.concatenate(([n_u, r_y, delay, flat.size], np.ones(n), np.zeros(n), [1.0, 0.0], flat))
+def packed(model):
+    """The model's kernel arrays (params, at-rest state): the independent reference of the drive's ANN stage."""
+    return kernel.pack(model)
 
 
 def run_step(params, state, refs, vss):
@@ -100,11 +103,11 @@ def test_fused_estimate_is_the_complementary_pair_on_the_plain_integral():
     np.testing.assert_allclose(d_hat, want, rtol=0, atol=1e-18)
 
 
-def test_restart_recursion_by_hand():
+def test_restart_recursion_by_hand(small_model):
     """Eq 10: q(k) = Ts i(k-1) + d_hat(k-1) / K, through the whole step function, three samples by hand."""
     ts, k, rt, a = 1e-5, 8.0, 2e4, 0.25
-    model = packed_linear(1, 0, 0, [2e-8])          # d_ANN(k) = 2e-8 m/V * V_p(k)
-    p = sensorless_params(1e7, k, rt, ts, 50.0, -math.log(1 - a) / ts, "fused", -180, 180, model=model)
+    pm, sm = packed(small_model[0])                  # d_ANN(k) = kernel.step(pm, sm, V_p(k)), decimation 1
+    p = sensorless_params(1e7, k, rt, ts, 50.0, -math.log(1 - a) / ts, "fused", -180, 180, model=pm)
     assert p[6] == pytest.approx(a, rel=1e-12)
     st = sensorless_init_state(p)
     vs = [0.4, -0.2, 0.1]
@@ -114,7 +117,7 @@ def test_restart_recursion_by_hand():
     for n in range(3):
         q = ts * vs[n] / rt + d_prev / k                  # eq 10
         d_g = k * q
-        d_a = 2e-8 * (v_prev - vs[n])                     # V_p = V_i(n-1) - V_s(n), decimation 1
+        d_a = kernel.step(pm, sm, v_prev - vs[n])         # V_p = V_i(n-1) - V_s(n), decimation 1
         d_hat = (1 - a) * d_g + a * d_a
         v = 1e7 * (refs[n] - d_hat)                       # eq 15
         assert states[n, S_Q] == pytest.approx(q, rel=1e-12)
@@ -145,11 +148,11 @@ def test_p_control_clips_and_flags():
     assert p_control(-1e-6, 0.0, 2.3e8, -180.0, 180.0) == (-180.0, 1.0)
 
 
-def test_ann_holds_between_updates():
+def test_ann_holds_between_updates(small_model):
     """The ANN runs every M loop samples on V_p of that sample and its output is held in between."""
     ts, m = 1e-5, 4
-    model = packed_linear(1, 1, 0, [1e-8, 0.5])       # d(k) = 1e-8 V_p(k) + 0.5 d(k-1)
-    p = sensorless_params(1e6, 8.0, 2e4, ts, 50.0, math.pi, "ann", -180, 180, model=model, decim=m)
+    pm, sm = packed(small_model[0])
+    p = sensorless_params(1e6, 8.0, 2e4, ts, 50.0, math.pi, "ann", -180, 180, model=pm, decim=m)
     st = sensorless_init_state(p)
     n = 12
     vs = np.zeros(n)
@@ -158,10 +161,10 @@ def test_ann_holds_between_updates():
     d, v_prev, held = 0.0, 0.0, []
     for j in range(n):
         if j % m == 0:
-            d = 1e-8 * v_prev + 0.5 * d
+            d = kernel.step(pm, sm, v_prev - vs[j])
         held.append(d)
         v_prev = 1e6 * (refs[j] - d)
-    np.testing.assert_allclose(outs[:, OUT_AUX], held, rtol=1e-7, atol=1e-24)  # the map's affine output form costs ~1e-8
+    np.testing.assert_array_equal(outs[:, OUT_AUX], held)
     assert len(set(outs[:4, OUT_AUX])) == 1 and outs[4, OUT_AUX] != outs[3, OUT_AUX]
 
 
@@ -172,27 +175,29 @@ def test_registered_by_its_step():
     assert "sensorless_step" in SensorlessDrive.tag().key
 
 
-# ----------------------------------------------------------------------------- the packed ANN
+# ----------------------------------------------------------------------------- the in-loop ANN
 
-@pytest.fixture(scope="module")
-def small_model():
-    rng = np.random.default_rng(0)
-    u = np.concatenate((np.zeros(10), 40 * np.sin(np.arange(590) * 0.02) + rng.normal(size=590)))
-    y = np.zeros_like(u)
-    for k in range(2, u.size):
-        y[k] = 0.6 * y[k - 1] + 0.1 * y[k - 2] + 1e-8 * u[k - 1] + 2e-9 * np.tanh(u[k - 2] / 20)
-    spec = NarxSpec(input_lags=2, output_lags=2, delay=1)
-    return NarxModel(spec, SemiLinearANN(n_sigmoid=2, max_epochs=3, seed=1), dt=1e-3).fit(u, y), u, y
-
-
-def test_packed_model_free_run_equals_ident(small_model):
-    model, u, y = small_model
-    packed, n_state, dt = pack_model(model)
-    assert dt == 1e-3 and n_state == model_state_size(packed)
-    st = np.zeros(n_state)
-    mine = np.array([ann_update(packed, 0, st, 0, uk) for uk in u])
-    theirs = model.predict(u, mine[:model.first_index])   # the same initial conditions
-    np.testing.assert_allclose(mine[model.first_index:], theirs[model.first_index:], rtol=1e-10, atol=1e-20)
+@pytest.mark.parametrize("m", [1, 10])
+def test_in_loop_ann_equals_the_models_free_run(small_model, m):
+    """The drive's ANN (kernel.step every M loop samples, held between) = NarxModel.predict's free run on the
+    held voltage samples V_p(jM) = V_i(jM - 1) - V_s(jM), from rest (zero history)."""
+    model = small_model[0]
+    twin = ph.Twin(TUBE)
+    ts = 1e-3 / m
+    p = SensorlessDrive("ann", model=model, kc=2e7).params(twin, ts)
+    assert p[8] == m
+    rng = np.random.default_rng(5)
+    n = 60 * m
+    vs = 0.05 * np.sin(np.arange(n) * 0.3 / m) + 1e-3 * rng.normal(size=n)
+    refs = 1e-6 * np.sin(np.arange(n) * 0.05 / m)
+    outs, states = run_step(p, sensorless_init_state(p), refs, vs)
+    v_prev = np.concatenate(([0.0], states[:-1, S_VPREV]))
+    held_v = (v_prev - vs)[::m]
+    first = model.spec.first_index
+    want = model.predict(np.concatenate((np.zeros(first), held_v)))[first:]
+    np.testing.assert_allclose(outs[::m, OUT_AUX], want, rtol=1e-12, atol=1e-22)
+    np.testing.assert_array_equal(outs[:, OUT_AUX], np.repeat(outs[::m, OUT_AUX], m))
+    assert np.ptp(want) > 1e-8
 
 
 def test_drive_class_validation(small_model):
@@ -204,8 +209,10 @@ def test_drive_class_validation(small_model):
         SensorlessDrive("fused")
     with pytest.raises(PiezoTypeError, match="model"):
         SensorlessDrive("ann", model=object())
-    with pytest.raises(PiezoValueError, match="ts"):
+    with pytest.raises(PiezoValueError, match=r"model.dt: expected a whole multiple of the loop period Ts = 0.0003 s, got 0.001 s"):
         SensorlessDrive("fused", model=model).params(twin, 3e-4)
+    with pytest.raises(PiezoValueError, match="model.dt"):
+        SensorlessDrive("fused", model=model).params(twin, 2e-3)
     p = SensorlessDrive("fused", model=model).params(twin, 1e-5)
     assert p[8] == 100 and p.size > P_MODEL
     assert SensorlessDrive("gdcde").params(twin, 1e-5).size == P_MODEL

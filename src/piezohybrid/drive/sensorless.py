@@ -10,12 +10,16 @@ Stages, each one compiled inline function the step calls:
    thesis's i(k-1) of eq 9 for the estimate q(k) used at sample k.
 2. Integrator restart (ch6 eq 10): with the fused estimate, the integral restarts
    every sample from the last fused estimate, ``q(k) = Ts i(k-1) + d_hat(k-1) / K``.
-3. The ANN estimate (ch6 eqs 21-23, ``sensorless_ann``): a NARX map of the piezo
-   voltage to displacement in free run at its own interval ``t_d = M Ts`` (M an
-   integer). Rate rule: at loop samples n = 0, M, 2M, ... the model takes the piezo
-   voltage ``V_p(n) = V_i(n-1) - V_s(n)`` (the amplifier output held over the last
-   interval minus the sensing-resistor drop) and gives d_ANN, which is held for the
-   next M loop samples (zero-order hold).
+3. The ANN estimate (ch6 eqs 21-23): a fitted ``ident.narx.NarxModel`` of the piezo
+   voltage [V] to displacement [m] (any map; ch6 uses the semi-linear ANN), run in free
+   run by the identification package's compiled step ``ident.kernel.step`` on its own
+   packed arrays stored inside the drive's (``kernel.pack``). Rate rule: the model's
+   interval ``t_d`` (its dt, 1 ms in the thesis) must be a whole number M >= 1 of loop
+   periods Ts (a model with another dt is refused, naming both); at loop samples
+   n = 0, M, 2M, ... the model takes the piezo voltage ``V_p(n) = V_i(n-1) - V_s(n)``
+   (the amplifier output held over the last interval minus the sensing-resistor drop)
+   as its next input sample and gives d_ANN, which is held for the next M loop
+   samples (zero-order hold); in between the model does not run.
 4. Complementary filter (ch6 eqs 4-7) with ``wc`` [rad/s]: per sample
    ``d_hat = (1 - a) d_GDCDE + a d_ANN``, a = 1 - exp(-wc Ts). With the restart,
    d_GDCDE(k) = d_hat(k-1) + K Ts i, so in z the pair is
@@ -30,10 +34,10 @@ Stages, each one compiled inline function the step calls:
 params: [0] Kc [V/m], [1] K [m/C], [2] R_T [Ohm], [3] Ts [s], [4] amplifier gain G [V/V],
 [5] offset subtracted from V_s [V], [6] a (filter weight of d_ANN per sample) [1],
 [7] estimator (0 fused, 1 GDCDE alone, 2 ANN alone), [8] M, ANN interval [loop samples],
-[9] u_min [V], [10] u_max [V], [11] initial estimate d_hat(-1) [m], [12 ...] packed model
-(``sensorless_ann``; absent for the GDCDE alone).
+[9] u_min [V], [10] u_max [V], [11] initial estimate d_hat(-1) [m], [12 ...] the model's
+``kernel.pack`` params (absent for the GDCDE alone).
 state: [0] q [C], [1] d_hat [m], [2] d_ANN held [m], [3] V_i of the last sample [V],
-[4] loop samples to the next ANN update, [5] d_GDCDE [m], [6 ...] model state.
+[4] loop samples to the next ANN update, [5] d_GDCDE [m], [6 ...] the model's ``kernel`` state.
 The reference is the desired displacement d_r [m]; out[AUX] is d_hat [m].
 """
 from __future__ import annotations
@@ -44,13 +48,13 @@ import numpy as np
 from numba import njit
 
 from ..errors import PiezoValueError, require_choice, require_finite, require_int, require_positive
+from ..ident import kernel
 from ..plant.stages import clip, outside
 from ..plant.twin import Twin
 from .base import Drive
 from .dca import dca_integrate
 from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_SAT, OUT_VSENSE
 from .pid import PIDDrive
-from .sensorless_ann import ann_update, model_state_size, pack_model, packed_size
 
 P_KC, P_K, P_RT, P_TS, P_GAIN, P_OFFSET, P_ALPHA, P_MODE, P_DECIM, P_UMIN, P_UMAX, P_D0 = range(12)
 P_MODEL = 12
@@ -75,7 +79,7 @@ def sensorless_params(kc: float, k: float, r_total: float, ts: float, amp_gain: 
 
     kc [V/m], k [m/C], r_total [Ohm], ts [s], amp_gain [V/V], wc [rad/s], estimator
     "fused" | "gdcde" | "ann", u_min and u_max [V] at the amplifier output, offset [V],
-    model: packed model (``sensorless_ann.pack_model``), decim: ANN interval [loop samples],
+    model: the model's ``kernel.pack`` params, decim: ANN interval [loop samples],
     d0: initial estimate [m].
     """
     if estimator not in ESTIMATORS:
@@ -95,9 +99,14 @@ def sensorless_params(kc: float, k: float, r_total: float, ts: float, amp_gain: 
 
 
 def sensorless_init_state(params: np.ndarray) -> np.ndarray:
-    """Initial state: charge and estimates at d0, the ANN due at the first sample, its buffers at rest."""
-    n_model = model_state_size(params[P_MODEL:]) if params.size > P_MODEL else 0
-    st = np.zeros(S_MODEL + n_model)
+    """Initial state: charge and estimates at d0, the ANN due at the first sample, its lags at rest (zeros)."""
+    if params.size > P_MODEL:
+        pm = params[P_MODEL:]
+        first = int(pm[kernel.PAR_FIRST])
+        model_state = kernel.measured_history(pm, np.zeros(first), np.zeros(first), np.zeros((first, 0)), first)
+    else:
+        model_state = np.zeros(0)
+    st = np.concatenate((np.zeros(S_MODEL), model_state))
     st[S_DHAT] = params[P_D0]
     st[S_Q] = params[P_D0] / params[P_K]
     return st
@@ -128,9 +137,9 @@ def p_control(d_ref, d_hat, kc, u_min, u_max):
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def ann_stage(state, params, vs):
-    """The held ANN estimate [m]: updated from V_p = V_i(n-1) - V_s every M samples, else held."""
+    """The held ANN estimate [m]: ``kernel.step`` on V_p = V_i(n-1) - V_s every M samples, else held."""
     if state[S_COUNT] <= 0.0:
-        state[S_DANN] = ann_update(params, P_MODEL, state, S_MODEL, state[S_VPREV] - vs)
+        state[S_DANN] = kernel.step(params[P_MODEL:], state[S_MODEL:], state[S_VPREV] - vs)
         state[S_COUNT] = params[P_DECIM]
     state[S_COUNT] -= 1.0
     return state[S_DANN]
@@ -160,11 +169,6 @@ def sensorless_step(state, params, ref, vs, disp, t, out):
     out[OUT_SAT] = sat
 
 
-def model_block_size(params: np.ndarray) -> int:
-    """Length of the packed model inside ``params`` (0 without a model)."""
-    return packed_size(params[P_MODEL:]) if params.size > P_MODEL else 0
-
-
 class SensorlessDrive(Drive):
     """Sensorless P control of the tube on the GDCDE, the ANN or their complementary fusion (ch6).
 
@@ -172,10 +176,11 @@ class SensorlessDrive(Drive):
     ----------
     estimator : "fused" (complementary filter with the integrator restart, ch6 eqs 4-10),
         "gdcde" (the charge estimate alone, eq 9) or "ann" (the model alone, eqs 21-23).
-    model : fitted ``ident.narx.NarxModel`` (semi-linear ANN map of piezo voltage [V] to
-        displacement [m] on pure lags); required unless estimator is "gdcde". Its ``dt`` [s]
-        must be a whole number of loop periods (the ANN runs every ``dt / Ts`` samples and
-        its output is held in between).
+    model : fitted ``ident.narx.NarxModel`` of piezo voltage [V] to displacement [m]
+        (ch6: semi-linear ANN, r_v = r_d = 7, t_d = 1 ms), e.g. ``ident.modelfile.load_model``
+        of a file ``piezohybrid identify`` wrote; required unless estimator is "gdcde". Its
+        ``dt`` [s] must be a whole number of loop periods (the ANN runs every ``dt / Ts``
+        samples and its output is held in between; module docstring).
     kc : float  Proportional gain Kc [V/m] at the amplifier output (thesis 230 V/um = 2.3e8 V/m, eq 15).
     k : float, optional  Charge-to-displacement gain K [m/C] of eq 1 (default: the twin's, 1 /
         ``twin.charge_per_metre``).
@@ -199,7 +204,16 @@ class SensorlessDrive(Drive):
         if self.estimator != "gdcde" and model is None:
             raise PiezoValueError(f"model: expected a fitted NarxModel for estimator {estimator!r}, got None")
         self._model = model
-        self._packed = None if model is None else pack_model(model)
+        self._packed = None
+        if model is not None:
+            head = kernel.header(model)
+            if head.dt is None:
+                raise PiezoValueError("model.dt: expected the model's sampling interval [s], got None")
+            for field, want, got in (("input_unit", "V", head.input_unit), ("output_unit", "m", head.output_unit)):
+                if got is not None and got != want:
+                    raise PiezoValueError(f"model.{field}: expected {want!r}, got {got!r}")
+            self._packed = kernel.pack(model)[0]
+            self._dt = float(head.dt)
 
     @property
     def model(self):
@@ -210,7 +224,7 @@ class SensorlessDrive(Drive):
         out = {"name": self.name, "estimator": self.estimator, "kc": self.kc, "k": self.k, "wc": self.wc,
                "offset": self.offset}
         if self._packed is not None:
-            out["model_dt"] = self._packed[2]
+            out["model_dt"] = self._dt
         return out
 
     def charge_gain(self, twin: Twin) -> float:
@@ -221,16 +235,16 @@ class SensorlessDrive(Drive):
         """ANN interval in loop samples, model dt / ts (must be a whole number >= 1)."""
         if self._packed is None:
             return 1
-        dt = self._packed[2]
+        dt = self._dt
         m = int(round(dt / ts))
         if m < 1 or abs(m * ts - dt) > 1e-9 * dt:
-            raise PiezoValueError(f"ts: expected a loop period that divides the model's dt = {dt:g} s "
-                                  f"a whole number of times, got {ts:g} s")
+            raise PiezoValueError(f"model.dt: expected a whole multiple of the loop period Ts = {ts:g} s, "
+                                  f"got {dt:g} s ({dt / ts:.6g} Ts)")
         return m
 
     def params(self, twin, ts):
         lo, hi = PIDDrive.reach(twin)
-        model = None if self._packed is None or self.estimator == "gdcde" else self._packed[0]
+        model = None if self.estimator == "gdcde" else self._packed
         return sensorless_params(self.kc, self.charge_gain(twin), twin.derived()["r_total"], ts,
                                  twin.value("amplifier.gain"), self.wc, self.estimator, lo, hi, self.offset,
                                  model, self.decimation(ts))
