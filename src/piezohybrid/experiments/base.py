@@ -89,4 +89,4 @@ def ids() -> list[str]:
 
 
 def _load_all() -> None:
-    from . import ch3, ch4  # noqa: F401  (register on import)
+    from . import ch3, ch4, ch6  # noqa: F401  (register on import)
