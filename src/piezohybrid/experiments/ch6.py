@@ -206,22 +206,29 @@ def lowest_frequency(quick: bool = False, seed: int = 0) -> ExperimentResult:
             e = linear(r, m)
             dev[f"linear_dev_pct_{system}_{tag(f)}"] = e
             if e > LINEAR_PCT:
-                break
+                if not math.isnan(lowest):
+                    break                # the first failure below a pass ends the search
+                continue
             lowest = f
         out[f"lowest_hz_{system}"] = lowest
     out.update(dev)
-    published = {"lowest_hz_fleming2004": 2.0, "lowest_hz_yi2005": 1.0, "lowest_hz_fleming2005": 0.8,
-                 "lowest_hz_ru2008": 1.0, "lowest_hz_fused": 0.04}
+    literature = {"fleming_moheimani_2004": 2.0, "yi_veillette_2005": 1.0, "fleming_moheimani_2005": 0.8,
+                  "ru_2008": 1.0}
+    published = {"lowest_hz_chargeamp": literature["fleming_moheimani_2005"], "lowest_hz_fused": 0.04}
     notes = [f"Criterion: the largest deviation of the sensor's displacement from its least-squares straight line "
              f"in the reference, over the last cycle, at most {LINEAR_PCT} % of range; +/-6 um sines from rest, "
              f"{cycles} cycles; the grid is searched downwards from {grid[0]:g} Hz and stops at the first failure "
-             f"(lowest_hz is the last pass, NaN if the first fails).",
+             f"below the first pass (lowest_hz is the last pass, NaN if none passes; a system failing at the top, like "
+             f"the ANN alone at 5 Hz, keeps searching down).",
              f"chargeamp: the DC-feedback grounded-load charge amplifier, C_s = 78 nF, corner {CA_CORNER_HZ} Hz; "
              "the literature's lowest linear frequencies (Fleming & Moheimani 2004: 2 Hz, Yi & Veillette 2005: 1 Hz, "
-             "Fleming & Moheimani 2005: 0.8 Hz, Ru et al. 2008: 1 Hz) are in 'published' under their authors.",
+             "Fleming & Moheimani 2005: 0.8 Hz, Ru et al. 2008: 1 Hz) are in params['literature_lowest_hz']; "
+             "'published' puts the grounded-load circuit's (Fleming & Moheimani 2005) beside chargeamp and the "
+             "thesis's 0.04 Hz beside fused.",
              "linear_dev_pct_<system>_f<f>: the deviation at each frequency run."]
     return ExperimentResult("ch6-lowest-frequency", "Lowest frequency of linear operation", out, published, notes,
-                            {"grid_hz": list(grid), "cycles": cycles, "criterion_pct": LINEAR_PCT, "ts_s": TS})
+                            {"grid_hz": list(grid), "cycles": cycles, "criterion_pct": LINEAR_PCT, "ts_s": TS,
+                             "literature_lowest_hz": literature})
 
 
 # ----------------------------------------------------------------------------- tracking
