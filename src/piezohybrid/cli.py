@@ -78,7 +78,7 @@ def cmd_presets(args) -> int:
     return 0
 
 
-_DRIVES = ("voltage", "dca", "capacitor_insertion", "charge_amp", "comstock")
+_DRIVES = ("voltage", "dca", "capacitor_insertion", "charge_amp", "comstock", "sensorless")
 _SIGNALS = ("sine", "triangle", "step", "chirp")
 
 
@@ -90,14 +90,17 @@ def cmd_simulate(args) -> int:
     from .engine.runner import simulate
     from .plant.twin import Twin
     twin = Twin(args.preset, _parse_set(args.set))
-    ts = twin.sample_time if args.ts is None else args.ts
+    ts = args.ts
+    if ts is None:
+        ts = SENSORLESS_TS if args.drive == "sensorless" else twin.sample_time
     amp = _quantity("--amplitude", args.amplitude)
     offset = _quantity("--offset", args.offset)
     ref = _signal(sg, args.signal, args.duration, ts, args.freq, amp, offset)
     drive = {"voltage": lambda: drives.VoltageDrive(), "dca": lambda: drives.DCA(),
              "capacitor_insertion": lambda: drives.CapacitorInsertion(args.c_series),
              "charge_amp": lambda: drives.ChargeAmplifier(args.c_sense),
-             "comstock": lambda: drives.Comstock(args.c_sense)}[args.drive]()
+             "comstock": lambda: drives.Comstock(args.c_sense),
+             "sensorless": lambda: _sensorless(args, twin)}[args.drive]()
     res = simulate(twin, drive, ref, reference_kind="displacement", ts=ts, seed=args.seed)
     x = res["x_sensor"]
     print(f"{args.drive} on {twin.preset.name}: {res.n_samples} samples at {ts:g} s; "
@@ -108,6 +111,25 @@ def cmd_simulate(args) -> int:
         (res.to_hdf5 if out.suffix in (".h5", ".hdf5") else res.to_csv)(out)
         print(f"written {out}")
     return 0
+
+
+#: default loop period of ``--drive sensorless`` [s] (the ch6 experiments' 10 us; the ANN runs at its own dt)
+SENSORLESS_TS = 1e-5
+
+
+def _sensorless(args, twin):
+    """``--drive sensorless``: the ch6 drive with ``--estimator``, ``--model`` (default the ch6 model file), ``--kc``."""
+    from .drive import SensorlessDrive
+    from .experiments import ch6
+    from .ident.modelfile import load_model
+    model = None
+    if args.estimator != "gdcde":
+        model = load_model(args.model) if args.model else ch6.trained_ann()
+    if args.kc is None:
+        kc = ch6.ANN_KC_FRACTION * twin.volts_per_metre if args.estimator == "ann" else ch6.KC
+    else:
+        kc = args.kc * 1e6
+    return SensorlessDrive(args.estimator, model=model, kc=kc, k=args.k)
 
 
 def _quantity(flag: str, text: str) -> float:
@@ -287,6 +309,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--ts", type=float, default=None, help="controller period [s] (default: the preset's)")
     s.add_argument("--c-series", type=float, default=1e-6, help="capacitor insertion [F]")
     s.add_argument("--c-sense", type=float, default=30e-6, help="charge amplifier sensing capacitor [F]")
+    s.add_argument("--estimator", choices=("fused", "gdcde", "ann"), default="fused",
+                   help="sensorless drive's estimate (ch6): complementary fusion, GDCDE alone, ANN alone")
+    s.add_argument("--model", help="sensorless drive's ANN model file base path (default: the ch6 model, "
+                                   "experiments/models/ch6-ann; `identify --model semilinear` writes one)")
+    s.add_argument("--kc", type=float, help="sensorless drive's proportional gain [V/um] (default 230; 5 for "
+                                            "--estimator ann, whose held 1 ms estimate is unstable above 10)")
+    s.add_argument("--k", type=float, help="sensorless drive's charge-to-displacement gain K [m/C] "
+                                           "(default: the twin's 1 / charge_per_metre)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE", help="override a preset field")
     s.add_argument("--out", help="write the result (.csv or .h5)")

@@ -10,6 +10,7 @@ that draws its figures on demand.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -83,9 +84,18 @@ def get(exp_id: str) -> Experiment:
 
 
 def ids() -> list[str]:
-    """All registered experiment ids, in thesis order."""
+    """All registered experiment ids, in thesis order (by chapter, then in the order each module registers them).
+
+    Sorted, not the registry's order: a module imported on its own (``experiments.ch6``) registers before
+    :func:`_load_all` imports the others.
+    """
     _load_all()
-    return list(REGISTRY)
+    return sorted(REGISTRY, key=_chapter)
+
+
+def _chapter(exp_id: str) -> int:
+    m = re.match(r"ch(\d+)-", exp_id)
+    return int(m.group(1)) if m else 10**6
 
 
 def _load_all() -> None:

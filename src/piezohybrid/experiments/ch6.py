@@ -240,7 +240,7 @@ FREQS = (0.05, 0.1, 0.5, 1.0, 5.0, 10.0, 20.0, 50.0)
 def tracking(quick: bool = False, seed: int = 0) -> ExperimentResult:
     twin = Twin(TUBE)
     shapes = ("sine",) if quick else ("sine", "triangle")
-    out, traces = {}, {}
+    out, traces, loops, bode = {}, {}, {}, {}
     for shape in shapes:
         suffix = "" if shape == "sine" else "_tri"
         for f in FREQS:
@@ -250,6 +250,11 @@ def tracking(quick: bool = False, seed: int = 0) -> ExperimentResult:
                 out[f"mae_pct_{system}_{tag(f)}{suffix}"] = mae_pct(r, m)
                 if shape == "sine":
                     traces[(system, f)] = (r.time[m], r["reference"][m], r["x_sensor"][m])
+                    if system == "open":
+                        bode[f] = (M.gain_ratio(r["v_amp"][m], r["x_sensor"][m], f, TS),
+                                   M.phase_lag_deg(r["v_amp"][m], r["x_sensor"][m], f, TS))
+                    if f == 5.0 and system in ("open", "fused"):
+                        loops[system] = (r["v_amp"][m], r["reference"][m], r["x_sensor"][m])
     fused = [out[f"mae_pct_fused_{tag(f)}"] for f in FREQS]
     out["mae_pct_fused_min"] = float(min(fused))
     out["mae_pct_fused_max"] = float(max(fused))
@@ -261,8 +266,14 @@ def tracking(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "ANN alone at Kc = 5 V/um (module docstring); GDCDE alone and fused at 230 V/um; Ts = 10 us."]
 
     def figures():
-        from ..report.figures import triangle_figure
-        return {"tracking": triangle_figure({(s, f"{f:g} Hz"): v for (s, f), v in traces.items()})}
+        from ..report.figures import frequency_response_figure, loops_figure, tracking_figure
+        fs = sorted(bode)
+        return {"tracking": tracking_figure(traces),
+                "loops_5hz": loops_figure([(loops["open"][0], loops["open"][2], "open loop, 5 Hz", "V"),
+                                           (loops["fused"][0], loops["fused"][2], "fused, 5 Hz: against V_amp", "V"),
+                                           (loops["fused"][1], loops["fused"][2], "fused, 5 Hz", "m")]),
+                "open_loop_response": frequency_response_figure(fs, [bode[f][0] for f in fs], [bode[f][1] for f in fs],
+                                                                "Open-loop tube: x_sensor / V_amp (twin)")}
     return ExperimentResult("ch6-tracking", "Sensorless tracking", out,
                             {"mae_pct_fused_min": 0.5, "mae_pct_fused_max": 2.0}, notes,
                             {"freqs_hz": list(FREQS), "shapes": list(shapes), "ts_s": TS, "kc_v_per_m": KC,

@@ -191,3 +191,44 @@ def horizon_figure(horizons, curves: dict, title: str, unit: str = "um") -> Figu
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, ncol=3)
     return fig
+
+
+def tracking_figure(traces) -> Figure:
+    """Tracking per frequency (ch6 Fig 7): ``traces[(system, f)] = (t, reference, displacement)`` [s, m, m]."""
+    freqs = sorted({f for _, f in traces})
+    systems = list(dict.fromkeys(s for s, _ in traces))
+    ncols = min(4, len(freqs))
+    nrows = -(-len(freqs) // ncols)
+    fig, axes = _fig(ncols=ncols, nrows=nrows, width=3.6, height=3.0)
+    for ax, f in zip(axes, freqs):
+        drawn = False
+        for s in systems:
+            if (s, f) not in traces:
+                continue
+            t, ref, x = traces[(s, f)]
+            if not drawn:
+                ax.plot(t - t[0], np.asarray(ref) * UM, "k--", lw=0.8, label="reference")
+                drawn = True
+            ax.plot(t - t[0], np.asarray(x) * UM, lw=0.8, label=s)
+        ax.set_title(f"{f:g} Hz")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("displacement [um]")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7)
+    for ax in axes[len(freqs):]:
+        ax.set_visible(False)
+    return fig
+
+
+def frequency_response_figure(freqs, gain, phase_deg, title: str) -> Figure:
+    """Gain [um/V] and phase [deg] against frequency [Hz] (ch6 Fig 9)."""
+    fig, (a1, a2) = _fig(ncols=2, width=4.5)
+    a1.semilogx(freqs, np.asarray(gain) * UM, "o-")
+    a1.set_ylabel("gain [um/V]")
+    a2.semilogx(freqs, phase_deg, "o-")
+    a2.set_ylabel("phase lag [deg]")
+    for ax in (a1, a2):
+        ax.set_xlabel("frequency [Hz]")
+        ax.grid(True, which="both", alpha=0.3)
+    fig.suptitle(title)
+    return fig
