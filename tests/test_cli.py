@@ -306,3 +306,25 @@ def test_simulate_length_without_unit_exits_2(capsys):
     code, out, err = run(capsys, *argv)
     assert code == 2 and "--amplitude" in err and "unit" in err
     assert out == ""
+
+
+@pytest.mark.parametrize("estimator", ["fused", "ann"])
+def test_simulate_sensorless_drive(capsys, tmp_path, estimator):
+    """--drive sensorless runs the ch6 drive: the model file's ANN, Kc 230 V/um (5 for the ANN alone), 10 us loop."""
+    from piezohybrid.drive import SensorlessDrive
+    from piezohybrid.experiments import ch6_ann
+    path = tmp_path / "s.csv"
+    code, out, err = run(capsys, "simulate", "--preset", TUBE, "--drive", "sensorless", "--estimator", estimator,
+                         "--signal", "sine", "--freq", "20", "--amplitude", "6um", "--offset", "0um",
+                         "--duration", "0.02", "--out", str(path))
+    assert code == 0, err
+    res = SimulationResult.from_csv(path)
+    twin = Twin(TUBE)
+    kc = 5e6 if estimator == "ann" else 2.3e8
+    assert res.params["drive"]["kc"] == kc and res.params["drive"]["estimator"] == estimator
+    assert res.dt == pytest.approx(1e-5, rel=1e-12)
+    ref = res["reference"]
+    expected = simulate(twin, SensorlessDrive(estimator, model=ch6_ann.trained_ann(), kc=kc), ref,
+                        reference_kind="displacement", ts=1e-5, seed=0)
+    np.testing.assert_array_equal(res["x_sensor"], expected["x_sensor"])
+    np.testing.assert_array_equal(res["drive_aux"], expected["drive_aux"])
