@@ -19,7 +19,7 @@ from piezohybrid.drive.sensorless import (P_MODEL, S_DANN, S_DHAT, S_MODEL, S_Q,
                                           gdcde_charge, p_control, sensorless_init_state, sensorless_params,
                                           sensorless_step)
 from piezohybrid.ident import kernel
-from piezohybrid.engine import signals as sg
+from piezohybrid import signals as sg
 from piezohybrid.engine.runner import simulate
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
 from piezohybrid.ident.narx import NarxModel

@@ -27,7 +27,7 @@ import numpy as np
 from .. import metrics as M
 from ..analysis import tube as atube
 from ..drive import CapacitorInsertion, ChargeAmplifier, SensorlessDrive, VoltageDrive
-from ..engine import signals as sg
+from .. import signals as sg
 from ..engine.runner import simulate
 from ..plant.twin import Twin
 from .base import ExperimentResult, experiment

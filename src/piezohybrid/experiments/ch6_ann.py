@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..drive import VoltageDrive
-from ..engine import signals as sg
+from .. import signals as sg
 from ..engine.runner import simulate
 from ..ident.modelfile import load_model, save_model
 from ..ident.narx import NarxModel
