@@ -78,7 +78,8 @@ def cmd_presets(args) -> int:
     return 0
 
 
-_DRIVES = ("voltage", "dca", "capacitor_insertion", "charge_amp", "comstock", "lpf", "reset", "leaky", "fused")
+_DRIVES = ("voltage", "dca", "capacitor_insertion", "charge_amp", "comstock", "lpf", "reset", "leaky", "fused",
+           "sensorless")
 _SIGNALS = ("sine", "triangle", "step", "chirp")
 
 
@@ -90,7 +91,9 @@ def cmd_simulate(args) -> int:
     from .engine.runner import simulate
     from .plant.twin import Twin
     twin = Twin(args.preset, _parse_set(args.set))
-    ts = twin.sample_time if args.ts is None else args.ts
+    ts = args.ts
+    if ts is None:
+        ts = SENSORLESS_TS if args.drive == "sensorless" else twin.sample_time
     amp = _quantity("--amplitude", args.amplitude)
     offset = _quantity("--offset", args.offset)
     ref = _signal(sg, args.signal, args.duration, ts, args.freq, amp, offset)
@@ -102,7 +105,8 @@ def cmd_simulate(args) -> int:
              "leaky": lambda: drives.LeakyDCA(args.eps),
              "reset": lambda: drives.ResetDCA(float(drives.DCA().reference_from_displacement(
                  twin, np.array([offset]), ts)[0])),
-             "fused": lambda: _fused_drive(args, twin, ts)}[args.drive]()
+             "fused": lambda: _fused_drive(args, twin, ts),
+             "sensorless": lambda: _sensorless(args, twin)}[args.drive]()
     res = simulate(twin, drive, ref, reference_kind="displacement", ts=ts, seed=args.seed)
     x = res["x_sensor"]
     print(f"{args.drive} on {twin.preset.name}: {res.n_samples} samples at {ts:g} s; "
@@ -139,6 +143,25 @@ def _fused_drive(args, twin, ts):
         except ValueError:
             raise PiezoValueError(f"--wa: expected 'auto' or a weight in [0, 1], got {args.wa!r}") from None
     return FusedDCA(model, w_a)
+
+
+#: default loop period of ``--drive sensorless`` [s] (the ch6 experiments' 10 us; the ANN runs at its own dt)
+SENSORLESS_TS = 1e-5
+
+
+def _sensorless(args, twin):
+    """``--drive sensorless``: the ch6 drive with ``--estimator``, ``--model`` (default the ch6 model file), ``--kc``."""
+    from .drive import SensorlessDrive
+    from .experiments import ch6
+    from .ident.modelfile import load_model
+    model = None
+    if args.estimator != "gdcde":
+        model = load_model(args.model) if args.model else ch6.trained_ann()
+    if args.kc is None:
+        kc = ch6.ANN_KC_FRACTION * twin.volts_per_metre if args.estimator == "ann" else ch6.KC
+    else:
+        kc = args.kc * 1e6
+    return SensorlessDrive(args.estimator, model=model, kc=kc, k=args.k)
 
 
 def _quantity(flag: str, text: str) -> float:
@@ -320,8 +343,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--c-sense", type=float, default=30e-6, help="charge amplifier sensing capacitor [F]")
     s.add_argument("--cutoff", type=float, default=0.5, help="lpf: bias estimator cut-off [Hz]")
     s.add_argument("--eps", type=float, default=3.0, help="leaky: leak rate of 1/(s + eps) [1/s]")
-    s.add_argument("--model", help="fused: charge model file (from 'identify': piezo voltage [V] -> charge [C])")
+    s.add_argument("--model", help="fused: the charge model file (from 'identify': piezo voltage [V] -> charge [C]); "
+                                   "sensorless: the ANN model file (default: the ch6 model, experiments/models/ch6-ann; "
+                                   "`identify --model semilinear` writes one)")
     s.add_argument("--wa", default="auto", help="fused: integrator weight w_a in [0, 1] or 'auto' (ch5 eqs 29-31)")
+    s.add_argument("--estimator", choices=("fused", "gdcde", "ann"), default="fused",
+                   help="sensorless drive's estimate (ch6): complementary fusion, GDCDE alone, ANN alone")
+    s.add_argument("--kc", type=float, help="sensorless drive's proportional gain [V/um] (default 230; 5 for "
+                                            "--estimator ann, whose held 1 ms estimate is unstable above 10)")
+    s.add_argument("--k", type=float, help="sensorless drive's charge-to-displacement gain K [m/C] "
+                                           "(default: the twin's 1 / charge_per_metre)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE", help="override a preset field")
     s.add_argument("--out", help="write the result (.csv or .h5)")

@@ -11,7 +11,9 @@ from .drift import LeakyDCA, LowPassBiasDCA, ResetDCA
 from .drift_model import FusedDCA
 from .feedforward import InversePIDrive
 from .pid import PIDDrive
+from .sensorless import SensorlessDrive
 from .voltage import CapacitorInsertion, VoltageDrive
 
 __all__ = ["Drive", "DRIVES", "layout", "VoltageDrive", "CapacitorInsertion", "DCA", "ChargeAmplifier",
-           "Comstock", "PIDDrive", "InversePIDrive", "LowPassBiasDCA", "ResetDCA", "LeakyDCA", "FusedDCA"]
+           "Comstock", "PIDDrive", "InversePIDrive", "LowPassBiasDCA", "ResetDCA", "LeakyDCA", "FusedDCA",
+           "SensorlessDrive"]

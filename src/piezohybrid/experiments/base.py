@@ -10,6 +10,7 @@ that draws its figures on demand.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -83,11 +84,19 @@ def get(exp_id: str) -> Experiment:
 
 
 def ids() -> list[str]:
-    """All registered experiment ids, in thesis order."""
+    """All registered experiment ids, in thesis order (by chapter, then in the order each module registers them).
+
+    Sorted, not the registry's order: a module imported on its own (``experiments.ch6``) registers before
+    :func:`_load_all` imports the others.
+    """
     _load_all()
-    # by chapter, registration order within one (a chapter's module imported on its own registers first)
-    return sorted(REGISTRY, key=lambda e: int(e[2:e.index("-")]) if e[2:e.index("-")].isdigit() else 0)
+    return sorted(REGISTRY, key=_chapter)
+
+
+def _chapter(exp_id: str) -> int:
+    m = re.match(r"ch(\d+)-", exp_id)
+    return int(m.group(1)) if m else 10**6
 
 
 def _load_all() -> None:
-    from . import ch3, ch4, ch5  # noqa: F401  (register on import)
+    from . import ch3, ch4, ch5, ch6  # noqa: F401  (register on import)

@@ -510,8 +510,8 @@ def tracking(quick: bool = False, seed: int = 0) -> ExperimentResult:
         "(37-70 %, see the module docstring)."]
 
     def figures():
-        from ..report.figures import tracking_figure
-        return {"tracking": tracking_figure(traces)}
+        from ..report.figures import drift_tracking_figure
+        return {"tracking": drift_tracking_figure(traces)}
     return ExperimentResult("ch5-tracking", "Tracking at 1, 10 and 100 Hz", metrics, {}, notes,
                             {"ts_s": TS, "w_a": w_opt, "calibration": list(cal)}, figures)
 

@@ -225,7 +225,7 @@ def fusion_mse_figure(w, mse_eq, mse_sim, w_opt: float) -> Figure:
     return fig
 
 
-def tracking_figure(traces: dict) -> Figure:
+def drift_tracking_figure(traces: dict) -> Figure:
     """ch5-tracking: reference, model alone and fused per frequency; ``traces[key] = {t, ref, model, fused, dca}`` [m]."""
     fig, axes = _fig(ncols=len(traces), width=4.6)
     for ax, (key, tr) in zip(axes, traces.items()):
@@ -252,4 +252,45 @@ def decaying_triangle_figure(runs: dict, ref) -> Figure:
     ax.set_title("Decaying 5 Hz triangle (twin, ch5 Fig 10)")
     ax.grid(True, alpha=0.3)
     ax.legend()
+    return fig
+
+
+def tracking_figure(traces) -> Figure:
+    """Tracking per frequency (ch6 Fig 7): ``traces[(system, f)] = (t, reference, displacement)`` [s, m, m]."""
+    freqs = sorted({f for _, f in traces})
+    systems = list(dict.fromkeys(s for s, _ in traces))
+    ncols = min(4, len(freqs))
+    nrows = -(-len(freqs) // ncols)
+    fig, axes = _fig(ncols=ncols, nrows=nrows, width=3.6, height=3.0)
+    for ax, f in zip(axes, freqs):
+        drawn = False
+        for s in systems:
+            if (s, f) not in traces:
+                continue
+            t, ref, x = traces[(s, f)]
+            if not drawn:
+                ax.plot(t - t[0], np.asarray(ref) * UM, "k--", lw=0.8, label="reference")
+                drawn = True
+            ax.plot(t - t[0], np.asarray(x) * UM, lw=0.8, label=s)
+        ax.set_title(f"{f:g} Hz")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("displacement [um]")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7)
+    for ax in axes[len(freqs):]:
+        ax.set_visible(False)
+    return fig
+
+
+def frequency_response_figure(freqs, gain, phase_deg, title: str) -> Figure:
+    """Gain [um/V] and phase [deg] against frequency [Hz] (ch6 Fig 9)."""
+    fig, (a1, a2) = _fig(ncols=2, width=4.5)
+    a1.semilogx(freqs, np.asarray(gain) * UM, "o-")
+    a1.set_ylabel("gain [um/V]")
+    a2.semilogx(freqs, phase_deg, "o-")
+    a2.set_ylabel("phase lag [deg]")
+    for ax in (a1, a2):
+        ax.set_xlabel("frequency [Hz]")
+        ax.grid(True, which="both", alpha=0.3)
+    fig.suptitle(title)
     return fig
