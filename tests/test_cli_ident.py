@@ -45,7 +45,9 @@ def test_identify_semilinear_on_mat_reaches_a_small_free_run_error(files, capsys
     nrmse = float(free.split("NRMSE")[1].split()[0])
     assert nrmse < 1e-3
     assert "nm" in free  # the output's unit from the file
-    assert (files / "sl.json").exists() and (files / "sl.npz").exists()
+    from piezohybrid.ident.modelfile import model_files
+    jpath, npath = model_files(files / "sl")
+    assert jpath.exists() and npath.exists() and npath.name.startswith("sl.")
 
 
 def test_predict_writes_the_free_run_of_a_saved_model(files, capsys):

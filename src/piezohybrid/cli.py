@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -38,6 +40,8 @@ def cmd_reproduce(args) -> int:
     chosen = args.only or ids()
     for eid in chosen:
         get(eid)  # validate every id before running anything
+    if args.out:
+        _check_report_dir(args.out)
     results = []
     for eid in chosen:
         t0 = time.perf_counter()
@@ -49,9 +53,31 @@ def cmd_reproduce(args) -> int:
     if args.json:
         print(json.dumps({"experiments": [r.to_dict() for r in results]}, indent=2))
     if args.out:
-        path = write_report(results, Path(args.out), figures=not args.no_figures)
-        print(f"report written to {path}", file=sys.stderr if args.json else sys.stdout)
+        from .io.atomic import atomic_directory
+        with atomic_directory(args.out) as tmp:  # the whole set is swapped in at the end
+            name = write_report(results, tmp, figures=not args.no_figures).name
+        print(f"report written to {Path(args.out) / name}", file=sys.stderr if args.json else sys.stdout)
     return 0
+
+
+#: What ``reproduce --out`` writes: a folder holding anything else is not replaced.
+_REPORT_FILES = ("results.json", "report.html")
+
+
+def _check_report_dir(out) -> None:
+    """``reproduce --out DIR``: refused before the run if DIR is a file, is read-only or holds other files."""
+    from .io.atomic import OutputError, check_outputs
+    d = Path(out)
+    if os.path.lexists(d) and not d.is_dir():
+        raise OutputError(f"--out: {str(d)!r} is an existing file where a folder is expected; "
+                          "remove it or choose another path")
+    check_outputs([("--out", d / "results.json")])
+    if d.is_dir():
+        foreign = sorted(f.name for f in d.iterdir() if f.name not in _REPORT_FILES and f.suffix != ".png")
+        if foreign:
+            raise OutputError(f"--out: the folder {str(d)!r} holds files reproduce did not write "
+                              f"({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}), and the whole "
+                              "folder is replaced: choose a new or empty folder")
 
 
 def _print_result(res) -> None:
@@ -89,6 +115,7 @@ def cmd_simulate(args) -> int:
     from . import signals as sg
     from .engine.runner import simulate
     from .plant.twin import Twin
+    _check_trace_out("--out", args.out)
     twin = Twin(args.preset, _parse_set(args.set))
     ts = twin.sample_time if args.ts is None else args.ts
     amp = _quantity("--amplitude", args.amplitude)
@@ -104,10 +131,24 @@ def cmd_simulate(args) -> int:
           f"displacement range {np.ptp(x) * 1e6:.4g} um; events: "
           f"{', '.join(e.message for e in res.events) or 'none'}")
     if args.out:
-        out = Path(args.out)
-        (res.to_hdf5 if out.suffix in (".h5", ".hdf5") else res.to_csv)(out)
-        print(f"written {out}")
+        print(f"written {res.write(args.out)}")
     return 0
+
+
+#: Trace file extensions the commands write (the format follows the extension).
+_TRACE_OUT = (".csv", ".mat", ".h5", ".hdf5")
+
+
+def _check_trace_out(flag: str, path, inputs=()) -> None:
+    """An output trace path: a known extension, writable, none of the inputs (checked before any work)."""
+    from .io.atomic import OutputError, check_outputs
+    if path is None:
+        return
+    suffix = Path(path).suffix.lower()
+    if suffix not in _TRACE_OUT:
+        raise OutputError(f"{flag}: expected a file ending in one of {', '.join(_TRACE_OUT)} (the format follows "
+                          f"the extension), got {str(path)!r}")
+    check_outputs([(flag, path)], inputs)
 
 
 def _quantity(flag: str, text: str) -> float:
@@ -175,6 +216,8 @@ def cmd_identify(args) -> int:
     from .ident.modelfile import save_model
     from .ident.workflow import IdentifyOptions, identify_trace
     from .io.traces import read_trace
+    if args.out:
+        _check_model_out(args.out, [("--data", args.data)])
     tr = _read_io_trace(read_trace, args.data, [args.input, args.output], args)
     opts = IdentifyOptions(model=args.model, input_lags=args.input_lags, output_lags=args.output_lags,
                            delay=args.delay, extrema=args.extrema, threshold=args.threshold, holdout=args.holdout,
@@ -203,12 +246,23 @@ def cmd_identify(args) -> int:
     return 0
 
 
+def _check_model_out(base, inputs) -> None:
+    """``identify --out``: the model's JSON and NPZ paths writable and none of the inputs."""
+    from .ident.modelfile import model_paths
+    from .io.atomic import check_outputs
+    jpath, npath = model_paths(base)
+    check_outputs([("--out", jpath), ("--out", npath)], inputs)
+
+
 def cmd_predict(args) -> int:
     import numpy as np
 
     from .ident.modelfile import load_model
     from .io.trace import Trace
+    from .ident.modelfile import model_files
     from .io.traces import read_trace
+    jpath, npath = model_files(args.model)
+    _check_trace_out("--out", args.out, [("--data", args.data), ("--model", jpath), ("--model", npath)])
     model = load_model(args.model)
     meta = getattr(model, "signals", {})
     in_name = args.input or meta.get("input_name")
@@ -289,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--c-sense", type=float, default=30e-6, help="charge amplifier sensing capacitor [F]")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE", help="override a preset field")
-    s.add_argument("--out", help="write the result (.csv or .h5)")
+    s.add_argument("--out", help="write the result (.csv, .mat, .h5 or .hdf5: the format follows the extension)")
     s.set_defaults(func=cmd_simulate)
     pr = sub.add_parser("presets", help="list presets or show one with the source of every value")
     pr.add_argument("--show", metavar="NAME")
@@ -325,7 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
     pd.add_argument("--input", help="input column (default: the one the model was fitted on)")
     pd.add_argument("--output", help="measured output column (initial conditions; needed for one-step)")
     _add_time_options(pd)
-    pd.add_argument("--out", required=True, help="output trace file (.csv, .mat, .h5)")
+    pd.add_argument("--out", required=True, help="output trace file (.csv, .mat, .h5): not the --data file")
     pd.set_defaults(func=cmd_predict)
     b = sub.add_parser("bench", help="speed of the compiled loop against plain Python and python-control")
     b.add_argument("--json", action="store_true")
@@ -334,14 +388,36 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class Terminated(BaseException):
+    """Raised by the SIGTERM handler, so that every write in progress removes its temporary file."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = None
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread
+        previous = None
     try:
         return args.func(args)
     except (PiezoValueError, PiezoTypeError, FileNotFoundError) as exc:
         print(f"piezohybrid: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("piezohybrid: interrupted (SIGINT): files being written were left as they were", file=sys.stderr)
+        return 130
+    except Terminated:
+        print("piezohybrid: terminated (SIGTERM): files being written were left as they were", file=sys.stderr)
+        return 143
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Tests of model files (JSON + NPZ, no pickle): round trips and every damaged-file path."""
 import copy
 import json
+import re
 import zipfile
 
 import numpy as np
@@ -54,7 +55,7 @@ def test_round_trip_is_bit_identical(models, data, tmp_path, which):
     u, y = data
     m = models[which]
     jpath, npath = save_model(m, tmp_path / which)
-    assert jpath.name == f"{which}.json" and npath.name == f"{which}.npz"
+    assert jpath.name == f"{which}.json" and re.fullmatch(rf"{which}\.[0-9a-f]{{16}}\.npz", npath.name)
     back = load_model(tmp_path / which)
     assert isinstance(back, NarxModel) and back.kind_ == m.kind_
     same_predictions(m, back, u, y)
@@ -66,7 +67,8 @@ def test_round_trip_is_bit_identical(models, data, tmp_path, which):
     assert doc["format"] == FORMAT and doc["format_version"] == FORMAT_VERSION
     with np.load(npath, allow_pickle=False) as z:
         assert set(z.files) == set(doc["arrays"]) and all(z[k].dtype == np.float64 for k in z.files)
-    assert sorted(p.name for p in tmp_path.iterdir()) == [f"{which}.json", f"{which}.npz"]   # no temp files
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([f"{which}.json", npath.name])   # no temp files
+    assert doc["npz"] == npath.name
 
 
 def test_round_trip_keeps_training_histories(models, tmp_path):
@@ -97,12 +99,13 @@ def test_sugeno_and_hybrid_round_trip(data, tmp_path):
 
 def test_save_overwrites_atomically(models, data, tmp_path):
     u, y = data
-    save_model(models["arx"], tmp_path / "m")
-    save_model(models["semilinear"], tmp_path / "m")
+    _, first = save_model(models["arx"], tmp_path / "m")
+    _, second = save_model(models["semilinear"], tmp_path / "m")
+    assert first != second
     back = load_model(tmp_path / "m")
     assert back.kind_ == "semilinear"
     same_predictions(back, models["semilinear"], u, y)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json", "m.npz"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["m.json", second.name])   # the old NPZ is removed
 
 
 def test_model_paths():
@@ -186,7 +189,7 @@ def test_unknown_kind(saved):
 def test_missing_files(saved):
     base, jpath, npath = saved
     npath.unlink()
-    with pytest.raises(FileNotFoundError, match="model.npz"):
+    with pytest.raises(FileNotFoundError, match=re.escape(npath.name)):
         load_model(base)
     jpath.unlink()
     with pytest.raises(FileNotFoundError, match="model.json"):

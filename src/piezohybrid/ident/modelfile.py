@@ -1,9 +1,15 @@
 """Model files: a fitted NARX model (or a hybrid velocity estimator) as JSON + NPZ, no pickle.
 
 ``save_model(model, path)`` writes two files, each atomically (temporary file,
-then rename): ``path.json`` and ``path.npz`` (a ``.json`` or ``.npz`` ending
-of ``path`` is dropped first). ``load_model(path)`` reads them back into an
-equivalent model whose predictions are bit-identical.
+then rename): ``path.json`` and ``path.<tag>.npz`` (a ``.json`` or ``.npz`` ending
+of ``path`` is dropped first), where ``<tag>`` is the start of the SHA-256 of the
+JSON text, named in the JSON's ``"npz"`` key. The pair is replaced as a unit: the
+new NPZ is written under its own name beside the old one, then the JSON is
+replaced (the one rename that switches models), then the old NPZ is removed. An
+interruption at any point leaves the old model or the new one loadable (at worst an
+unreferenced NPZ beside it). ``load_model(path)`` reads them back into an
+equivalent model whose predictions are bit-identical; a JSON without ``"npz"``
+(files of earlier versions) pairs with ``path.npz``.
 
 JSON (UTF-8, strict: no NaN or inf)::
 
@@ -19,6 +25,7 @@ JSON (UTF-8, strict: no NaN or inf)::
       "estimator": the estimator's own to_dict() without its arrays,
       "training": training metadata (JSON-safe; non-finite numbers as null),
       "hybrid": null or {"n": N, "velocity_gain": K/Rs [output unit / (V_s unit s)], "dt": [s]},
+      "npz": "<name>.<tag>.npz" (the array file beside the JSON; absent in older files: <name>.npz),
       "arrays": {name: {"shape": [...], "dtype": "float64", "sha256": hex digest}}
     }
 
@@ -42,6 +49,7 @@ import io
 import json
 import math
 import os
+import re
 import zipfile
 from pathlib import Path
 
@@ -54,9 +62,9 @@ from piezohybrid.ident.hybrid import HybridVelocity
 from piezohybrid.ident.narx import KIND_CODES, NarxModel, SugenoEstimator, fitted_model
 from piezohybrid.ident.regressors import NarxSpec, Normaliser
 from piezohybrid.ident.semilinear import SemiLinearANN
-from piezohybrid.io.atomic import atomic_path, atomic_write_text
+from piezohybrid.io.atomic import atomic_write_bytes, atomic_write_text, resolve_output
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "save_model", "load_model", "model_paths"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "save_model", "load_model", "model_files", "model_paths"]
 
 FORMAT = "piezohybrid-narx-model"
 FORMAT_VERSION = 1
@@ -82,11 +90,44 @@ def model_paths(path) -> tuple[Path, Path]:
     if isinstance(path, bytes) or not isinstance(path, (str, os.PathLike)):
         raise PiezoTypeError(f"path: expected a str or os.PathLike, got {path!r}")
     p = Path(os.fspath(path))
-    if p.suffix.lower() in (".json", ".npz"):
+    if p.suffix.lower() == ".npz" and re.fullmatch(r".+\.[0-9a-f]{16}\.npz", p.name, flags=re.IGNORECASE):
+        p = p.with_suffix("").with_suffix("")  # the content-addressed NPZ of a save: name.<tag>.npz
+    elif p.suffix.lower() in (".json", ".npz"):
         p = p.with_suffix("")
     if p.name in ("", ".", ".."):
         raise PiezoValueError(f"path: expected a file path, got {str(path)!r}")
     return p.with_name(p.name + ".json"), p.with_name(p.name + ".npz")
+
+
+_NPZ_NAME = re.compile(r"[^/\\\x00]{1,240}\.npz")
+
+
+def _npz_of(jpath: Path, doc: dict) -> Path:
+    """The NPZ a model JSON document names (beside the JSON file it is read from)."""
+    real = Path(os.path.realpath(jpath))
+    name = doc.get("npz")
+    if name is None:  # files of earlier versions: path.npz
+        return real.with_name(real.name[:-len(".json")] + ".npz") if real.name.endswith(".json") \
+            else real.with_suffix(".npz")
+    if not isinstance(name, str) or not _NPZ_NAME.fullmatch(name) or name in (".npz", "..npz"):
+        raise ModelFileError(f"{jpath}: 'npz': expected the file name of the array file beside the JSON "
+                             f"(no folder), got {name!r}")
+    return real.with_name(name)
+
+
+def model_files(path) -> tuple[Path, Path]:
+    """``(json, npz)`` of the saved model at ``path``: the NPZ its JSON names (``path.npz`` for older files)."""
+    jpath, legacy = model_paths(path)
+    try:
+        doc = json.loads(jpath.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return jpath, legacy
+    if not isinstance(doc, dict):
+        return jpath, legacy
+    try:
+        return jpath, _npz_of(jpath, doc)
+    except ModelFileError:
+        return jpath, legacy
 
 
 # ---------------------------------------------------------------------------
@@ -164,7 +205,12 @@ def _split(model: NarxModel) -> tuple[dict, dict]:
 
 
 def save_model(model, path) -> tuple[Path, Path]:
-    """Write a fitted model as ``path.json`` + ``path.npz`` (each atomically).
+    """Write a fitted model as ``path.json`` + ``path.<tag>.npz``, replaced as a unit.
+
+    The NPZ is written first under its new name, the JSON (which names it) replaces the
+    old JSON last, and the NPZ of the replaced model is removed after that. Both paths
+    are checked (:func:`~piezohybrid.io.atomic.resolve_output`: no device, FIFO,
+    read-only file or folder; symbolic links followed) before anything is written.
 
     Parameters
     ----------
@@ -192,14 +238,36 @@ def save_model(model, path) -> tuple[Path, Path]:
     doc["hybrid"] = hybrid
     doc["arrays"] = {name: {"shape": list(a.shape), "dtype": "float64", "sha256": _digest(a)}
                      for name, a in arrays.items()}
+    tag = hashlib.sha256(json.dumps(doc, indent=2, allow_nan=False).encode("utf-8")).hexdigest()[:16]
+    jreal = resolve_output(jpath)
+    npath = jreal.with_name(f"{npath.name[:-len('.npz')]}.{tag}.npz")
+    resolve_output(npath)
+    doc["npz"] = npath.name
     text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
+    old = _replaced_npz(jreal)
     buf = io.BytesIO()
     np.savez(buf, **arrays)
-    with atomic_path(npath) as tmp:
-        with open(tmp, "wb") as fh:
-            fh.write(buf.getvalue())
-    atomic_write_text(jpath, text)
+    atomic_write_bytes(npath, buf.getvalue())
+    atomic_write_text(jpath, text)  # the switch from the old model to the new one
+    if old is not None and old != npath and old.is_file() and not old.is_symlink():
+        try:
+            old.unlink()
+        except OSError:
+            pass
     return jpath, npath
+
+
+def _replaced_npz(jreal: Path) -> Path | None:
+    """The NPZ of the model that a save at ``jreal`` replaces (None if there is none)."""
+    if not jreal.is_file():
+        return None
+    try:
+        doc = json.loads(jreal.read_text(encoding="utf-8"))
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+            return None
+        return _npz_of(jreal, doc)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError, ModelFileError):
+        return None
 
 
 # ---------------------------------------------------------------------------
@@ -215,6 +283,8 @@ def _read_json(jpath: Path) -> dict:
     except json.JSONDecodeError as exc:
         raise ModelFileError(f"{jpath}: damaged model file: invalid JSON at line {exc.lineno}, "
                              f"column {exc.colno} ({exc.msg})") from None
+    except RecursionError:
+        raise ModelFileError(f"{jpath}: damaged model file: JSON nested too deeply") from None
     if not isinstance(doc, dict):
         raise ModelFileError(f"{jpath}: expected a JSON object, got a {type(doc).__name__}")
     if doc.get("format") != FORMAT:
@@ -285,8 +355,9 @@ def load_model(path):
     NarxModel or HybridVelocity
         An equivalent fitted model (bit-identical predictions).
     """
-    jpath, npath = model_paths(path)
+    jpath, _ = model_paths(path)
     doc = _read_json(jpath)
+    npath = _npz_of(jpath, doc)
     kind = doc["kind"]
     expected = {"x_scale", "x_offset", "y_scale", "y_offset", "kernel_params"}
     expected |= {"estimator." + ".".join(p) for p in _ESTIMATOR_ARRAYS[kind]}

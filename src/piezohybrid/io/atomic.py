@@ -6,32 +6,161 @@ file or the new one, never a half-written file, and no stray temporary file.
 
 The temporary file lives in the same directory as the target, so that the final
 ``os.replace`` is a rename within one file system (atomic on POSIX and Windows).
+
+Safe outputs: a target that is a symbolic link is written through to the file it
+points to (the link stays a link; the file it names is replaced atomically); a target
+that exists but is not a regular file (device, FIFO, socket) is refused, and so is a
+read-only file (no write permission bit) or a read-only directory: nothing is changed
+and the error is one line naming the path. :func:`check_outputs` runs these checks
+(and refuses an output that is one of the command's inputs) before a computation, so
+an unwritable path is reported at once and not after the work. :func:`atomic_directory`
+builds a set of files in a sibling temporary folder and swaps it in as a whole.
 """
 from __future__ import annotations
 
 import contextlib
 import os
 import secrets
+import shutil
+import signal
+import stat
 from pathlib import Path
 from typing import Iterator
 
 from piezohybrid.errors import PiezoTypeError, PiezoValueError
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["OutputError", "atomic_directory", "atomic_path", "atomic_write_bytes", "atomic_write_text",
+           "check_outputs", "resolve_output", "same_file"]
 
 _TMP_TAG = ".tmp-"
+_OLD_TAG = ".old-"
+
+
+class OutputError(PiezoValueError):
+    """An output path cannot be written safely (not a regular file, read-only, one of the inputs, ...)."""
+
+
+def _kind(mode: int) -> str:
+    """What a non-regular file is, in words."""
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "device"
+    if stat.S_ISFIFO(mode):
+        return "FIFO (named pipe)"
+    if stat.S_ISSOCK(mode):
+        return "socket"
+    if stat.S_ISDIR(mode):
+        return "directory"
+    return "non-regular file"
+
+
+def _read_only(path: Path, mode: int) -> bool:
+    """True if ``path`` may not be written: no write permission bit at all, or no access for this user.
+
+    The bits are checked as well as :func:`os.access`, so a read-only file stays untouched
+    even for a user (root) whom the system would let write it.
+    """
+    return (mode & 0o222) == 0 or not os.access(path, os.W_OK)
+
+
+def _path_arg(path, name: str = "path") -> Path:
+    if isinstance(path, bytes) or not isinstance(path, (str, os.PathLike)):
+        raise PiezoTypeError(f"{name}: expected a str or os.PathLike, got {path!r}")
+    p = Path(os.fspath(path))
+    if p.name in ("", ".", ".."):
+        raise PiezoValueError(f"{name}: expected a file path, got {str(p)!r}")
+    return p
+
+
+def _check_directory(directory: Path, shown: Path) -> None:
+    """The nearest existing ancestor of ``directory`` must be a writable directory."""
+    d = directory
+    while not os.path.lexists(d):
+        if d.parent == d:
+            break
+        d = d.parent
+    try:
+        st = os.stat(d)
+    except OSError as exc:
+        raise OutputError(f"{shown}: cannot use the folder {str(d)!r} ({exc.strerror}); choose another path") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise OutputError(f"{shown}: {str(d)!r} is an existing file where a folder is expected; "
+                          "remove it or choose another path")
+    if _read_only(d, st.st_mode) or not os.access(d, os.X_OK):
+        raise OutputError(f"{shown}: the folder {str(d)!r} is read-only; make it writable or choose another path")
+
+
+def resolve_output(path) -> Path:
+    """The regular file that writing to ``path`` replaces, after the checks of a safe output.
+
+    A symbolic link is followed (to the file it names, which may not exist yet). Refused with
+    an :class:`OutputError`, before anything is changed: an existing directory, a device,
+    FIFO, socket or other non-regular file, a read-only file, and a path whose folder is
+    read-only or is a file.
+    """
+    p = _path_arg(path)
+    real = Path(os.path.realpath(p))
+    try:
+        st = os.stat(real)
+    except (FileNotFoundError, NotADirectoryError):
+        st = None
+    except OSError as exc:
+        raise OutputError(f"{p}: cannot check the output ({exc.strerror}); choose another path") from None
+    if st is not None:
+        if stat.S_ISDIR(st.st_mode):
+            raise OutputError(f"path: expected a file path, got the existing directory {str(p)!r}")
+        if not stat.S_ISREG(st.st_mode):
+            raise OutputError(f"{p}: refusing to write to a {_kind(st.st_mode)}: expected a regular file; "
+                              "choose a file path")
+        if _read_only(real, st.st_mode):
+            raise OutputError(f"{p}: the file is read-only; make it writable (chmod u+w) or choose another path")
+    _check_directory(real.parent, p)
+    return real
+
+
+def same_file(a, b) -> bool:
+    """True if paths ``a`` and ``b`` name the same file (links and hard links followed)."""
+    ra, rb = os.path.realpath(a), os.path.realpath(b)
+    if ra == rb:
+        return True
+    try:
+        return os.path.samefile(ra, rb)
+    except OSError:
+        return False
+
+
+def check_outputs(outputs, inputs=()) -> list[Path]:
+    """Check every output path before a computation starts; return their resolved files.
+
+    Parameters
+    ----------
+    outputs : iterable of (flag, path)
+        Each output with the option that named it (``("--out", "run.csv")``); ``None`` paths
+        are skipped.
+    inputs : iterable of (flag, path)
+        The command's inputs: an output naming the same file as one of them is refused.
+    """
+    outs = [(flag, p) for flag, p in outputs if p is not None]
+    ins = [(flag, p) for flag, p in inputs if p is not None]
+    resolved = []
+    for flag, p in outs:
+        try:
+            real = resolve_output(p)
+        except OutputError as exc:
+            raise OutputError(f"{flag}: {exc}") from None
+        for iflag, ip in ins:
+            if same_file(real, ip):
+                raise OutputError(f"{flag}: {str(p)!r} is also the input {iflag}; writing it would destroy "
+                                  "the input: choose another output path")
+        for (oflag, _), other in zip(outs, resolved):
+            if same_file(real, other):
+                raise OutputError(f"{flag}: {str(p)!r} is also the output {oflag}; choose distinct paths")
+        resolved.append(real)
+    return resolved
 
 
 def _target_path(path) -> Path:
-    """Validate ``path`` and return it as a ``Path``."""
-    if isinstance(path, bytes) or not isinstance(path, (str, os.PathLike)):
-        raise PiezoTypeError(f"path: expected a str or os.PathLike, got {path!r}")
-    p = Path(os.fspath(path))
-    if p.name in ("", ".", ".."):
-        raise PiezoValueError(f"path: expected a file path, got {str(p)!r}")
-    if p.is_dir():
-        raise PiezoValueError(f"path: expected a file path, got the existing directory {str(p)!r}")
-    return p
+    """Validate ``path`` and return the regular file it makes (symbolic links followed)."""
+    return resolve_output(path)
 
 
 def _create_temp(target: Path, suffix: str) -> Path:
@@ -98,7 +227,10 @@ def atomic_path(path, suffix: str | None = None) -> Iterator[Path]:
     Parameters
     ----------
     path : str or os.PathLike
-        Final file path. Missing parent directories are created.
+        Final file path. Missing parent directories are created. A symbolic link is
+        followed: the file it names is replaced and the link kept. A device, FIFO, socket,
+        read-only file or read-only folder is refused (:class:`OutputError`) before the
+        block runs.
     suffix : str, optional
         Ending of the temporary file name. Defaults to ``path``'s own suffix
         (e.g. ``".npy"``), so libraries that infer the format from the extension,
@@ -171,3 +303,70 @@ def atomic_write_text(path, text: str, encoding: str = "utf-8") -> Path:
     if not isinstance(text, str):
         raise PiezoTypeError(f"text: expected a str, got {type(text).__name__}")
     return atomic_write_bytes(path, text.encode(encoding))
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """Hold SIGINT and SIGTERM back for a few system calls (the swap of a directory)."""
+    sigs = {signal.SIGINT, signal.SIGTERM}
+    try:
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    except (AttributeError, OSError, ValueError):
+        old = None
+    try:
+        yield
+    finally:
+        if old is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+@contextlib.contextmanager
+def atomic_directory(path) -> Iterator[Path]:
+    """Yield a fresh sibling folder of ``path``; swap it in for ``path`` when the block succeeds.
+
+    The whole set of files is built in ``.NAME.tmp-XXXX`` next to ``path``; on success an
+    existing ``path`` is renamed aside, the new folder renamed onto ``path`` and the old one
+    removed, with SIGINT and SIGTERM held back during those renames. When the block raises
+    (including ``KeyboardInterrupt`` and the ``SystemExit`` of a SIGTERM handler) the
+    temporary folder is removed and ``path`` is left as it was.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The result folder. An existing file there is refused (:class:`OutputError`).
+    """
+    target = Path(os.path.realpath(_path_arg(path)))
+    if os.path.lexists(target) and not target.is_dir():
+        raise OutputError(f"{path}: an existing file where a folder is expected; remove it or choose another path")
+    _check_directory(target.parent, Path(os.fspath(path)))
+    if target.is_dir() and _read_only(target, os.stat(target).st_mode):
+        raise OutputError(f"{path}: the folder is read-only; make it writable or choose another path")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    for _ in range(100):
+        tmp = target.with_name(f".{target.name}{_TMP_TAG}{secrets.token_hex(6)}")
+        try:
+            os.mkdir(tmp)
+            break
+        except FileExistsError:
+            continue
+    else:
+        raise FileExistsError(f"path: could not create a unique temporary folder next to {str(target)!r}")
+    try:
+        yield tmp
+        with _signals_deferred():
+            old = None
+            if target.exists():
+                old = target.with_name(f".{target.name}{_OLD_TAG}{secrets.token_hex(6)}")
+                os.rename(target, old)
+            try:
+                os.rename(tmp, target)
+            except BaseException:
+                if old is not None:
+                    os.rename(old, target)
+                raise
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    _fsync_dir(target.parent)
