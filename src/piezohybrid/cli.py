@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import re
 import signal
 import sys
 import time
@@ -151,19 +153,25 @@ def _check_trace_out(flag: str, path, inputs=()) -> None:
     check_outputs([(flag, path)], inputs)
 
 
+_QUANTITY = re.compile(r"\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*(\S*)\s*")
+
+
 def _quantity(flag: str, text: str) -> float:
-    from .io.units import scale
-    parts = text.replace("um", " um").replace("nm", " nm").replace("mm", " mm").split()
-    try:
-        value = float(parts[0])
-    except (ValueError, IndexError):
-        raise PiezoValueError(f"{flag}: expected a length such as '5um', got {text!r}") from None
-    if len(parts) < 2:
+    """A length option, strictly: a number, an optional space, a length unit and nothing after [m]."""
+    from .io.units import UNITS, scale
+    m = _QUANTITY.fullmatch(text)
+    if m is None:
+        raise PiezoValueError(f"{flag}: expected a number and a length unit such as '5um' or '5 um', got {text!r}")
+    value, unit = m.groups()
+    if not unit:
         raise PiezoValueError(f"{flag}: expected a length with its unit such as '5um', got {text!r}")
-    unit = parts[1]
-    if unit not in ("m", "mm", "um", "nm"):
-        raise PiezoValueError(f"{flag}: expected a unit m, mm, um or nm, got {unit!r}")
-    return value * scale(unit)
+    if unit not in UNITS or UNITS[unit][1] != "m":
+        raise PiezoValueError(f"{flag}: expected a length unit (m, mm, um, nm, ...) after the number, "
+                              f"got {unit!r} in {text!r}")
+    out = float(value) * scale(unit)
+    if not math.isfinite(out):
+        raise PiezoValueError(f"{flag}: expected a finite length, got {text!r}")
+    return out
 
 
 def _signal(sg, kind, duration, ts, freq, amp, offset):
@@ -276,8 +284,11 @@ def cmd_predict(args) -> int:
                               "(give --dt to set the data's interval if its time column is off)")
     if args.mode == "one-step" and not out_name:
         raise PiezoValueError("--mode one-step: expected the measured output column (--output)")
+    u_model = _in_model_unit("--input", in_name, tr[in_name], tr.unit(in_name), meta.get("input_unit"))
     y = tr[out_name] if out_name and out_name in tr.names else None
-    pred = model.predict(tr[in_name], y, steps_ahead=1 if args.mode == "one-step" else None)
+    y_model = None if y is None else _in_model_unit("--output", out_name, y, tr.unit(out_name),
+                                                      meta.get("output_unit"))
+    pred = model.predict(u_model, y_model, steps_ahead=1 if args.mode == "one-step" else None)
     name = f"{out_name or 'y'}_predicted"
     columns = {in_name: tr[in_name], name: np.asarray(pred, dtype=float)}
     units = {in_name: tr.unit(in_name), name: meta.get("output_unit") or ""}
@@ -291,6 +302,29 @@ def cmd_predict(args) -> int:
     path = Trace(columns, units, tr.dt, source=str(args.data)).write(args.out)
     print(f"{args.mode} prediction of {len(pred)} samples written to {path}")
     return 0
+
+
+def _in_model_unit(flag, name, values, data_unit, model_unit):
+    """A recorded column in the unit the model was fitted in: converted if compatible (and said), else refused."""
+    import numpy as np
+
+    from .io.units import UNITS
+    data_unit = (data_unit or "").strip()
+    model_unit = (model_unit or "").strip()
+    if data_unit == model_unit:
+        return values
+    if not data_unit or not model_unit:
+        which = "the recording" if not data_unit else "the model"
+        print(f"piezohybrid: note: {flag} column {name!r}: {which} gives no unit, so the units are not checked "
+              f"(recording {data_unit or '-'}, model {model_unit or '-'})", file=sys.stderr)
+        return values
+    if data_unit not in UNITS or model_unit not in UNITS or UNITS[data_unit][1] != UNITS[model_unit][1]:
+        raise PiezoValueError(f"{flag}: column {name!r} is in {data_unit!r}, the model was fitted in {model_unit!r}: "
+                              "the units are not convertible; give the column the model was fitted on")
+    factor = UNITS[data_unit][0] / UNITS[model_unit][0]
+    print(f"piezohybrid: note: {flag} column {name!r} converted from {data_unit} to the model's {model_unit} "
+          f"(x {factor:g})", file=sys.stderr)
+    return np.asarray(values, dtype=float) * factor
 
 
 def _read_io_trace(read_trace, path, columns, args):

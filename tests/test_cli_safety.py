@@ -1,0 +1,82 @@
+"""The CLI tells the user instead of being silently wrong (issue 14): units, quantities, resources, errors."""
+import numpy as np
+import pytest
+
+from piezohybrid.cli import _quantity, main
+from piezohybrid.errors import PiezoValueError
+from piezohybrid.io.trace import Trace
+from piezohybrid.io.traces import read_trace, write_trace
+
+DT = 1e-3
+
+
+def _run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _system(n=1500):
+    """y[k] = 0.6 y[k-1] + 0.3 u[k-1] + 0.05 u[k-1]^2 with u in V and y in um."""
+    t = np.arange(n) * DT
+    u = np.sin(2 * np.pi * 5 * t) + 0.3 * np.sin(2 * np.pi * 23 * t)
+    y = np.zeros(n)
+    for k in range(1, n):
+        y[k] = 0.6 * y[k - 1] + 0.3 * u[k - 1] + 0.05 * u[k - 1] ** 2
+    return u, y
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    d = tmp_path_factory.mktemp("safety")
+    u, y = _system()
+    write_trace(Trace({"u": u, "y": y}, {"u": "V", "y": "um"}, DT), d / "si.csv")
+    write_trace(Trace({"u": 1e3 * u, "y": 1e3 * y}, {"u": "mV", "y": "nm"}, DT), d / "milli.csv")
+    write_trace(Trace({"u": u, "y": y}, {"u": "A", "y": "um"}, DT), d / "amps.csv")
+    assert main(["identify", "--data", str(d / "si.csv"), "--input", "u", "--output", "y", "--model", "semilinear",
+                 "--input-lags", "0", "--output-lags", "1", "--hidden", "3", "--out", str(d / "m")]) == 0
+    return d
+
+
+# --- units end to end -------------------------------------------------------------------------------
+@pytest.mark.parametrize("mode", ["free-run", "one-step"])
+def test_predict_converts_compatible_units_and_says_so(model, capsys, mode):
+    d = model
+    code, _, err = _run(capsys, "predict", "--model", d / "m", "--data", d / "si.csv", "--output", "y",
+                        "--mode", mode, "--out", d / "p_si.csv")
+    assert code == 0, err and "converted" not in err
+    code, _, err = _run(capsys, "predict", "--model", d / "m", "--data", d / "milli.csv", "--output", "y",
+                        "--mode", mode, "--out", d / "p_milli.csv")
+    assert code == 0, err
+    assert "converted from mV to the model's V (x 0.001)" in err and "converted from nm to the model's um" in err
+    a, b = read_trace(d / "p_si.csv"), read_trace(d / "p_milli.csv")
+    assert a.unit("y_predicted") == b.unit("y_predicted") == "um"
+    np.testing.assert_allclose(b["y_predicted"], a["y_predicted"], rtol=1e-9, atol=1e-12)
+    u, y = _system()
+    assert np.sqrt(np.mean((a["y_predicted"][5:] - y[5:]) ** 2)) < 0.05 * np.ptp(y)   # a fit, not noise
+    np.testing.assert_array_equal(b["u"], 1e3 * u)   # the recording's own columns are kept as they were
+
+
+def test_predict_refuses_incompatible_units(model, capsys):
+    d = model
+    code, out, err = _run(capsys, "predict", "--model", d / "m", "--data", d / "amps.csv", "--out", d / "p_a.csv")
+    assert code == 2 and "'A'" in err and "'V'" in err and "not convertible" in err
+    assert len(err.strip().splitlines()) == 1 and not (d / "p_a.csv").exists()
+
+
+@pytest.mark.parametrize("text, value", [("4um", 4e-6), ("4 um", 4e-6), (" 4.5e3 nm ", 4.5e-6), ("-2mm", -2e-3),
+                                         (".5 um", 0.5e-6), ("1 cm", 1e-2), ("3 \u00b5m", 3e-6)])
+def test_quantity_reads_a_number_and_a_length_unit(text, value):
+    assert _quantity("--amplitude", text) == pytest.approx(value, rel=1e-15)
+
+
+@pytest.mark.parametrize("text", ["4 um garbage", "4 um 5", "4umx", "4 V", "4", "um", "4 u m", "1e999 m", "nan um",
+                                  "4,0 um", ""])
+def test_quantity_is_strict(text):
+    with pytest.raises(PiezoValueError, match="--amplitude"):
+        _quantity("--amplitude", text)
+
+
+def test_simulate_with_a_trailing_word_exits_2(capsys):
+    code, out, err = _run(capsys, "simulate", "--amplitude", "4 um garbage", "--duration", "0.01")
+    assert code == 2 and "4 um garbage" in err and out == ""
