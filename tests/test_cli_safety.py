@@ -80,3 +80,76 @@ def test_quantity_is_strict(text):
 def test_simulate_with_a_trailing_word_exits_2(capsys):
     code, out, err = _run(capsys, "simulate", "--amplitude", "4 um garbage", "--duration", "0.01")
     assert code == 2 and "4 um garbage" in err and out == ""
+
+
+# --- bounded resources ------------------------------------------------------------------------------
+def test_simulate_memory_estimate_covers_a_measured_run(capsys):
+    import tracemalloc
+
+    from piezohybrid.cli import run_memory_estimate
+    from piezohybrid.plant.twin import Twin
+    assert main(["simulate", "--duration", "0.02"]) == 0   # compile outside the measurement
+    ts = Twin("nec-ae0505d44h40").sample_time
+    tracemalloc.start()
+    try:
+        assert main(["simulate", "--duration", "0.5"]) == 0
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    est = run_memory_estimate(0.5, ts)
+    assert peak <= est <= 2 * peak   # an upper bound, and not a wild one
+
+
+def test_simulate_refuses_a_run_larger_than_memory_before_allocating(capsys, monkeypatch):
+    import piezohybrid.cli as cli
+    import piezohybrid.engine.runner as runner
+    monkeypatch.setattr(cli, "_available_memory", lambda: 2 ** 30)
+    monkeypatch.setattr(runner, "simulate", lambda *a, **k: pytest.fail("allocated before checking the memory"))
+    code, out, err = _run(capsys, "simulate", "--duration", "2500")
+    assert code == 2 and out == ""
+    line = err.strip()
+    assert len(line.splitlines()) == 1 and "GiB" in line and "--duration" in line and "--ts" in line
+    need = float(line.split("needs about ")[1].split()[0])
+    assert need == pytest.approx(cli.run_memory_estimate(2500, 2.5e-5) / 2 ** 30, rel=1e-2)
+
+
+@pytest.mark.parametrize("flag, value", [("--duration", "nan"), ("--duration", "-1"), ("--freq", "inf"),
+                                         ("--ts", "0")])
+def test_simulate_bad_numbers_exit_2_naming_the_option(capsys, flag, value):
+    code, out, err = _run(capsys, "simulate", flag, value)
+    assert code == 2 and flag in err and out == ""
+
+
+@pytest.mark.parametrize("option, value", [("--input-lags", "1000000000"), ("--output-lags", "5000"),
+                                           ("--delay", "100000"), ("--epochs", "10000000"), ("--hidden", "100000")])
+def test_identify_options_are_bounded(model, capsys, option, value):
+    code, _, err = _run(capsys, "identify", "--data", model / "si.csv", "--input", "u", "--output", "y",
+                        option, value)
+    assert code == 2 and option.lstrip("-").replace("-", "_") in err and "<=" in err
+
+
+def test_model_file_with_a_billion_lags_is_refused_at_once(model, tmp_path):
+    import json
+
+    from piezohybrid.ident.modelfile import ModelFileError, load_model, model_files
+    jpath, npath = model_files(model / "m")
+    doc = json.loads(jpath.read_text())
+    doc["spec"]["input_lags"] = 1_000_000_000
+    (tmp_path / "big.json").write_text(json.dumps(doc))
+    (tmp_path / npath.name).write_bytes(npath.read_bytes())
+    with pytest.raises(ModelFileError, match=r"input_lags.*1000000000"):
+        load_model(tmp_path / "big")
+    doc = json.loads(jpath.read_text())
+    first = next(iter(doc["arrays"]))
+    doc["arrays"][first]["shape"] = [10 ** 6, 10 ** 6]
+    (tmp_path / "huge.json").write_text(json.dumps(doc))
+    with pytest.raises(ModelFileError, match="at most"):
+        load_model(tmp_path / "huge")
+
+
+def test_preset_counts_are_bounded(tmp_path):
+    from piezohybrid.presets import load_preset
+    with pytest.raises(PiezoValueError, match=r"actuator.hysteresis_elements: expected an integer <= 10000"):
+        load_preset("nec-ae0505d44h40", {"actuator.hysteresis_elements": 10 ** 9})
+    with pytest.raises(PiezoValueError, match=r"adc.bits"):
+        load_preset("nec-ae0505d44h40", {"adc.bits": 1000})

@@ -118,10 +118,14 @@ def cmd_simulate(args) -> int:
     from .engine.runner import simulate
     from .plant.twin import Twin
     _check_trace_out("--out", args.out)
-    twin = Twin(args.preset, _parse_set(args.set))
-    ts = twin.sample_time if args.ts is None else args.ts
     amp = _quantity("--amplitude", args.amplitude)
     offset = _quantity("--offset", args.offset)
+    for flag, value in (("--duration", args.duration), ("--freq", args.freq), ("--ts", args.ts)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise PiezoValueError(f"{flag}: expected a finite number > 0, got {value!r}")
+    twin = Twin(args.preset, _parse_set(args.set))
+    ts = twin.sample_time if args.ts is None else args.ts
+    _check_run_memory(args.duration, ts)
     ref = _signal(sg, args.signal, args.duration, ts, args.freq, amp, offset)
     drive = {"voltage": lambda: drives.VoltageDrive(), "dca": lambda: drives.DCA(),
              "capacitor_insertion": lambda: drives.CapacitorInsertion(args.c_series),
@@ -135,6 +139,50 @@ def cmd_simulate(args) -> int:
     if args.out:
         print(f"written {res.write(args.out)}")
     return 0
+
+
+#: Float64 columns a run holds per sample besides the recorded signals (reference, native reference,
+#: time and the copies made while the result is assembled), and the copies of the record itself.
+_RUN_EXTRA_COLUMNS = 8
+_RUN_RECORD_COPIES = 1
+#: Share of the available memory a run may use.
+_RUN_MEMORY_SHARE = 0.5
+#: Mechanical modes allowed for in the estimate (the presets have at most 3).
+_RUN_MODES = 4
+
+
+def _available_memory() -> int | None:
+    """Memory the machine can give this process now [bytes] (MemAvailable), None where unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def run_memory_estimate(duration: float, ts: float, n_modes: int = _RUN_MODES) -> int:
+    """Bytes a ``simulate`` run of ``duration`` [s] at period ``ts`` [s] needs (record, reference, result)."""
+    from .plant import electronics as el
+    n = int(math.ceil(duration / ts)) + int(round(0.05 / ts)) + 1  # the run plus the 50 ms start ramp
+    cols = (el.N_REC_BASE + n_modes) * _RUN_RECORD_COPIES + _RUN_EXTRA_COLUMNS
+    return 8 * n * cols
+
+
+def _check_run_memory(duration: float, ts: float, n_modes: int = _RUN_MODES) -> None:
+    """Refuse a run whose record would not fit in memory, before allocating it."""
+    need = run_memory_estimate(duration, ts, n_modes)
+    have = _available_memory()
+    if have is not None and need > _RUN_MEMORY_SHARE * have:
+        raise PiezoValueError(
+            f"--duration: a run of {duration:g} s at ts = {ts:g} s needs about {need / 2**30:.3g} GiB, more than "
+            f"{_RUN_MEMORY_SHARE:.0%} of the {have / 2**30:.3g} GiB available; give a shorter --duration or a longer "
+            f"--ts (at most {_RUN_MEMORY_SHARE * have / need * duration:.3g} s at this ts)")
 
 
 #: Trace file extensions the commands write (the format follows the extension).

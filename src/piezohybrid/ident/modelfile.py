@@ -81,6 +81,13 @@ _SUGENO_HISTORY = ("train_error", "check_error", "step_size")
 _ESTIMATOR_CLASSES = {"arx": ARX, "semilinear": SemiLinearANN, "sugeno": SugenoEstimator}
 
 
+#: Bounds a model file is checked against before anything is built from it.
+MAX_MODEL_JSON_BYTES = 64 << 20
+MAX_MODEL_NPZ_BYTES = 1 << 30
+MAX_LAGS = 1000
+MAX_ARRAY_ELEMENTS = 50_000_000
+
+
 class ModelFileError(PiezoValueError):
     """A model file is damaged, of another format or version, or inconsistent with its NPZ."""
 
@@ -276,6 +283,9 @@ def _replaced_npz(jreal: Path) -> Path | None:
 def _read_json(jpath: Path) -> dict:
     if not jpath.is_file():
         raise FileNotFoundError(f"{jpath}: model file not found (expected the JSON part of a saved model)")
+    size = jpath.stat().st_size
+    if size > MAX_MODEL_JSON_BYTES:
+        raise ModelFileError(f"{jpath}: expected a model file of at most {MAX_MODEL_JSON_BYTES} bytes, got {size}")
     try:
         doc = json.loads(jpath.read_text(encoding="utf-8"))
     except UnicodeDecodeError as exc:
@@ -299,12 +309,45 @@ def _read_json(jpath: Path) -> dict:
         raise ModelFileError(f"{jpath}: unknown model kind {doc['kind']!r}, expected one of {sorted(KIND_CODES)}")
     if not isinstance(doc["arrays"], dict):
         raise ModelFileError(f"{jpath}: 'arrays': expected an object name -> {{shape, dtype, sha256}}")
+    _check_bounds(jpath, doc)
     return doc
+
+
+def _check_bounds(jpath: Path, doc: dict) -> None:
+    """Lags and array sizes within bounds, before a feature list or an array is built from them."""
+    spec = doc["spec"]
+    if not isinstance(spec, dict):
+        raise ModelFileError(f"{jpath}: 'spec': expected an object, got {type(spec).__name__}")
+    for key in ("input_lags", "output_lags", "delay"):
+        v = spec.get(key)
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_LAGS:
+            raise ModelFileError(f"{jpath}: 'spec'.{key}: expected an integer in [0, {MAX_LAGS}], got {v!r}")
+    total = 0
+    for name, info in doc["arrays"].items():
+        shape = info.get("shape") if isinstance(info, dict) else None
+        if not isinstance(shape, list) or len(shape) > 8 or not all(
+                isinstance(n, int) and not isinstance(n, bool) and 0 <= n <= MAX_ARRAY_ELEMENTS for n in shape):
+            raise ModelFileError(f"{jpath}: 'arrays'[{name!r}]: expected a shape of at most 8 sizes in "
+                                 f"[0, {MAX_ARRAY_ELEMENTS}], got {shape!r}")
+        total += math.prod(shape)
+    if total > MAX_ARRAY_ELEMENTS:
+        raise ModelFileError(f"{jpath}: 'arrays': expected at most {MAX_ARRAY_ELEMENTS} numbers in all, got {total}")
 
 
 def _read_arrays(npath: Path, manifest: dict) -> dict:
     if not npath.is_file():
         raise FileNotFoundError(f"{npath}: model array file not found (expected the NPZ part of a saved model)")
+    size = npath.stat().st_size
+    if size > MAX_MODEL_NPZ_BYTES:
+        raise ModelFileError(f"{npath}: expected an array file of at most {MAX_MODEL_NPZ_BYTES} bytes, got {size}")
+    try:
+        with zipfile.ZipFile(npath) as zf:
+            unpacked = sum(info.file_size for info in zf.infolist())
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+        raise ModelFileError(f"{npath}: damaged array file: {exc}") from None
+    limit = 8 * MAX_ARRAY_ELEMENTS + (1 << 20)
+    if unpacked > limit:
+        raise ModelFileError(f"{npath}: expected arrays of at most {limit} bytes unpacked, got {unpacked}")
     try:
         with np.load(npath, allow_pickle=False) as z:
             stored = {name: z[name] for name in z.files}

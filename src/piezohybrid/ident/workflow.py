@@ -25,6 +25,10 @@ MODELS = ("arx", "semilinear", "anfis", "fuzzy")
 EXTREMA = ("none", "u", "both")
 #: Folds of the fit data for ``rcond="auto"``.
 AUTO_RCOND_FOLDS = 3
+#: Upper bounds of the options, checked before anything is built from them.
+MAX_LAGS = 1000
+MAX_EPOCHS = 100_000
+MAX_HIDDEN = 1000
 
 
 @dataclass
@@ -50,13 +54,14 @@ class IdentifyOptions:
     def validate(self) -> None:
         require_choice("model", self.model, MODELS)
         require_choice("extrema", self.extrema, EXTREMA)
-        require_int("input_lags", self.input_lags, minimum=0)
-        require_int("output_lags", self.output_lags, minimum=0)
-        require_int("delay", self.delay, minimum=0)
+        for name, top in (("input_lags", MAX_LAGS), ("output_lags", MAX_LAGS), ("delay", MAX_LAGS),
+                          ("epochs", MAX_EPOCHS), ("hidden", MAX_HIDDEN)):
+            value = getattr(self, name)
+            require_int(name, value, minimum=1 if name == "hidden" else 0)
+            if value > top:
+                raise PiezoValueError(f"{name}: expected an integer <= {top}, got {value!r}")
         require_in_range("holdout", self.holdout, 0.05, 0.9)
         require_positive("radius", self.radius)
-        require_int("epochs", self.epochs, minimum=0)
-        require_int("hidden", self.hidden, minimum=1)
         if not isinstance(self.refine, bool):
             raise PiezoValueError(f"refine: expected True or False, got {self.refine!r}")
         if self.rcond is not None:

@@ -133,6 +133,13 @@ def _check_dimension(key: str, unit: str, expected_unit: str) -> None:
 
 _LIST_FIELDS = {("actuator", "creep_capacitance_fraction"), ("actuator", "creep_time_constant"),
                 ("actuator", "creep_strain_efficiency")}
+#: Upper bounds of the counts a preset sets, checked before anything is allocated from them.
+_INT_MAX = {("actuator", "hysteresis_elements"): 10_000, ("adc", "bits"): 64, ("dac", "bits"): 64,
+            ("controller", "substeps"): 10_000}
+#: Most creep branches a preset may list.
+MAX_CREEP_BRANCHES = 100
+#: Largest preset file read [bytes].
+MAX_PRESET_BYTES = 1 << 20
 
 
 def _validate_field(section: str, name: str, value: Any) -> Any:
@@ -148,6 +155,8 @@ def _validate_field(section: str, name: str, value: Any) -> Any:
             raise PiezoValueError(f"{key}: expected one of {sorted(allowed)}, got {value!r}")
         return value
     if isinstance(value, (list, tuple)):
+        if len(value) > MAX_CREEP_BRANCHES:
+            raise PiezoValueError(f"{key}: expected at most {MAX_CREEP_BRANCHES} values, got {len(value)}")
         return [_validate_number(key, section, name, v) for v in value]
     return _validate_number(key, section, name, value)
 
@@ -162,6 +171,9 @@ def _validate_number(key: str, section: str, name: str, value: Any) -> float | i
         if not v.is_integer():
             raise PiezoValueError(f"{key}: expected an integer, got {value!r}")
         v = int(v)
+        top = _INT_MAX[(section, name)]
+        if v > top:
+            raise PiezoValueError(f"{key}: expected an integer <= {top}, got {value!r}")
     if (section, name) in _SIGNED:
         return v
     if (section, name) in _ZERO_OK:
@@ -287,5 +299,8 @@ def _read_preset_text(name_or_path: str | Path) -> tuple[str, str]:
         return resources.files(__package__).joinpath(f"{name}.json").read_text(), name
     path = Path(name)
     if path.suffix == ".json" and path.is_file():
-        return path.read_text(), path.name
+        size = path.stat().st_size
+        if size > MAX_PRESET_BYTES:
+            raise PiezoValueError(f"preset {path}: expected a file of at most {MAX_PRESET_BYTES} bytes, got {size}")
+        return path.read_text(encoding="utf-8"), path.name
     raise PiezoValueError(f"preset: expected one of {list_presets()} or a path to a .json file, got {name!r}")
