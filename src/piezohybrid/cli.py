@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import os
@@ -383,7 +384,13 @@ def _read_io_trace(read_trace, path, columns, args):
         options["time_column"] = args.time_column
     if args.dt is not None:
         options["dt"] = args.dt
-    tr = read_trace(path, **options)
+    try:
+        tr = read_trace(path, **options)
+    except UnicodeDecodeError as exc:
+        raise PiezoValueError(f"--data {path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at position "
+                              f"{exc.start}); save the file as UTF-8 (e.g. iconv -f latin1 -t utf-8)") from None
+    except RecursionError:
+        raise PiezoValueError(f"--data {path}: damaged file: its metadata is nested too deeply") from None
     for note in tr.notices:
         print(f"piezohybrid: note: {note}", file=sys.stderr)
     return tr
@@ -402,6 +409,7 @@ def _add_time_options(parser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="piezohybrid", description="Hybrid digital control of piezoelectric actuators")
+    p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("experiments", help="list experiment ids").set_defaults(func=cmd_experiments)
     r = sub.add_parser("reproduce", help="re-run the thesis's tables and figures on the twin")
@@ -478,7 +486,23 @@ def _on_sigterm(signum, frame):
     raise Terminated()
 
 
+_OS_HINTS = {errno.ENOENT: "check the path", errno.EACCES: "check the permissions or choose another path",
+             errno.EPERM: "check the permissions or choose another path", errno.ENOSPC: "free some disk space",
+             errno.EISDIR: "give a file path, not a folder", errno.ENOTDIR: "a part of the path is a file, not a folder",
+             errno.EROFS: "choose a path on a writable file system", errno.EEXIST: "remove it or choose another path"}
+
+
+def _os_error_line(exc: OSError) -> str:
+    """One line for an OS error: the path, what went wrong and what to do."""
+    if exc.strerror is None or exc.filename is None:  # raised by piezohybrid with its own message
+        return str(exc)
+    hint = _OS_HINTS.get(exc.errno, "check the path and the disk")
+    where = exc.filename if exc.filename2 is None else f"{exc.filename} -> {exc.filename2}"
+    return f"{where}: {exc.strerror}; {hint}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; every error ends in one line on stderr (exit 2: bad input, 1: a bug), unless --debug."""
     parser = build_parser()
     args = parser.parse_args(argv)
     previous = None
@@ -488,18 +512,36 @@ def main(argv: Sequence[str] | None = None) -> int:
         previous = None
     try:
         return args.func(args)
-    except (PiezoValueError, PiezoTypeError, FileNotFoundError) as exc:
-        print(f"piezohybrid: error: {exc}", file=sys.stderr)
-        return 2
+    except (PiezoValueError, PiezoTypeError) as exc:
+        return _fail(args, str(exc), 2)
+    except OSError as exc:
+        return _fail(args, _os_error_line(exc), 2)
+    except UnicodeError as exc:
+        return _fail(args, f"a file is not UTF-8 text ({exc}); save it as UTF-8", 2)
+    except (RecursionError, MemoryError) as exc:
+        what = "nested too deeply" if isinstance(exc, RecursionError) else "too large for the memory"
+        return _fail(args, f"an input is {what}; check the files given", 2)
     except KeyboardInterrupt:
         print("piezohybrid: interrupted (SIGINT): files being written were left as they were", file=sys.stderr)
         return 130
     except Terminated:
         print("piezohybrid: terminated (SIGTERM): files being written were left as they were", file=sys.stderr)
         return 143
+    except Exception as exc:  # a bug: still one line, the traceback with --debug
+        return _fail(args, f"internal error {type(exc).__name__}: {exc} (run again with --debug for the traceback "
+                     "and please report it)", 1)
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _fail(args, message: str, code: int) -> int:
+    """Print the error in one line (the traceback before it with --debug); return the exit code."""
+    if getattr(args, "debug", False):
+        import traceback
+        traceback.print_exc()
+    print(f"piezohybrid: error: {' '.join(message.split())}", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":

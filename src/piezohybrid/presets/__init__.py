@@ -290,6 +290,10 @@ def load_preset(name_or_path: str | Path, overrides: Mapping[str, Any] | None = 
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise PiezoValueError(f"preset {origin}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise PiezoValueError(f"preset {origin}: not a preset: JSON nested too deeply") from None
+    if not isinstance(data, dict):
+        raise PiezoValueError(f"preset {origin}: expected a JSON object, got a {type(data).__name__}")
     return _from_json(data, origin).with_overrides(overrides)
 
 
@@ -302,5 +306,9 @@ def _read_preset_text(name_or_path: str | Path) -> tuple[str, str]:
         size = path.stat().st_size
         if size > MAX_PRESET_BYTES:
             raise PiezoValueError(f"preset {path}: expected a file of at most {MAX_PRESET_BYTES} bytes, got {size}")
-        return path.read_text(encoding="utf-8"), path.name
+        try:
+            return path.read_text(encoding="utf-8"), path.name
+        except UnicodeDecodeError as exc:
+            raise PiezoValueError(f"preset {path.name}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at "
+                                  f"position {exc.start}); save the file as UTF-8") from None
     raise PiezoValueError(f"preset: expected one of {list_presets()} or a path to a .json file, got {name!r}")
