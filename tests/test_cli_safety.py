@@ -153,3 +153,48 @@ def test_preset_counts_are_bounded(tmp_path):
         load_preset("nec-ae0505d44h40", {"actuator.hysteresis_elements": 10 ** 9})
     with pytest.raises(PiezoValueError, match=r"adc.bits"):
         load_preset("nec-ae0505d44h40", {"adc.bits": 1000})
+
+
+# --- fit health and the data screen -----------------------------------------------------------------
+def _identify(capsys, data, out, *extra):
+    return _run(capsys, "identify", "--data", data, "--input", "u", "--output", "y", "--model", "semilinear",
+                "--input-lags", "0", "--output-lags", "1", "--hidden", "3", "--out", out, *extra)
+
+
+def test_one_huge_cell_is_flagged_and_cleaned(capsys, tmp_path):
+    u, y = _system()
+    u_bad = u.copy()
+    u_bad[400] = 1e300
+    write_trace(Trace({"u": u_bad, "y": y}, {"u": "V", "y": "um"}, DT), tmp_path / "spoilt.csv")
+    code, out, err = _identify(capsys, tmp_path / "spoilt.csv", tmp_path / "m")
+    assert code == 3 and "piezohybrid: warning: poor fit: data screen: column 'u': 1 outlier(s)" in err
+    assert "400" in err and "--clean" in err
+    from piezohybrid.ident.modelfile import load_model, model_files
+    assert all(p.exists() for p in model_files(tmp_path / "m"))   # written, to be inspected
+    assert load_model(tmp_path / "m").training_["health"]["problems"]
+    code, out, err = _identify(capsys, tmp_path / "spoilt.csv", tmp_path / "m2", "--clean")
+    assert code == 0, err
+    assert "piezohybrid: cleaned: column 'u': 1 outlier(s)" in err and "interpolated" in err
+    free = float([x for x in out.splitlines() if "free_run" in x][0].split("NRMSE")[1].split()[0])
+    assert free < 0.05   # as good as a fit on the clean record
+    code, out, err = _identify(capsys, tmp_path / "spoilt.csv", tmp_path / "m3", "--allow-poor")
+    assert code == 0 and "poor fit" in err
+
+
+def test_held_out_part_outside_the_training_range_exits_3(capsys, tmp_path):
+    u, y = _system()
+    n_fit = int(round(0.7 * u.size))
+    u2 = u.copy()
+    u2[n_fit:] *= 3.0
+    y2 = np.zeros_like(y)
+    for k in range(1, y.size):
+        y2[k] = 0.6 * y2[k - 1] + 0.3 * u2[k - 1] + 0.05 * u2[k - 1] ** 2
+    write_trace(Trace({"u": u2, "y": y2}, {"u": "V", "y": "um"}, DT), tmp_path / "wide.csv")
+    code, out, err = _identify(capsys, tmp_path / "wide.csv", tmp_path / "m")
+    assert code == 3 and "held-out input leaves the training range" in err
+    assert "model written to" in out
+
+
+def test_healthy_fit_exits_0_without_warnings(model, capsys, tmp_path):
+    code, out, err = _identify(capsys, model / "si.csv", tmp_path / "m")
+    assert code == 0 and "warning" not in err

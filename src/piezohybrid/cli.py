@@ -271,7 +271,7 @@ def _rcond_arg(text):
 
 def cmd_identify(args) -> int:
     from .ident.modelfile import save_model
-    from .ident.workflow import IdentifyOptions, identify_trace
+    from .ident.workflow import IdentifyOptions, fit_length, identify_trace
     from .io.traces import read_trace
     if args.out:
         _check_model_out(args.out, [("--data", args.data)])
@@ -280,7 +280,20 @@ def cmd_identify(args) -> int:
                            delay=args.delay, extrema=args.extrema, threshold=args.threshold, holdout=args.holdout,
                            radius=args.radius, accept=args.accept, reject=args.reject, epochs=args.epochs,
                            hidden=args.hidden, seed=args.seed, rcond=_rcond_arg(args.rcond), refine=args.refine)
-    model, met = identify_trace(tr[args.input], tr[args.output], tr.dt, opts)
+    from .ident.health import clean, fit_health, screen
+    opts.validate()
+    cols = {args.input: tr[args.input], args.output: tr[args.output]}
+    warnings = []
+    rep = screen(cols)
+    if args.clean:
+        cols, rep = clean(cols, rep)
+        for line in rep.lines():
+            kept = "kept (cannot be repaired)" if "saturated" in line else "interpolated"
+            print(f"piezohybrid: cleaned: {line}: {kept}", file=sys.stderr)
+        warnings += [f"data screen: {x}" for x in rep.lines() if "saturated" in x]
+    else:
+        warnings += [f"data screen: {x} (--clean interpolates outliers and non-finite samples)" for x in rep.lines()]
+    model, met = identify_trace(cols[args.input], cols[args.output], tr.dt, opts)
     model.set_signals(args.input, tr.unit(args.input), args.output, tr.unit(args.output))
     model.training_["source"] = str(args.data)
     unit = tr.unit(args.output) or "output units"
@@ -297,9 +310,18 @@ def cmd_identify(args) -> int:
         div = f"  (diverged at sample {m['diverged_at']})" if m.get("diverged_at") is not None else ""
         print(f"  {mode:9s} MAE {m['mae']:.6g} {unit}  RMSE {m['rmse']:.6g} {unit}  NRMSE {m['nrmse']:.4g}  "
               f"max {m['max_error']:.6g} {unit}{div}")
+    health = fit_health(model, cols[args.input], cols[args.output], fit_length(tr.n_samples, opts.holdout), met)
+    warnings += health.problems
+    model.training_["health"] = {"problems": warnings, **health.details}
     if args.out:
         paths = save_model(model, args.out)
         print("model written to " + " and ".join(str(p) for p in paths))
+    for w in warnings:
+        print(f"piezohybrid: warning: poor fit: {w}", file=sys.stderr)
+    if warnings and not args.allow_poor:
+        print("piezohybrid: warning: exit code 3 (the model is written, so it can be inspected); --allow-poor "
+              "accepts it", file=sys.stderr)
+        return 3
     return 0
 
 
@@ -461,6 +483,10 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--refine", action="store_true",
                    help="refine the fitted map for its free-run error on the fit data (output error)")
     i.add_argument("--out", help="model file base path (writes .json and .npz)")
+    i.add_argument("--clean", action="store_true", help="interpolate the outliers and non-finite samples the data "
+                   "screen finds (each reported) before fitting")
+    i.add_argument("--allow-poor", action="store_true", help="exit 0 even when the fit or the data is flagged "
+                   "(diverged free run, far outside the training range, worse than ARX; default: exit 3)")
     i.set_defaults(func=cmd_identify)
     pd = sub.add_parser("predict", help="run a saved model on a trace")
     pd.add_argument("--model", required=True, help="model file base path")

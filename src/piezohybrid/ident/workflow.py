@@ -73,6 +73,11 @@ class IdentifyOptions:
                 check_rcond(self.rcond)
 
 
+def fit_length(n: int, holdout: float) -> int:
+    """Samples of the fit part of a record of ``n`` samples with ``holdout`` kept for validation."""
+    return int(round(n * (1.0 - holdout)))
+
+
 def make_estimator(opts: IdentifyOptions, rcond: float | None = None):
     """The static map the options name (ARX, semi-linear ANN, or Sugeno by clustering with/without ANFIS).
 
@@ -105,7 +110,7 @@ def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOption
     spec = NarxSpec(input_lags=opts.input_lags, output_lags=opts.output_lags, delay=opts.delay,
                     use_u_ext=opts.extrema in ("u", "both"), use_y_ext=opts.extrema == "both",
                     extremum_threshold=threshold)
-    n_fit = int(round(u.size * (1.0 - opts.holdout)))
+    n_fit = fit_length(u.size, opts.holdout)
     need = spec.first_index + 10
     if n_fit < need or u.size - n_fit < need:
         raise PiezoValueError(f"data: expected at least {need} samples in both the fit and the held-out part "
