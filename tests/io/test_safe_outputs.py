@@ -154,6 +154,17 @@ def test_identify_checks_its_output_before_fitting(tmp_path, capsys, monkeypatch
     code = main(["identify", "--data", str(tmp_path / "rec.csv"), "--input", "u", "--output", "y",
                  "--out", str(tmp_path / "f" / "m")])
     assert code == 2 and "where a folder is expected" in capsys.readouterr().err
+    if sys.platform != "win32":
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        os.chmod(ro, 0o555)
+        try:
+            code = main(["identify", "--data", str(tmp_path / "rec.csv"), "--input", "u", "--output", "y",
+                         "--out", str(ro / "m")])
+        finally:
+            os.chmod(ro, 0o755)
+        err = capsys.readouterr().err
+        assert code == 2 and "read-only" in err and str(ro) in err and _listing(ro) == []
 
 
 def test_simulate_refuses_an_unknown_extension_before_running(tmp_path, capsys, monkeypatch):
