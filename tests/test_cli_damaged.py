@@ -128,3 +128,14 @@ def test_debug_shows_the_traceback_and_a_bug_exits_1(capsys, monkeypatch):
     code = main(["--debug", "presets", "--show", str(DAMAGED / "preset_latin1.json")])
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" in err and err.strip().splitlines()[-1].startswith("piezohybrid: error:")
+
+
+@pytest.mark.parametrize("name", TRACES)
+def test_validate_over_a_damaged_trace(capsys, good_model, name):
+    _one_error_line(capsys, ["validate", "--model", good_model / "m", "--data", DAMAGED / name], name)
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_validate_with_a_damaged_model(capsys, tmp_path, name):
+    (tmp_path / "d.csv").write_text("time [s],u [V],y [um]\n" + "".join(f"{k * 1e-3},{k},{k}\n" for k in range(50)))
+    _one_error_line(capsys, ["validate", "--model", DAMAGED / name, "--data", tmp_path / "d.csv"], name)

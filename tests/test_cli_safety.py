@@ -198,3 +198,21 @@ def test_held_out_part_outside_the_training_range_exits_3(capsys, tmp_path):
 def test_healthy_fit_exits_0_without_warnings(model, capsys, tmp_path):
     code, out, err = _identify(capsys, model / "si.csv", tmp_path / "m")
     assert code == 0 and "warning" not in err
+
+
+def test_validate_reports_errors_and_flags_data_outside_the_training_range(model, capsys, tmp_path):
+    d = model
+    code, out, err = _run(capsys, "validate", "--model", d / "m", "--data", d / "milli.csv")
+    assert code == 0, err
+    assert "free_run" in out and "converted from mV" in err
+    free = float([x for x in out.splitlines() if "free_run" in x][0].split("NRMSE")[1].split()[0])
+    assert free < 0.05
+    u, y = _system()
+    y3 = np.zeros_like(y)
+    for k in range(1, y.size):
+        y3[k] = 0.6 * y3[k - 1] + 0.3 * 3 * u[k - 1] + 0.05 * (3 * u[k - 1]) ** 2
+    write_trace(Trace({"u": 3 * u, "y": y3}, {"u": "V", "y": "um"}, DT), tmp_path / "wide.csv")
+    code, out, err = _run(capsys, "validate", "--model", d / "m", "--data", tmp_path / "wide.csv")
+    assert code == 3 and "recorded input leaves the training range" in err
+    code, out, err = _run(capsys, "validate", "--model", d / "m", "--data", tmp_path / "wide.csv", "--allow-poor")
+    assert code == 0 and "poor fit" in err

@@ -1,4 +1,4 @@
-"""Command line: ``piezohybrid experiments | reproduce | simulate | presets | bench``."""
+"""Command line: ``piezohybrid experiments | reproduce | simulate | presets | identify | predict | validate | bench``."""
 from __future__ import annotations
 
 import argparse
@@ -280,7 +280,7 @@ def cmd_identify(args) -> int:
                            delay=args.delay, extrema=args.extrema, threshold=args.threshold, holdout=args.holdout,
                            radius=args.radius, accept=args.accept, reject=args.reject, epochs=args.epochs,
                            hidden=args.hidden, seed=args.seed, rcond=_rcond_arg(args.rcond), refine=args.refine)
-    from .ident.health import clean, fit_health, screen
+    from .ident.health import clean, fit_health, screen, training_ranges
     opts.validate()
     cols = {args.input: tr[args.input], args.output: tr[args.output]}
     warnings = []
@@ -310,19 +310,71 @@ def cmd_identify(args) -> int:
         div = f"  (diverged at sample {m['diverged_at']})" if m.get("diverged_at") is not None else ""
         print(f"  {mode:9s} MAE {m['mae']:.6g} {unit}  RMSE {m['rmse']:.6g} {unit}  NRMSE {m['nrmse']:.4g}  "
               f"max {m['max_error']:.6g} {unit}{div}")
-    health = fit_health(model, cols[args.input], cols[args.output], fit_length(tr.n_samples, opts.holdout), met)
+    n_fit = fit_length(tr.n_samples, opts.holdout)
+    health = fit_health(model, cols[args.input], cols[args.output], n_fit, met)
+    model.training_["ranges"] = training_ranges(cols[args.input][:n_fit], cols[args.output][:n_fit])
     warnings += health.problems
     model.training_["health"] = {"problems": warnings, **health.details}
     if args.out:
         paths = save_model(model, args.out)
         print("model written to " + " and ".join(str(p) for p in paths))
+    return _report_health(warnings, args.allow_poor, "the model is written, so it can be inspected")
+
+
+def _report_health(warnings, allow_poor: bool, note: str) -> int:
+    """Print each finding as a warning; exit code 3 unless --allow-poor."""
     for w in warnings:
         print(f"piezohybrid: warning: poor fit: {w}", file=sys.stderr)
-    if warnings and not args.allow_poor:
-        print("piezohybrid: warning: exit code 3 (the model is written, so it can be inspected); --allow-poor "
-              "accepts it", file=sys.stderr)
+    if warnings and not allow_poor:
+        print(f"piezohybrid: warning: exit code 3 ({note}); --allow-poor accepts it", file=sys.stderr)
         return 3
     return 0
+
+
+def cmd_validate(args) -> int:
+    """One-step and free-run errors of a saved model on a recording, and its health there."""
+    import numpy as np
+
+    from .ident.health import fit_health, screen
+    from .ident.modelfile import load_model
+    from .ident.narx import NarxModel
+    from .ident.validation import validate
+    from .ident.workflow import fit_length
+    from .io.traces import read_trace
+    model = load_model(args.model)
+    if not isinstance(model, NarxModel):
+        raise PiezoValueError(f"--model: expected a NARX model file, got a {type(model).__name__}")
+    meta = model.signals
+    in_name = args.input or meta.get("input_name")
+    out_name = args.output or meta.get("output_name")
+    if not in_name or not out_name:
+        raise PiezoValueError("--input/--output: expected the input and output columns (the model file names none)")
+    tr = _read_io_trace(read_trace, args.data, [in_name, out_name], args)
+    if model.dt is not None and abs(tr.dt / model.dt - 1.0) > 1e-6:
+        raise PiezoValueError(f"--data: sampling interval {tr.dt:g} s differs from the model's dt = {model.dt:g} s")
+    u = _in_model_unit("--input", in_name, tr[in_name], tr.unit(in_name), meta.get("input_unit"))
+    y = _in_model_unit("--output", out_name, tr[out_name], tr.unit(out_name), meta.get("output_unit"))
+    u, y = np.asarray(u, dtype=float), np.asarray(y, dtype=float)
+    met = validate(model, u, y)
+    unit = meta.get("output_unit") or "output units"
+    print(f"{model.kind_} NARX model {args.model} on {args.data} ({tr.n_samples} samples):")
+    for mode in ("one_step", "free_run"):
+        m = met[mode]
+        div = f"  (diverged at sample {m['diverged_at']})" if m.get("diverged_at") is not None else ""
+        print(f"  {mode:9s} MAE {m['mae']:.6g} {unit}  RMSE {m['rmse']:.6g} {unit}  NRMSE {m['nrmse']:.4g}  "
+              f"max {m['max_error']:.6g} {unit}{div}")
+    warnings = [f"data screen: {x}" for x in screen({in_name: u, out_name: y}).lines()]
+    if met["free_run"]["diverged_at"] is not None:
+        warnings.append(f"the free run diverged at sample {met['free_run']['diverged_at']}")
+    n_fit = fit_length(u.size, 0.3)
+    held = validate(model, u[n_fit:], y[n_fit:])
+    health = fit_health(model, u, y, n_fit, held, ranges=model.training_.get("ranges"))
+    warnings += [p for p in health.problems if not (p.startswith("the held-out free run diverged")
+                                                   and met["free_run"]["diverged_at"] is not None)]
+    if model.training_.get("ranges") is None:
+        print("piezohybrid: note: the model file holds no training range (saved before it was recorded): "
+              "not checked", file=sys.stderr)
+    return _report_health(warnings, args.allow_poor, "the ARX baseline is fitted on the first 70 % of --data")
 
 
 def _check_model_out(base, inputs) -> None:
@@ -497,6 +549,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_time_options(pd)
     pd.add_argument("--out", required=True, help="output trace file (.csv, .mat, .h5): not the --data file")
     pd.set_defaults(func=cmd_predict)
+    v = sub.add_parser("validate", help="errors and health of a saved model on a recorded trace")
+    v.add_argument("--model", required=True, help="model file base path")
+    v.add_argument("--data", required=True, help="trace file")
+    v.add_argument("--input", help="input column (default: the one the model was fitted on)")
+    v.add_argument("--output", help="output column (default: the one the model was fitted on)")
+    _add_time_options(v)
+    v.add_argument("--allow-poor", action="store_true", help="exit 0 even when the fit is flagged (default: exit 3)")
+    v.set_defaults(func=cmd_validate)
     b = sub.add_parser("bench", help="speed of the compiled loop against plain Python and python-control")
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true")

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..errors import PiezoValueError
 
-__all__ = ["ScreenReport", "FitHealth", "screen", "clean", "fit_health",
+__all__ = ["ScreenReport", "FitHealth", "screen", "clean", "fit_health", "training_ranges",
            "OUTLIER_Z", "SCALE_FLOOR", "SATURATION_RUN", "DIVERGED_RANGE", "FAR_OUTSIDE"]
 
 #: Robust z-score above which a sample is an outlier.
@@ -163,7 +163,15 @@ class FitHealth:
 
 def _excess(train: np.ndarray, held: np.ndarray) -> float:
     """How far ``held`` leaves the range of ``train``, as a fraction of that range."""
-    lo, hi = float(np.min(train)), float(np.max(train))
+    return _excess_of_range(float(np.min(train)), float(np.max(train)), held)
+
+
+def training_ranges(u, y) -> dict:
+    """``{"input": [min, max], "output": [min, max]}`` of a fit part, as identify stores it in the model."""
+    return {"input": [float(np.min(u)), float(np.max(u))], "output": [float(np.min(y)), float(np.max(y))]}
+
+
+def _excess_of_range(lo: float, hi: float, held: np.ndarray) -> float:
     span = hi - lo
     over = max(0.0, float(np.max(held)) - hi, lo - float(np.min(held)))
     if span <= 0.0:
@@ -171,7 +179,7 @@ def _excess(train: np.ndarray, held: np.ndarray) -> float:
     return over / span
 
 
-def fit_health(model, u, y, n_fit: int, metrics: dict) -> FitHealth:
+def fit_health(model, u, y, n_fit: int, metrics: dict, ranges: dict | None = None) -> FitHealth:
     """Check a fitted model on its held-out part ``u[n_fit:]``, ``y[n_fit:]`` (module docstring).
 
     Parameters
@@ -184,6 +192,10 @@ def fit_health(model, u, y, n_fit: int, metrics: dict) -> FitHealth:
         Samples of the fit part.
     metrics : dict
         :func:`~piezohybrid.ident.validation.validate` of the model on the held-out part.
+    ranges : dict, optional
+        The model's training ranges (:func:`training_ranges`); when given, the whole record is
+        compared with them (a record the model was not fitted on), else the held-out part is
+        compared with the fit part.
     """
     from .arx import ARX
     from .narx import NarxModel
@@ -202,10 +214,14 @@ def fit_health(model, u, y, n_fit: int, metrics: dict) -> FitHealth:
                           f"times the output's range")
     h.details["free_run_max_error_ranges"] = free["max_error"] / span if span > 0 else None
     for name, x in (("input", u), ("output", y)):
-        ex = _excess(x[:n_fit], x[n_fit:])
+        if ranges is not None and name in ranges:
+            ex = _excess_of_range(float(ranges[name][0]), float(ranges[name][1]), x)
+        else:
+            ex = _excess(x[:n_fit], x[n_fit:])
         h.details[f"{name}_outside_training_range"] = ex
         if ex > FAR_OUTSIDE:
-            h.problems.append(f"the held-out {name} leaves the training range by {ex:.3g} times that range "
+            part = "recorded" if ranges is not None and name in ranges else "held-out"
+            h.problems.append(f"the {part} {name} leaves the training range by {ex:.3g} times that range "
                               "(the model extrapolates)")
     spec = model.spec
     if model.kind_ != "arx":
