@@ -227,6 +227,8 @@ def test_model_interrupted_at_any_step_leaves_old_or_new_loadable(tmp_path, monk
     want = expected_old if fail_at <= 2 else expected_new  # the JSON's rename is the switch
     np.testing.assert_array_equal(got, want)
     assert not [n for n in _listing(tmp_path) if ".tmp-" in n]
+    _, npath = save_model(old, tmp_path / "m")   # the next save removes what the interrupted one left
+    assert _listing(tmp_path) == sorted(["m.json", npath.name])
 
 
 def test_old_files_without_npz_key_still_load_and_are_replaced(tmp_path):

@@ -256,11 +256,15 @@ def save_model(model, path) -> tuple[Path, Path]:
     np.savez(buf, **arrays)
     atomic_write_bytes(npath, buf.getvalue())
     atomic_write_text(jpath, text)  # the switch from the old model to the new one
-    if old is not None and old != npath and old.is_file() and not old.is_symlink():
-        try:
-            old.unlink()
-        except OSError:
-            pass
+    stale = {old} if old is not None else set()
+    stem = re.escape(npath.name[:-len(".0123456789abcdef.npz")])
+    stale |= {f for f in jreal.parent.iterdir() if re.fullmatch(stem + r"\.[0-9a-f]{16}\.npz", f.name)}
+    for f in stale - {npath}:  # the replaced model's NPZ and those of saves interrupted before their JSON
+        if f.is_file() and not f.is_symlink():
+            try:
+                f.unlink()
+            except OSError:
+                pass
     return jpath, npath
 
 
