@@ -1,8 +1,13 @@
-"""Command line: ``piezohybrid experiments | reproduce | simulate | presets | bench``."""
+"""Command line: ``piezohybrid experiments | reproduce | simulate | presets | identify | predict | validate | bench``."""
 from __future__ import annotations
 
 import argparse
+import errno
 import json
+import math
+import os
+import re
+import signal
 import sys
 import time
 from pathlib import Path
@@ -38,6 +43,8 @@ def cmd_reproduce(args) -> int:
     chosen = args.only or ids()
     for eid in chosen:
         get(eid)  # validate every id before running anything
+    if args.out:
+        _check_report_dir(args.out)
     results = []
     for eid in chosen:
         t0 = time.perf_counter()
@@ -49,9 +56,31 @@ def cmd_reproduce(args) -> int:
     if args.json:
         print(json.dumps({"experiments": [r.to_dict() for r in results]}, indent=2))
     if args.out:
-        path = write_report(results, Path(args.out), figures=not args.no_figures)
-        print(f"report written to {path}", file=sys.stderr if args.json else sys.stdout)
+        from .io.atomic import atomic_directory
+        with atomic_directory(args.out) as tmp:  # the whole set is swapped in at the end
+            name = write_report(results, tmp, figures=not args.no_figures).name
+        print(f"report written to {Path(args.out) / name}", file=sys.stderr if args.json else sys.stdout)
     return 0
+
+
+#: What ``reproduce --out`` writes: a folder holding anything else is not replaced.
+_REPORT_FILES = ("results.json", "report.html")
+
+
+def _check_report_dir(out) -> None:
+    """``reproduce --out DIR``: refused before the run if DIR is a file, is read-only or holds other files."""
+    from .io.atomic import OutputError, check_outputs
+    d = Path(out)
+    if os.path.lexists(d) and not d.is_dir():
+        raise OutputError(f"--out: {str(d)!r} is an existing file where a folder is expected; "
+                          "remove it or choose another path")
+    check_outputs([("--out", d / "results.json")])
+    if d.is_dir():
+        foreign = sorted(f.name for f in d.iterdir() if f.name not in _REPORT_FILES and f.suffix != ".png")
+        if foreign:
+            raise OutputError(f"--out: the folder {str(d)!r} holds files reproduce did not write "
+                              f"({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}), and the whole "
+                              "folder is replaced: choose a new or empty folder")
 
 
 def _print_result(res) -> None:
@@ -90,12 +119,18 @@ def cmd_simulate(args) -> int:
     from . import signals as sg
     from .engine.runner import simulate
     from .plant.twin import Twin
-    twin = Twin(args.preset, _parse_set(args.set))
-    ts = args.ts
-    if ts is None:
-        ts = SENSORLESS_TS if args.drive == "sensorless" else twin.sample_time
+    _check_trace_out("--out", args.out)
     amp = _quantity("--amplitude", args.amplitude)
     offset = _quantity("--offset", args.offset)
+    for flag, value in (("--duration", args.duration), ("--freq", args.freq), ("--ts", args.ts)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise PiezoValueError(f"{flag}: expected a finite number > 0, got {value!r}")
+    twin = Twin(args.preset, _parse_set(args.set))
+    if args.ts is not None:
+        ts = args.ts
+    else:
+        ts = SENSORLESS_TS if args.drive == "sensorless" else twin.sample_time
+    _check_run_memory(args.duration, ts)
     ref = _signal(sg, args.signal, args.duration, ts, args.freq, amp, offset)
     drive = {"voltage": lambda: drives.VoltageDrive(), "dca": lambda: drives.DCA(),
              "capacitor_insertion": lambda: drives.CapacitorInsertion(args.c_series),
@@ -113,9 +148,7 @@ def cmd_simulate(args) -> int:
           f"displacement range {np.ptp(x) * 1e6:.4g} um; events: "
           f"{', '.join(e.message for e in res.events) or 'none'}")
     if args.out:
-        out = Path(args.out)
-        (res.to_hdf5 if out.suffix in (".h5", ".hdf5") else res.to_csv)(out)
-        print(f"written {out}")
+        print(f"written {res.write(args.out)}")
     return 0
 
 
@@ -164,19 +197,85 @@ def _sensorless(args, twin):
     return SensorlessDrive(args.estimator, model=model, kc=kc, k=args.k)
 
 
-def _quantity(flag: str, text: str) -> float:
-    from .io.units import scale
-    parts = text.replace("um", " um").replace("nm", " nm").replace("mm", " mm").split()
+#: Float64 columns a run holds per sample besides the recorded signals (reference, native reference,
+#: time and the copies made while the result is assembled), and the copies of the record itself.
+_RUN_EXTRA_COLUMNS = 8
+_RUN_RECORD_COPIES = 1
+#: Share of the available memory a run may use.
+_RUN_MEMORY_SHARE = 0.5
+#: Mechanical modes allowed for in the estimate (the presets have at most 3).
+_RUN_MODES = 4
+
+
+def _available_memory() -> int | None:
+    """Memory the machine can give this process now [bytes] (MemAvailable), None where unknown."""
     try:
-        value = float(parts[0])
-    except (ValueError, IndexError):
-        raise PiezoValueError(f"{flag}: expected a length such as '5um', got {text!r}") from None
-    if len(parts) < 2:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def run_memory_estimate(duration: float, ts: float, n_modes: int = _RUN_MODES) -> int:
+    """Bytes a ``simulate`` run of ``duration`` [s] at period ``ts`` [s] needs (record, reference, result)."""
+    from .plant import electronics as el
+    n = int(math.ceil(duration / ts)) + int(round(0.05 / ts)) + 1  # the run plus the 50 ms start ramp
+    cols = (el.N_REC_BASE + n_modes) * _RUN_RECORD_COPIES + _RUN_EXTRA_COLUMNS
+    return 8 * n * cols
+
+
+def _check_run_memory(duration: float, ts: float, n_modes: int = _RUN_MODES) -> None:
+    """Refuse a run whose record would not fit in memory, before allocating it."""
+    need = run_memory_estimate(duration, ts, n_modes)
+    have = _available_memory()
+    if have is not None and need > _RUN_MEMORY_SHARE * have:
+        raise PiezoValueError(
+            f"--duration: a run of {duration:g} s at ts = {ts:g} s needs about {need / 2**30:.3g} GiB, more than "
+            f"{_RUN_MEMORY_SHARE:.0%} of the {have / 2**30:.3g} GiB available; give a shorter --duration or a longer "
+            f"--ts (at most {_RUN_MEMORY_SHARE * have / need * duration:.3g} s at this ts)")
+
+
+#: Trace file extensions the commands write (the format follows the extension).
+_TRACE_OUT = (".csv", ".mat", ".h5", ".hdf5")
+
+
+def _check_trace_out(flag: str, path, inputs=()) -> None:
+    """An output trace path: a known extension, writable, none of the inputs (checked before any work)."""
+    from .io.atomic import OutputError, check_outputs
+    if path is None:
+        return
+    suffix = Path(path).suffix.lower()
+    if suffix not in _TRACE_OUT:
+        raise OutputError(f"{flag}: expected a file ending in one of {', '.join(_TRACE_OUT)} (the format follows "
+                          f"the extension), got {str(path)!r}")
+    check_outputs([(flag, path)], inputs)
+
+
+_QUANTITY = re.compile(r"\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*(\S*)\s*")
+
+
+def _quantity(flag: str, text: str) -> float:
+    """A length option, strictly: a number, an optional space, a length unit and nothing after [m]."""
+    from .io.units import UNITS, scale
+    m = _QUANTITY.fullmatch(text)
+    if m is None:
+        raise PiezoValueError(f"{flag}: expected a number and a length unit such as '5um' or '5 um', got {text!r}")
+    value, unit = m.groups()
+    if not unit:
         raise PiezoValueError(f"{flag}: expected a length with its unit such as '5um', got {text!r}")
-    unit = parts[1]
-    if unit not in ("m", "mm", "um", "nm"):
-        raise PiezoValueError(f"{flag}: expected a unit m, mm, um or nm, got {unit!r}")
-    return value * scale(unit)
+    if unit not in UNITS or UNITS[unit][1] != "m":
+        raise PiezoValueError(f"{flag}: expected a length unit (m, mm, um, nm, ...) after the number, "
+                              f"got {unit!r} in {text!r}")
+    out = float(value) * scale(unit)
+    if not math.isfinite(out):
+        raise PiezoValueError(f"{flag}: expected a finite length, got {text!r}")
+    return out
 
 
 def _signal(sg, kind, duration, ts, freq, amp, offset):
@@ -227,14 +326,29 @@ def _rcond_arg(text):
 
 def cmd_identify(args) -> int:
     from .ident.modelfile import save_model
-    from .ident.workflow import IdentifyOptions, identify_trace
+    from .ident.workflow import IdentifyOptions, fit_length, identify_trace
     from .io.traces import read_trace
+    if args.out:
+        _check_model_out(args.out, [("--data", args.data)])
     tr = _read_io_trace(read_trace, args.data, [args.input, args.output], args)
     opts = IdentifyOptions(model=args.model, input_lags=args.input_lags, output_lags=args.output_lags,
                            delay=args.delay, extrema=args.extrema, threshold=args.threshold, holdout=args.holdout,
                            radius=args.radius, accept=args.accept, reject=args.reject, epochs=args.epochs,
                            hidden=args.hidden, seed=args.seed, rcond=_rcond_arg(args.rcond), refine=args.refine)
-    model, met = identify_trace(tr[args.input], tr[args.output], tr.dt, opts)
+    from .ident.health import clean, fit_health, screen, training_ranges
+    opts.validate()
+    cols = {args.input: tr[args.input], args.output: tr[args.output]}
+    warnings = []
+    rep = screen(cols)
+    if args.clean:
+        cols, rep = clean(cols, rep)
+        for line in rep.lines():
+            kept = "kept (cannot be repaired)" if "saturated" in line else "interpolated"
+            print(f"piezohybrid: cleaned: {line}: {kept}", file=sys.stderr)
+        warnings += [f"data screen: {x}" for x in rep.lines() if "saturated" in x]
+    else:
+        warnings += [f"data screen: {x} (--clean interpolates outliers and non-finite samples)" for x in rep.lines()]
+    model, met = identify_trace(cols[args.input], cols[args.output], tr.dt, opts)
     model.set_signals(args.input, tr.unit(args.input), args.output, tr.unit(args.output))
     model.training_["source"] = str(args.data)
     unit = tr.unit(args.output) or "output units"
@@ -251,10 +365,79 @@ def cmd_identify(args) -> int:
         div = f"  (diverged at sample {m['diverged_at']})" if m.get("diverged_at") is not None else ""
         print(f"  {mode:9s} MAE {m['mae']:.6g} {unit}  RMSE {m['rmse']:.6g} {unit}  NRMSE {m['nrmse']:.4g}  "
               f"max {m['max_error']:.6g} {unit}{div}")
+    n_fit = fit_length(tr.n_samples, opts.holdout)
+    health = fit_health(model, cols[args.input], cols[args.output], n_fit, met)
+    model.training_["ranges"] = training_ranges(cols[args.input][:n_fit], cols[args.output][:n_fit])
+    warnings += health.problems
+    model.training_["health"] = {"problems": warnings, **health.details}
     if args.out:
         paths = save_model(model, args.out)
         print("model written to " + " and ".join(str(p) for p in paths))
+    return _report_health(warnings, args.allow_poor, "the model is written, so it can be inspected")
+
+
+def _report_health(warnings, allow_poor: bool, note: str) -> int:
+    """Print each finding as a warning; exit code 3 unless --allow-poor."""
+    for w in warnings:
+        print(f"piezohybrid: warning: poor fit: {w}", file=sys.stderr)
+    if warnings and not allow_poor:
+        print(f"piezohybrid: warning: exit code 3 ({note}); --allow-poor accepts it", file=sys.stderr)
+        return 3
     return 0
+
+
+def cmd_validate(args) -> int:
+    """One-step and free-run errors of a saved model on a recording, and its health there."""
+    import numpy as np
+
+    from .ident.health import fit_health, screen
+    from .ident.modelfile import load_model
+    from .ident.narx import NarxModel
+    from .ident.validation import validate
+    from .ident.workflow import fit_length
+    from .io.traces import read_trace
+    model = load_model(args.model)
+    if not isinstance(model, NarxModel):
+        raise PiezoValueError(f"--model: expected a NARX model file, got a {type(model).__name__}")
+    meta = model.signals
+    in_name = args.input or meta.get("input_name")
+    out_name = args.output or meta.get("output_name")
+    if not in_name or not out_name:
+        raise PiezoValueError("--input/--output: expected the input and output columns (the model file names none)")
+    tr = _read_io_trace(read_trace, args.data, [in_name, out_name], args)
+    if model.dt is not None and abs(tr.dt / model.dt - 1.0) > 1e-6:
+        raise PiezoValueError(f"--data: sampling interval {tr.dt:g} s differs from the model's dt = {model.dt:g} s")
+    u = _in_model_unit("--input", in_name, tr[in_name], tr.unit(in_name), meta.get("input_unit"))
+    y = _in_model_unit("--output", out_name, tr[out_name], tr.unit(out_name), meta.get("output_unit"))
+    u, y = np.asarray(u, dtype=float), np.asarray(y, dtype=float)
+    met = validate(model, u, y)
+    unit = meta.get("output_unit") or "output units"
+    print(f"{model.kind_} NARX model {args.model} on {args.data} ({tr.n_samples} samples):")
+    for mode in ("one_step", "free_run"):
+        m = met[mode]
+        div = f"  (diverged at sample {m['diverged_at']})" if m.get("diverged_at") is not None else ""
+        print(f"  {mode:9s} MAE {m['mae']:.6g} {unit}  RMSE {m['rmse']:.6g} {unit}  NRMSE {m['nrmse']:.4g}  "
+              f"max {m['max_error']:.6g} {unit}{div}")
+    warnings = [f"data screen: {x}" for x in screen({in_name: u, out_name: y}).lines()]
+    if met["free_run"]["diverged_at"] is not None:
+        warnings.append(f"the free run diverged at sample {met['free_run']['diverged_at']}")
+    n_fit = fit_length(u.size, 0.3)
+    held = validate(model, u[n_fit:], y[n_fit:])
+    health = fit_health(model, u, y, n_fit, held, ranges=model.training_.get("ranges"))
+    warnings += [p for p in health.problems if not (p.startswith("the held-out free run diverged")
+                                                   and met["free_run"]["diverged_at"] is not None)]
+    if model.training_.get("ranges") is None:
+        print("piezohybrid: note: the model file holds no training range (saved before it was recorded): "
+              "not checked", file=sys.stderr)
+    return _report_health(warnings, args.allow_poor, "the ARX baseline is fitted on the first 70 % of --data")
+
+
+def _check_model_out(base, inputs) -> None:
+    """``identify --out``: the model's JSON and NPZ paths writable and none of the inputs."""
+    from .ident.modelfile import model_paths
+    from .io.atomic import check_outputs
+    jpath, npath = model_paths(base)
+    check_outputs([("--out", jpath), ("--out", npath)], inputs)
 
 
 def cmd_predict(args) -> int:
@@ -262,7 +445,10 @@ def cmd_predict(args) -> int:
 
     from .ident.modelfile import load_model
     from .io.trace import Trace
+    from .ident.modelfile import model_files
     from .io.traces import read_trace
+    jpath, npath = model_files(args.model)
+    _check_trace_out("--out", args.out, [("--data", args.data), ("--model", jpath), ("--model", npath)])
     model = load_model(args.model)
     meta = getattr(model, "signals", {})
     in_name = args.input or meta.get("input_name")
@@ -276,8 +462,11 @@ def cmd_predict(args) -> int:
                               "(give --dt to set the data's interval if its time column is off)")
     if args.mode == "one-step" and not out_name:
         raise PiezoValueError("--mode one-step: expected the measured output column (--output)")
+    u_model = _in_model_unit("--input", in_name, tr[in_name], tr.unit(in_name), meta.get("input_unit"))
     y = tr[out_name] if out_name and out_name in tr.names else None
-    pred = model.predict(tr[in_name], y, steps_ahead=1 if args.mode == "one-step" else None)
+    y_model = None if y is None else _in_model_unit("--output", out_name, y, tr.unit(out_name),
+                                                      meta.get("output_unit"))
+    pred = model.predict(u_model, y_model, steps_ahead=1 if args.mode == "one-step" else None)
     name = f"{out_name or 'y'}_predicted"
     columns = {in_name: tr[in_name], name: np.asarray(pred, dtype=float)}
     units = {in_name: tr.unit(in_name), name: meta.get("output_unit") or ""}
@@ -293,6 +482,29 @@ def cmd_predict(args) -> int:
     return 0
 
 
+def _in_model_unit(flag, name, values, data_unit, model_unit):
+    """A recorded column in the unit the model was fitted in: converted if compatible (and said), else refused."""
+    import numpy as np
+
+    from .io.units import UNITS
+    data_unit = (data_unit or "").strip()
+    model_unit = (model_unit or "").strip()
+    if data_unit == model_unit:
+        return values
+    if not data_unit or not model_unit:
+        which = "the recording" if not data_unit else "the model"
+        print(f"piezohybrid: note: {flag} column {name!r}: {which} gives no unit, so the units are not checked "
+              f"(recording {data_unit or '-'}, model {model_unit or '-'})", file=sys.stderr)
+        return values
+    if data_unit not in UNITS or model_unit not in UNITS or UNITS[data_unit][1] != UNITS[model_unit][1]:
+        raise PiezoValueError(f"{flag}: column {name!r} is in {data_unit!r}, the model was fitted in {model_unit!r}: "
+                              "the units are not convertible; give the column the model was fitted on")
+    factor = UNITS[data_unit][0] / UNITS[model_unit][0]
+    print(f"piezohybrid: note: {flag} column {name!r} converted from {data_unit} to the model's {model_unit} "
+          f"(x {factor:g})", file=sys.stderr)
+    return np.asarray(values, dtype=float) * factor
+
+
 def _read_io_trace(read_trace, path, columns, args):
     """The trace of ``--data`` with the time options; what the reader notices (a --dt used instead of the
     file's time column) is printed on stderr."""
@@ -301,7 +513,13 @@ def _read_io_trace(read_trace, path, columns, args):
         options["time_column"] = args.time_column
     if args.dt is not None:
         options["dt"] = args.dt
-    tr = read_trace(path, **options)
+    try:
+        tr = read_trace(path, **options)
+    except UnicodeDecodeError as exc:
+        raise PiezoValueError(f"--data {path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at position "
+                              f"{exc.start}); save the file as UTF-8 (e.g. iconv -f latin1 -t utf-8)") from None
+    except RecursionError:
+        raise PiezoValueError(f"--data {path}: damaged file: its metadata is nested too deeply") from None
     for note in tr.notices:
         print(f"piezohybrid: note: {note}", file=sys.stderr)
     return tr
@@ -320,6 +538,7 @@ def _add_time_options(parser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="piezohybrid", description="Hybrid digital control of piezoelectric actuators")
+    p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("experiments", help="list experiment ids").set_defaults(func=cmd_experiments)
     r = sub.add_parser("reproduce", help="re-run the thesis's tables and figures on the twin")
@@ -355,7 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
                                            "(default: the twin's 1 / charge_per_metre)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE", help="override a preset field")
-    s.add_argument("--out", help="write the result (.csv or .h5)")
+    s.add_argument("--out", help="write the result (.csv, .mat, .h5 or .hdf5: the format follows the extension)")
     s.set_defaults(func=cmd_simulate)
     pr = sub.add_parser("presets", help="list presets or show one with the source of every value")
     pr.add_argument("--show", metavar="NAME")
@@ -383,6 +602,10 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--refine", action="store_true",
                    help="refine the fitted map for its free-run error on the fit data (output error)")
     i.add_argument("--out", help="model file base path (writes .json and .npz)")
+    i.add_argument("--clean", action="store_true", help="interpolate the outliers and non-finite samples the data "
+                   "screen finds (each reported) before fitting")
+    i.add_argument("--allow-poor", action="store_true", help="exit 0 even when the fit or the data is flagged "
+                   "(diverged free run, far outside the training range, worse than ARX; default: exit 3)")
     i.set_defaults(func=cmd_identify)
     pd = sub.add_parser("predict", help="run a saved model on a trace")
     pd.add_argument("--model", required=True, help="model file base path")
@@ -391,8 +614,16 @@ def build_parser() -> argparse.ArgumentParser:
     pd.add_argument("--input", help="input column (default: the one the model was fitted on)")
     pd.add_argument("--output", help="measured output column (initial conditions; needed for one-step)")
     _add_time_options(pd)
-    pd.add_argument("--out", required=True, help="output trace file (.csv, .mat, .h5)")
+    pd.add_argument("--out", required=True, help="output trace file (.csv, .mat, .h5): not the --data file")
     pd.set_defaults(func=cmd_predict)
+    v = sub.add_parser("validate", help="errors and health of a saved model on a recorded trace")
+    v.add_argument("--model", required=True, help="model file base path")
+    v.add_argument("--data", required=True, help="trace file")
+    v.add_argument("--input", help="input column (default: the one the model was fitted on)")
+    v.add_argument("--output", help="output column (default: the one the model was fitted on)")
+    _add_time_options(v)
+    v.add_argument("--allow-poor", action="store_true", help="exit 0 even when the fit is flagged (default: exit 3)")
+    v.set_defaults(func=cmd_validate)
     b = sub.add_parser("bench", help="speed of the compiled loop against plain Python and python-control")
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true")
@@ -400,14 +631,70 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class Terminated(BaseException):
+    """Raised by the SIGTERM handler, so that every write in progress removes its temporary file."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+_OS_HINTS = {errno.ENOENT: "check the path", errno.EACCES: "check the permissions or choose another path",
+             errno.EPERM: "check the permissions or choose another path", errno.ENOSPC: "free some disk space",
+             errno.EISDIR: "give a file path, not a folder", errno.ENOTDIR: "a part of the path is a file, not a folder",
+             errno.EROFS: "choose a path on a writable file system", errno.EEXIST: "remove it or choose another path"}
+
+
+def _os_error_line(exc: OSError) -> str:
+    """One line for an OS error: the path, what went wrong and what to do."""
+    if exc.strerror is None or exc.filename is None:  # raised by piezohybrid with its own message
+        return str(exc)
+    hint = _OS_HINTS.get(exc.errno, "check the path and the disk")
+    where = exc.filename if exc.filename2 is None else f"{exc.filename} -> {exc.filename2}"
+    return f"{where}: {exc.strerror}; {hint}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; every error ends in one line on stderr (exit 2: bad input, 1: a bug), unless --debug."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = None
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread
+        previous = None
     try:
         return args.func(args)
-    except (PiezoValueError, PiezoTypeError, FileNotFoundError) as exc:
-        print(f"piezohybrid: error: {exc}", file=sys.stderr)
-        return 2
+    except (PiezoValueError, PiezoTypeError) as exc:
+        return _fail(args, str(exc), 2)
+    except OSError as exc:
+        return _fail(args, _os_error_line(exc), 2)
+    except UnicodeError as exc:
+        return _fail(args, f"a file is not UTF-8 text ({exc}); save it as UTF-8", 2)
+    except (RecursionError, MemoryError) as exc:
+        what = "nested too deeply" if isinstance(exc, RecursionError) else "too large for the memory"
+        return _fail(args, f"an input is {what}; check the files given", 2)
+    except KeyboardInterrupt:
+        print("piezohybrid: interrupted (SIGINT): files being written were left as they were", file=sys.stderr)
+        return 130
+    except Terminated:
+        print("piezohybrid: terminated (SIGTERM): files being written were left as they were", file=sys.stderr)
+        return 143
+    except Exception as exc:  # a bug: still one line, the traceback with --debug
+        return _fail(args, f"internal error {type(exc).__name__}: {exc} (run again with --debug for the traceback "
+                     "and please report it)", 1)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _fail(args, message: str, code: int) -> int:
+    """Print the error in one line (the traceback before it with --debug); return the exit code."""
+    if getattr(args, "debug", False):
+        import traceback
+        traceback.print_exc()
+    print(f"piezohybrid: error: {' '.join(message.split())}", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":

@@ -25,6 +25,10 @@ MODELS = ("arx", "semilinear", "anfis", "fuzzy")
 EXTREMA = ("none", "u", "both")
 #: Folds of the fit data for ``rcond="auto"``.
 AUTO_RCOND_FOLDS = 3
+#: Upper bounds of the options, checked before anything is built from them.
+MAX_LAGS = 1000
+MAX_EPOCHS = 100_000
+MAX_HIDDEN = 1000
 
 
 @dataclass
@@ -50,13 +54,14 @@ class IdentifyOptions:
     def validate(self) -> None:
         require_choice("model", self.model, MODELS)
         require_choice("extrema", self.extrema, EXTREMA)
-        require_int("input_lags", self.input_lags, minimum=0)
-        require_int("output_lags", self.output_lags, minimum=0)
-        require_int("delay", self.delay, minimum=0)
+        for name, top in (("input_lags", MAX_LAGS), ("output_lags", MAX_LAGS), ("delay", MAX_LAGS),
+                          ("epochs", MAX_EPOCHS), ("hidden", MAX_HIDDEN)):
+            value = getattr(self, name)
+            require_int(name, value, minimum=1 if name == "hidden" else 0)
+            if value > top:
+                raise PiezoValueError(f"{name}: expected an integer <= {top}, got {value!r}")
         require_in_range("holdout", self.holdout, 0.05, 0.9)
         require_positive("radius", self.radius)
-        require_int("epochs", self.epochs, minimum=0)
-        require_int("hidden", self.hidden, minimum=1)
         if not isinstance(self.refine, bool):
             raise PiezoValueError(f"refine: expected True or False, got {self.refine!r}")
         if self.rcond is not None:
@@ -66,6 +71,11 @@ class IdentifyOptions:
                 if isinstance(self.rcond, str):
                     raise PiezoValueError(f"rcond: expected None, 'auto' or a number in (0, 1), got {self.rcond!r}")
                 check_rcond(self.rcond)
+
+
+def fit_length(n: int, holdout: float) -> int:
+    """Samples of the fit part of a record of ``n`` samples with ``holdout`` kept for validation."""
+    return int(round(n * (1.0 - holdout)))
 
 
 def make_estimator(opts: IdentifyOptions, rcond: float | None = None):
@@ -100,7 +110,7 @@ def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOption
     spec = NarxSpec(input_lags=opts.input_lags, output_lags=opts.output_lags, delay=opts.delay,
                     use_u_ext=opts.extrema in ("u", "both"), use_y_ext=opts.extrema == "both",
                     extremum_threshold=threshold)
-    n_fit = int(round(u.size * (1.0 - opts.holdout)))
+    n_fit = fit_length(u.size, opts.holdout)
     need = spec.first_index + 10
     if n_fit < need or u.size - n_fit < need:
         raise PiezoValueError(f"data: expected at least {need} samples in both the fit and the held-out part "
