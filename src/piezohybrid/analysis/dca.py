@@ -84,6 +84,31 @@ def _is_open(r_adc) -> bool:
     return isinstance(r_adc, (int, float, np.floating)) and r_adc == math.inf
 
 
+# One description per shared parameter; a docstring names them as ``{c_load, ts}``.
+_PARAM_DOC = {
+    "c_load": "Piezo capacitance C_L [F].",
+    "r_total": "Total sensing resistance R_T [Ohm].",
+    "ts": "Sampling interval [s].",
+    "k": "Loop gain [V/C].",
+}
+
+
+def _shared_params(func):
+    """Fill each ``{name, ...}`` line of ``func``'s docstring with the entries of ``_PARAM_DOC``."""
+    if func.__doc__ is None:  # python -OO strips docstrings
+        return func
+    lines = []
+    for line in func.__doc__.split("\n"):
+        stripped = line.strip()
+        if stripped.startswith("{") and stripped.endswith("}"):
+            for name in stripped[1:-1].split(", "):
+                lines += [f"    {name} : float", f"        {_PARAM_DOC[name]}"]
+        else:
+            lines.append(line)
+    func.__doc__ = "\n".join(lines)
+    return func
+
+
 def _validate_plant(c_load, r_total, ts):
     c_load = require_positive("c_load", c_load)
     r_total = require_positive("r_total", r_total)
@@ -98,17 +123,16 @@ def _a_b(c_load: float, r_total: float, ts: float, k: float) -> tuple[float, flo
     return a, b
 
 
+@_shared_params
 def pole_coefficient(c_load: float, r_total: float, ts: float) -> float:
     """``a = exp(-Ts / (R_T C_L))``, the pole of the sensing plant (ch3 eq 7).
 
     Parameters
     ----------
-    c_load : float
-        Piezo capacitance C_L [F].
+    {c_load}
     r_total : float
         Total sensing resistance R_T [Ohm] (see :func:`total_resistance`).
-    ts : float
-        Sampling interval [s].
+    {ts}
 
     Returns
     -------
@@ -119,15 +143,13 @@ def pole_coefficient(c_load: float, r_total: float, ts: float) -> float:
     return math.exp(-ts / (r_total * c_load))
 
 
+@_shared_params
 def sensing_tf(c_load: float, r_total: float, ts: float) -> control.TransferFunction:
     """Discrete plant ``V_s / V_o = (z - 1) / (z - a)`` (ch3 eq 7).
 
     Parameters
     ----------
-    c_load : float
-        Piezo capacitance C_L [F].
-    r_total : float
-        Total sensing resistance R_T [Ohm].
+    {c_load, r_total}
     ts : float
         Sampling interval [s]; becomes the TF's ``dt``.
 
@@ -141,15 +163,13 @@ def sensing_tf(c_load: float, r_total: float, ts: float) -> control.TransferFunc
     return control.tf([1.0, -1.0], [1.0, -a], ts)
 
 
+@_shared_params
 def charge_integrator_tf(r_total: float, ts: float) -> control.TransferFunction:
     """Discrete charge integrator ``q / V_s = Ts / ((z - 1) R_T)`` (ch3 eq 5, as in eq 8).
 
     Parameters
     ----------
-    r_total : float
-        Total sensing resistance R_T [Ohm].
-    ts : float
-        Sampling interval [s].
+    {r_total, ts}
 
     Returns
     -------
@@ -161,6 +181,7 @@ def charge_integrator_tf(r_total: float, ts: float) -> control.TransferFunction:
     return control.tf([ts / r_total], [1.0, -1.0], ts)
 
 
+@_shared_params
 def controller_tf(r_total: float, ts: float, k: float) -> control.TransferFunction:
     """Feedback part of the DCA algorithm, ``C(z) = k Ts / ((z - 1) R_T)`` (ch3 eq 8).
 
@@ -172,12 +193,7 @@ def controller_tf(r_total: float, ts: float, k: float) -> control.TransferFuncti
 
     Parameters
     ----------
-    r_total : float
-        Total sensing resistance R_T [Ohm].
-    ts : float
-        Sampling interval [s].
-    k : float
-        Loop gain [V/C].
+    {r_total, ts, k}
 
     Returns
     -------
@@ -190,19 +206,16 @@ def controller_tf(r_total: float, ts: float, k: float) -> control.TransferFuncti
     return control.tf([k * ts / r_total], [1.0, -1.0], ts)
 
 
+@_shared_params
 def closed_loop(c_load: float, r_total: float, ts: float, k: float) -> control.TransferFunction:
     """Closed loop ``q_actual / q_desired = b / (z - a + b)`` (ch3 eq 10).
 
     Parameters
     ----------
-    c_load : float
-        Piezo capacitance C_L [F].
-    r_total : float
-        Total sensing resistance R_T [Ohm].
+    {c_load, r_total}
     ts : float
         Sampling interval [s]; becomes the TF's ``dt``.
-    k : float
-        Loop gain [V/C].
+    {k}
 
     Returns
     -------
@@ -215,19 +228,13 @@ def closed_loop(c_load: float, r_total: float, ts: float, k: float) -> control.T
     return control.tf([b], [1.0, b - a], ts)
 
 
+@_shared_params
 def closed_loop_pole(c_load: float, r_total: float, ts: float, k: float) -> float:
     """The single closed-loop pole ``p = a - Ts k / R_T`` of ch3 eq 10.
 
     Parameters
     ----------
-    c_load : float
-        Piezo capacitance C_L [F].
-    r_total : float
-        Total sensing resistance R_T [Ohm].
-    ts : float
-        Sampling interval [s].
-    k : float
-        Loop gain [V/C].
+    {c_load, r_total, ts, k}
 
     Returns
     -------
@@ -240,17 +247,13 @@ def closed_loop_pole(c_load: float, r_total: float, ts: float, k: float) -> floa
     return a - b
 
 
+@_shared_params
 def frequency_response(c_load: float, r_total: float, ts: float, k: float, freqs_hz) -> tuple[np.ndarray, np.ndarray]:
     """Gain and phase of ch3 eq 10 at ``z = exp(j 2 pi f Ts)``.
 
     Parameters
     ----------
-    c_load : float
-        Piezo capacitance C_L [F].
-    r_total : float
-        Total sensing resistance R_T [Ohm].
-    ts : float
-        Sampling interval [s].
+    {c_load, r_total, ts}
     k : float
         Loop gain [V/C], non-zero.
     freqs_hz : array_like
@@ -287,6 +290,7 @@ def _validate_freqs(freqs_hz, ts: float) -> np.ndarray:
     return f
 
 
+@_shared_params
 def stable_gain_range(c_load: float, r_total: float, ts: float) -> tuple[float, float]:
     """Open interval of loop gains k for which ch3 eq 10 is stable.
 
@@ -296,12 +300,7 @@ def stable_gain_range(c_load: float, r_total: float, ts: float) -> tuple[float, 
 
     Parameters
     ----------
-    c_load : float
-        Piezo capacitance C_L [F].
-    r_total : float
-        Total sensing resistance R_T [Ohm].
-    ts : float
-        Sampling interval [s].
+    {c_load, r_total, ts}
 
     Returns
     -------
@@ -313,17 +312,13 @@ def stable_gain_range(c_load: float, r_total: float, ts: float) -> tuple[float, 
     return (a - 1.0) * r_total / ts, (a + 1.0) * r_total / ts
 
 
+@_shared_params
 def dc_gain(c_load: float, r_total: float, ts: float, k: float) -> float:
     """DC gain of ch3 eq 10, ``b / (1 - a + b)`` (its value at z = 1).
 
     Parameters
     ----------
-    c_load : float
-        Piezo capacitance C_L [F].
-    r_total : float
-        Total sensing resistance R_T [Ohm].
-    ts : float
-        Sampling interval [s].
+    {c_load, r_total, ts}
     k : float
         Loop gain [V/C]. For an unstable k the number is the formal z = 1
         value, not a steady state.
@@ -339,6 +334,7 @@ def dc_gain(c_load: float, r_total: float, ts: float, k: float) -> float:
     return b / (1.0 - a + b)
 
 
+@_shared_params
 def deadbeat_gain(c_load: float, r_total: float, ts: float) -> float:
     """Gain that puts the pole of ch3 eq 10 at z = 0: ``k = a R_T / Ts``.
 
@@ -346,12 +342,7 @@ def deadbeat_gain(c_load: float, r_total: float, ts: float) -> float:
 
     Parameters
     ----------
-    c_load : float
-        Piezo capacitance C_L [F].
-    r_total : float
-        Total sensing resistance R_T [Ohm].
-    ts : float
-        Sampling interval [s].
+    {c_load, r_total, ts}
 
     Returns
     -------
@@ -363,6 +354,7 @@ def deadbeat_gain(c_load: float, r_total: float, ts: float) -> float:
     return a * r_total / ts
 
 
+@_shared_params
 def bandwidth_hz(c_load: float, r_total: float, ts: float, k: float, dbdrop: float = -3.0) -> float:
     """Frequency where the gain of ch3 eq 10 has fallen ``|dbdrop|`` dB below its DC gain.
 
@@ -374,12 +366,7 @@ def bandwidth_hz(c_load: float, r_total: float, ts: float, k: float, dbdrop: flo
 
     Parameters
     ----------
-    c_load : float
-        Piezo capacitance C_L [F].
-    r_total : float
-        Total sensing resistance R_T [Ohm].
-    ts : float
-        Sampling interval [s].
+    {c_load, r_total, ts}
     k : float
         Loop gain [V/C], non-zero and inside :func:`stable_gain_range`.
     dbdrop : float
