@@ -30,6 +30,7 @@ import math
 
 import numpy as np
 
+from piezohybrid._docstrings import shared_params
 from piezohybrid.errors import (
     PiezoValueError,
     require_choice,
@@ -57,6 +58,16 @@ _BOUNDARY_TOL = 1e-9
 
 CHIRP_METHODS = ("linear", "logarithmic")
 RASTER_Y_SHAPES = ("ramp", "stair")
+
+
+#: One description per parameter shared by several docstrings (see :mod:`piezohybrid._docstrings`).
+_PARAM_DOC = {
+    "duration": ("float", "Signal duration [s]."),
+    "dt": ("float", "Sampling interval [s]."),
+    "freq": ("float", "Frequency [Hz]; > 0 and below 0.5/dt."),
+    "offset": ("float", "Centre value [signal unit]."),
+}
+_shared_params = shared_params(_PARAM_DOC)
 
 
 # --------------------------------------------------------------------------- validation
@@ -119,6 +130,7 @@ def time_vector(duration: float, dt: float) -> np.ndarray:
     return np.arange(n, dtype=np.float64) * dt
 
 
+@_shared_params
 def sine(duration: float, dt: float, freq: float, amplitude: float,
          offset: float = 0.0, phase: float = 0.0) -> np.ndarray:
     """``offset + amplitude * sin(2*pi*freq*t + phase)``.
@@ -128,12 +140,7 @@ def sine(duration: float, dt: float, freq: float, amplitude: float,
 
     Parameters
     ----------
-    duration : float
-        Signal duration [s].
-    dt : float
-        Sampling interval [s].
-    freq : float
-        Frequency [Hz]; > 0 and below 0.5/dt.
+    {duration, dt, freq}
     amplitude : float
         Peak amplitude [signal unit, e.g. V]; >= 0.
     offset : float
@@ -149,6 +156,7 @@ def sine(duration: float, dt: float, freq: float, amplitude: float,
     return offset + amplitude * np.sin(2.0 * math.pi * freq * t + phase)
 
 
+@_shared_params
 def triangle(duration: float, dt: float, freq: float, amplitude: float,
              offset: float = 0.0, phase: float = 0.0) -> np.ndarray:
     """Symmetric triangle wave with the zeros and peaks of the matching sine.
@@ -159,16 +167,10 @@ def triangle(duration: float, dt: float, freq: float, amplitude: float,
 
     Parameters
     ----------
-    duration : float
-        Signal duration [s].
-    dt : float
-        Sampling interval [s].
-    freq : float
-        Frequency [Hz]; > 0 and below 0.5/dt.
+    {duration, dt, freq}
     amplitude : float
         Peak amplitude [signal unit]; >= 0.
-    offset : float
-        Centre value [signal unit].
+    {offset}
     phase : float
         Phase at t = 0 [rad], as for :func:`sine` (``pi/2`` starts at the peak).
     """
@@ -180,6 +182,7 @@ def triangle(duration: float, dt: float, freq: float, amplitude: float,
     return offset + amplitude * _unit_triangle(freq * t + phase / (2.0 * math.pi))
 
 
+@_shared_params
 def slope_triangle(duration: float, dt: float, slope: float, amplitude: float,
                    offset: float = 0.0) -> np.ndarray:
     """Triangle between ``offset -/+ amplitude`` defined by its slope.
@@ -191,17 +194,13 @@ def slope_triangle(duration: float, dt: float, slope: float, amplitude: float,
 
     Parameters
     ----------
-    duration : float
-        Signal duration [s].
-    dt : float
-        Sampling interval [s].
+    {duration, dt}
     slope : float
         Magnitude of the slope [signal unit / s, e.g. V/s]; > 0, with
         ``slope / (4 * amplitude)`` below 0.5/dt.
     amplitude : float
         Peak amplitude [signal unit]; > 0.
-    offset : float
-        Centre value [signal unit].
+    {offset}
     """
     _, _, dt = _n_samples(duration, dt)
     slope = require_positive("slope", slope)
@@ -216,6 +215,7 @@ def slope_triangle(duration: float, dt: float, slope: float, amplitude: float,
     return triangle(duration, dt, freq, amplitude, offset=offset)
 
 
+@_shared_params
 def chirp(duration: float, dt: float, f0: float, f1: float, amplitude: float,
           offset: float = 0.0, method: str = "linear") -> np.ndarray:
     """Phase-continuous swept sine from ``f0`` at t = 0 to ``f1`` at t = ``duration``.
@@ -235,8 +235,7 @@ def chirp(duration: float, dt: float, f0: float, f1: float, amplitude: float,
     ----------
     duration : float
         Signal duration and sweep time T [s].
-    dt : float
-        Sampling interval [s].
+    {dt}
     f0, f1 : float
         Start and end frequency [Hz]; >= 0 (> 0 for ``"logarithmic"``), below 0.5/dt.
     amplitude : float
@@ -262,6 +261,7 @@ def chirp(duration: float, dt: float, f0: float, f1: float, amplitude: float,
     return offset + amplitude * np.sin(phi)
 
 
+@_shared_params
 def repeating_stair(duration: float, dt: float, amplitude: float, n_levels: int,
                     level_duration: float, offset: float = 0.0) -> np.ndarray:
     """Staircase climbing from ``-amplitude`` to ``+amplitude`` and back, repeating.
@@ -275,18 +275,14 @@ def repeating_stair(duration: float, dt: float, amplitude: float, n_levels: int,
 
     Parameters
     ----------
-    duration : float
-        Signal duration [s].
-    dt : float
-        Sampling interval [s].
+    {duration, dt}
     amplitude : float
         Half of the peak-to-peak range [signal unit]; >= 0.
     n_levels : int
         Number of distinct levels, including both extremes; >= 2.
     level_duration : float
         Time each level is held [s]; >= dt.
-    offset : float
-        Centre value [signal unit].
+    {offset}
     """
     t = time_vector(duration, dt)
     _, _, dt = _n_samples(duration, dt)
@@ -305,6 +301,7 @@ def repeating_stair(duration: float, dt: float, amplitude: float, n_levels: int,
     return offset + levels[index]
 
 
+@_shared_params
 def decaying_triangle(duration: float, dt: float, freq: float, amplitude: float,
                       decay_time: float, offset: float = 0.0) -> np.ndarray:
     """Triangle whose amplitude decays as ``exp(-t / decay_time)``.
@@ -315,18 +312,12 @@ def decaying_triangle(duration: float, dt: float, freq: float, amplitude: float,
 
     Parameters
     ----------
-    duration : float
-        Signal duration [s].
-    dt : float
-        Sampling interval [s].
-    freq : float
-        Frequency [Hz]; > 0 and below 0.5/dt.
+    {duration, dt, freq}
     amplitude : float
         Initial envelope amplitude [signal unit]; >= 0.
     decay_time : float
         Time constant of the exponential envelope [s]; > 0.
-    offset : float
-        Centre value [signal unit].
+    {offset}
     """
     t = time_vector(duration, dt)
     _, _, dt = _n_samples(duration, dt)
@@ -337,6 +328,7 @@ def decaying_triangle(duration: float, dt: float, freq: float, amplitude: float,
     return offset + amplitude * np.exp(-t / decay_time) * _unit_triangle(freq * t)
 
 
+@_shared_params
 def step(duration: float, dt: float, amplitude: float, t_step: float = 0.0,
          offset: float = 0.0) -> np.ndarray:
     """``offset`` before ``t_step``, ``offset + amplitude`` from ``t_step`` on.
@@ -346,10 +338,7 @@ def step(duration: float, dt: float, amplitude: float, t_step: float = 0.0,
 
     Parameters
     ----------
-    duration : float
-        Signal duration [s].
-    dt : float
-        Sampling interval [s].
+    {duration, dt}
     amplitude : float
         Step height [signal unit]; any finite value (negative steps down).
     t_step : float
@@ -368,6 +357,7 @@ def step(duration: float, dt: float, amplitude: float, t_step: float = 0.0,
     return np.where(after, offset + amplitude, offset)
 
 
+@_shared_params
 def raster(duration: float, dt: float, line_freq: float, x_amplitude: float,
            y_amplitude: float, n_lines: int | None = None, *,
            y_shape: str = "ramp") -> tuple[np.ndarray, np.ndarray]:
@@ -389,10 +379,7 @@ def raster(duration: float, dt: float, line_freq: float, x_amplitude: float,
 
     Parameters
     ----------
-    duration : float
-        Signal duration [s].
-    dt : float
-        Sampling interval [s].
+    {duration, dt}
     line_freq : float
         Frequency of the x triangle [Hz]; > 0 and below 0.5/dt (two lines per period).
     x_amplitude, y_amplitude : float

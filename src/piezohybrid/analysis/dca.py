@@ -34,6 +34,7 @@ import control
 import numpy as np
 from scipy.optimize import brentq
 
+from piezohybrid._docstrings import shared_params
 from piezohybrid.errors import PiezoValueError, require_finite, require_positive
 
 __all__ = [
@@ -84,29 +85,14 @@ def _is_open(r_adc) -> bool:
     return isinstance(r_adc, (int, float, np.floating)) and r_adc == math.inf
 
 
-# One description per shared parameter; a docstring names them as ``{c_load, ts}``.
+#: One description per parameter shared by several docstrings (see :mod:`piezohybrid._docstrings`).
 _PARAM_DOC = {
-    "c_load": "Piezo capacitance C_L [F].",
-    "r_total": "Total sensing resistance R_T [Ohm].",
-    "ts": "Sampling interval [s].",
-    "k": "Loop gain [V/C].",
+    "c_load": ("float", "Piezo capacitance C_L [F]."),
+    "r_total": ("float", "Total sensing resistance R_T [Ohm]."),
+    "ts": ("float", "Sampling interval [s]."),
+    "k": ("float", "Loop gain [V/C]."),
 }
-
-
-def _shared_params(func):
-    """Fill each ``{name, ...}`` line of ``func``'s docstring with the entries of ``_PARAM_DOC``."""
-    if func.__doc__ is None:  # python -OO strips docstrings
-        return func
-    lines = []
-    for line in func.__doc__.split("\n"):
-        stripped = line.strip()
-        if stripped.startswith("{") and stripped.endswith("}"):
-            for name in stripped[1:-1].split(", "):
-                lines += [f"    {name} : float", f"        {_PARAM_DOC[name]}"]
-        else:
-            lines.append(line)
-    func.__doc__ = "\n".join(lines)
-    return func
+_shared_params = shared_params(_PARAM_DOC)
 
 
 def _validate_plant(c_load, r_total, ts):

@@ -1,0 +1,50 @@
+"""The shared parameter descriptions expand to full numpydoc entries."""
+import inspect
+
+from piezohybrid import signals
+from piezohybrid._docstrings import shared_params
+from piezohybrid.analysis import dca
+
+
+def test_placeholder_line_becomes_entries_in_order_with_its_indent():
+    fill = shared_params({"a": ("float", "First [s]."), "b": ("int", "Second,", "two lines.")})
+
+    @fill
+    def f():
+        """Summary.
+
+        Parameters
+        ----------
+        {b, a}
+        c : str
+            Own entry.
+        """
+
+    assert inspect.cleandoc(f.__doc__) == inspect.cleandoc("""Summary.
+
+        Parameters
+        ----------
+        b : int
+            Second,
+            two lines.
+        a : float
+            First [s].
+        c : str
+            Own entry.
+        """)
+
+
+def test_function_without_docstring_is_left_alone():
+    def g():
+        pass
+
+    assert shared_params({})(g) is g and g.__doc__ is None
+
+
+def test_no_placeholder_left_in_the_modules_that_use_it():
+    for module in (signals, dca):
+        for name in module.__all__:
+            doc = getattr(module, name).__doc__
+            assert "{duration" not in doc and "{c_load" not in doc and "{r_total" not in doc, name
+    assert "    dt : float\n        Sampling interval [s].\n" in signals.sine.__doc__
+    assert "    k : float\n        Loop gain [V/C].\n" in dca.closed_loop_pole.__doc__
