@@ -2,12 +2,12 @@
 import inspect
 
 from piezohybrid import signals
-from piezohybrid._docstrings import shared_params
+from piezohybrid._docstrings import expand_params
 from piezohybrid.analysis import dca
 
 
 def test_placeholder_line_becomes_entries_in_order_with_its_indent():
-    fill = shared_params({"a": ("float", "First [s]."), "b": ("int", "Second,", "two lines.")})
+    fill = expand_params({"a": ("float", "First [s]."), "b": ("int", "Second,", "two lines.")})
 
     @fill
     def f():
@@ -38,7 +38,7 @@ def test_function_without_docstring_is_left_alone():
     def g():
         pass
 
-    assert shared_params({})(g) is g and g.__doc__ is None
+    assert expand_params({})(g) is g and g.__doc__ is None
 
 
 def test_no_placeholder_left_in_the_modules_that_use_it():

@@ -1,17 +1,32 @@
-"""Parameter descriptions written once and filled into the numpydoc docstrings of a module.
+"""Parameter descriptions written once and filled into numpydoc docstrings.
 
-A module whose functions share parameters (``duration`` and ``dt`` of every
-signal generator, ``c_load`` and ``ts`` of every DCA closed form) keeps one
-description of each in a table; a docstring names them on one line as
-``{duration, dt}`` and :func:`shared_params` writes the full entries in their
-place, so ``help()`` shows the same text as if each were written out.
+Parameters that many functions share (``duration`` and ``dt`` of every signal
+generator, ``c_load`` and ``ts`` of every DCA closed form) are described once in
+:data:`PARAMS`; a docstring names them on one line as ``{duration, dt}`` and
+:func:`shared_params` writes the full entries in their place, so ``help()``
+shows the same text as if each were written out. A function whose parameter
+means something more specific writes its own entry instead.
 """
 from __future__ import annotations
 
 from typing import Callable, Mapping
 
+#: Parameter name -> (type, description line, ...), the shared vocabulary of the docstrings.
+PARAMS: dict[str, tuple[str, ...]] = {
+    # signal generators (signals.py)
+    "duration": ("float", "Signal duration [s]."),
+    "dt": ("float", "Sampling interval [s]."),
+    "freq": ("float", "Frequency [Hz]; > 0 and below 0.5/dt."),
+    "offset": ("float", "Centre value [signal unit]."),
+    # DCA loop closed forms (analysis/dca.py, ch3 eq 10)
+    "c_load": ("float", "Piezo capacitance C_L [F]."),
+    "r_total": ("float", "Total sensing resistance R_T [Ohm]."),
+    "ts": ("float", "Sampling interval [s]."),
+    "k": ("float", "Loop gain [V/C]."),
+}
 
-def shared_params(table: Mapping[str, tuple[str, ...]]) -> Callable:
+
+def expand_params(table: Mapping[str, tuple[str, ...]]) -> Callable:
     """Return a decorator that expands ``{name, ...}`` lines of a docstring from ``table``.
 
     Parameters
@@ -39,3 +54,7 @@ def shared_params(table: Mapping[str, tuple[str, ...]]) -> Callable:
         return func
 
     return fill
+
+
+#: The decorator for the project's docstrings: expands ``{name, ...}`` lines from :data:`PARAMS`.
+shared_params = expand_params(PARAMS)

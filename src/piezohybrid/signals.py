@@ -60,16 +60,6 @@ CHIRP_METHODS = ("linear", "logarithmic")
 RASTER_Y_SHAPES = ("ramp", "stair")
 
 
-#: One description per parameter shared by several docstrings (see :mod:`piezohybrid._docstrings`).
-_PARAM_DOC = {
-    "duration": ("float", "Signal duration [s]."),
-    "dt": ("float", "Sampling interval [s]."),
-    "freq": ("float", "Frequency [Hz]; > 0 and below 0.5/dt."),
-    "offset": ("float", "Centre value [signal unit]."),
-}
-_shared_params = shared_params(_PARAM_DOC)
-
-
 # --------------------------------------------------------------------------- validation
 
 def _n_samples(duration, dt) -> tuple[int, float, float]:
@@ -130,7 +120,7 @@ def time_vector(duration: float, dt: float) -> np.ndarray:
     return np.arange(n, dtype=np.float64) * dt
 
 
-@_shared_params
+@shared_params
 def sine(duration: float, dt: float, freq: float, amplitude: float,
          offset: float = 0.0, phase: float = 0.0) -> np.ndarray:
     """``offset + amplitude * sin(2*pi*freq*t + phase)``.
@@ -156,7 +146,7 @@ def sine(duration: float, dt: float, freq: float, amplitude: float,
     return offset + amplitude * np.sin(2.0 * math.pi * freq * t + phase)
 
 
-@_shared_params
+@shared_params
 def triangle(duration: float, dt: float, freq: float, amplitude: float,
              offset: float = 0.0, phase: float = 0.0) -> np.ndarray:
     """Symmetric triangle wave with the zeros and peaks of the matching sine.
@@ -182,7 +172,7 @@ def triangle(duration: float, dt: float, freq: float, amplitude: float,
     return offset + amplitude * _unit_triangle(freq * t + phase / (2.0 * math.pi))
 
 
-@_shared_params
+@shared_params
 def slope_triangle(duration: float, dt: float, slope: float, amplitude: float,
                    offset: float = 0.0) -> np.ndarray:
     """Triangle between ``offset -/+ amplitude`` defined by its slope.
@@ -215,7 +205,7 @@ def slope_triangle(duration: float, dt: float, slope: float, amplitude: float,
     return triangle(duration, dt, freq, amplitude, offset=offset)
 
 
-@_shared_params
+@shared_params
 def chirp(duration: float, dt: float, f0: float, f1: float, amplitude: float,
           offset: float = 0.0, method: str = "linear") -> np.ndarray:
     """Phase-continuous swept sine from ``f0`` at t = 0 to ``f1`` at t = ``duration``.
@@ -261,7 +251,7 @@ def chirp(duration: float, dt: float, f0: float, f1: float, amplitude: float,
     return offset + amplitude * np.sin(phi)
 
 
-@_shared_params
+@shared_params
 def repeating_stair(duration: float, dt: float, amplitude: float, n_levels: int,
                     level_duration: float, offset: float = 0.0) -> np.ndarray:
     """Staircase climbing from ``-amplitude`` to ``+amplitude`` and back, repeating.
@@ -301,7 +291,7 @@ def repeating_stair(duration: float, dt: float, amplitude: float, n_levels: int,
     return offset + levels[index]
 
 
-@_shared_params
+@shared_params
 def decaying_triangle(duration: float, dt: float, freq: float, amplitude: float,
                       decay_time: float, offset: float = 0.0) -> np.ndarray:
     """Triangle whose amplitude decays as ``exp(-t / decay_time)``.
@@ -328,7 +318,7 @@ def decaying_triangle(duration: float, dt: float, freq: float, amplitude: float,
     return offset + amplitude * np.exp(-t / decay_time) * _unit_triangle(freq * t)
 
 
-@_shared_params
+@shared_params
 def step(duration: float, dt: float, amplitude: float, t_step: float = 0.0,
          offset: float = 0.0) -> np.ndarray:
     """``offset`` before ``t_step``, ``offset + amplitude`` from ``t_step`` on.
@@ -357,7 +347,7 @@ def step(duration: float, dt: float, amplitude: float, t_step: float = 0.0,
     return np.where(after, offset + amplitude, offset)
 
 
-@_shared_params
+@shared_params
 def raster(duration: float, dt: float, line_freq: float, x_amplitude: float,
            y_amplitude: float, n_lines: int | None = None, *,
            y_shape: str = "ramp") -> tuple[np.ndarray, np.ndarray]:

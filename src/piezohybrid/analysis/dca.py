@@ -85,16 +85,6 @@ def _is_open(r_adc) -> bool:
     return isinstance(r_adc, (int, float, np.floating)) and r_adc == math.inf
 
 
-#: One description per parameter shared by several docstrings (see :mod:`piezohybrid._docstrings`).
-_PARAM_DOC = {
-    "c_load": ("float", "Piezo capacitance C_L [F]."),
-    "r_total": ("float", "Total sensing resistance R_T [Ohm]."),
-    "ts": ("float", "Sampling interval [s]."),
-    "k": ("float", "Loop gain [V/C]."),
-}
-_shared_params = shared_params(_PARAM_DOC)
-
-
 def _validate_plant(c_load, r_total, ts):
     c_load = require_positive("c_load", c_load)
     r_total = require_positive("r_total", r_total)
@@ -109,7 +99,7 @@ def _a_b(c_load: float, r_total: float, ts: float, k: float) -> tuple[float, flo
     return a, b
 
 
-@_shared_params
+@shared_params
 def pole_coefficient(c_load: float, r_total: float, ts: float) -> float:
     """``a = exp(-Ts / (R_T C_L))``, the pole of the sensing plant (ch3 eq 7).
 
@@ -129,7 +119,7 @@ def pole_coefficient(c_load: float, r_total: float, ts: float) -> float:
     return math.exp(-ts / (r_total * c_load))
 
 
-@_shared_params
+@shared_params
 def sensing_tf(c_load: float, r_total: float, ts: float) -> control.TransferFunction:
     """Discrete plant ``V_s / V_o = (z - 1) / (z - a)`` (ch3 eq 7).
 
@@ -149,7 +139,7 @@ def sensing_tf(c_load: float, r_total: float, ts: float) -> control.TransferFunc
     return control.tf([1.0, -1.0], [1.0, -a], ts)
 
 
-@_shared_params
+@shared_params
 def charge_integrator_tf(r_total: float, ts: float) -> control.TransferFunction:
     """Discrete charge integrator ``q / V_s = Ts / ((z - 1) R_T)`` (ch3 eq 5, as in eq 8).
 
@@ -167,7 +157,7 @@ def charge_integrator_tf(r_total: float, ts: float) -> control.TransferFunction:
     return control.tf([ts / r_total], [1.0, -1.0], ts)
 
 
-@_shared_params
+@shared_params
 def controller_tf(r_total: float, ts: float, k: float) -> control.TransferFunction:
     """Feedback part of the DCA algorithm, ``C(z) = k Ts / ((z - 1) R_T)`` (ch3 eq 8).
 
@@ -192,7 +182,7 @@ def controller_tf(r_total: float, ts: float, k: float) -> control.TransferFuncti
     return control.tf([k * ts / r_total], [1.0, -1.0], ts)
 
 
-@_shared_params
+@shared_params
 def closed_loop(c_load: float, r_total: float, ts: float, k: float) -> control.TransferFunction:
     """Closed loop ``q_actual / q_desired = b / (z - a + b)`` (ch3 eq 10).
 
@@ -214,7 +204,7 @@ def closed_loop(c_load: float, r_total: float, ts: float, k: float) -> control.T
     return control.tf([b], [1.0, b - a], ts)
 
 
-@_shared_params
+@shared_params
 def closed_loop_pole(c_load: float, r_total: float, ts: float, k: float) -> float:
     """The single closed-loop pole ``p = a - Ts k / R_T`` of ch3 eq 10.
 
@@ -233,7 +223,7 @@ def closed_loop_pole(c_load: float, r_total: float, ts: float, k: float) -> floa
     return a - b
 
 
-@_shared_params
+@shared_params
 def frequency_response(c_load: float, r_total: float, ts: float, k: float, freqs_hz) -> tuple[np.ndarray, np.ndarray]:
     """Gain and phase of ch3 eq 10 at ``z = exp(j 2 pi f Ts)``.
 
@@ -276,7 +266,7 @@ def _validate_freqs(freqs_hz, ts: float) -> np.ndarray:
     return f
 
 
-@_shared_params
+@shared_params
 def stable_gain_range(c_load: float, r_total: float, ts: float) -> tuple[float, float]:
     """Open interval of loop gains k for which ch3 eq 10 is stable.
 
@@ -298,7 +288,7 @@ def stable_gain_range(c_load: float, r_total: float, ts: float) -> tuple[float, 
     return (a - 1.0) * r_total / ts, (a + 1.0) * r_total / ts
 
 
-@_shared_params
+@shared_params
 def dc_gain(c_load: float, r_total: float, ts: float, k: float) -> float:
     """DC gain of ch3 eq 10, ``b / (1 - a + b)`` (its value at z = 1).
 
@@ -320,7 +310,7 @@ def dc_gain(c_load: float, r_total: float, ts: float, k: float) -> float:
     return b / (1.0 - a + b)
 
 
-@_shared_params
+@shared_params
 def deadbeat_gain(c_load: float, r_total: float, ts: float) -> float:
     """Gain that puts the pole of ch3 eq 10 at z = 0: ``k = a R_T / Ts``.
 
@@ -340,7 +330,7 @@ def deadbeat_gain(c_load: float, r_total: float, ts: float) -> float:
     return a * r_total / ts
 
 
-@_shared_params
+@shared_params
 def bandwidth_hz(c_load: float, r_total: float, ts: float, k: float, dbdrop: float = -3.0) -> float:
     """Frequency where the gain of ch3 eq 10 has fallen ``|dbdrop|`` dB below its DC gain.
 
