@@ -15,7 +15,7 @@ from typing import Callable, Mapping
 PARAMS: dict[str, tuple[str, ...]] = {
     # signal generators (signals.py)
     "duration": ("float", "Signal duration [s]."),
-    "dt": ("float", "Sampling interval [s]."),
+    "dt": ("float", "Sampling interval [s]."),  # also metrics.py
     "freq": ("float", "Frequency [Hz]; > 0 and below 0.5/dt."),
     "offset": ("float", "Centre value [signal unit]."),
     # DCA loop closed forms (analysis/dca.py, ch3 eq 10)
@@ -23,6 +23,9 @@ PARAMS: dict[str, tuple[str, ...]] = {
     "r_total": ("float", "Total sensing resistance R_T [Ohm]."),
     "ts": ("float", "Sampling interval [s]."),
     "k": ("float", "Loop gain [V/C]."),
+    # error metrics (metrics.py)
+    "reference": ("array_like", "Reference signal [unit]."),
+    "actual": ("array_like", "Compared signal, same length and unit [unit]."),
 }
 
 

@@ -14,10 +14,12 @@ Conventions
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 from numba import njit
 
+from piezohybrid._docstrings import shared_params
 from piezohybrid.errors import (
     PiezoValueError,
     require_choice,
@@ -103,6 +105,7 @@ def _wrap_deg(d: float) -> float:
 
 # ----------------------------------------------------------------------------- sine fits
 
+@shared_params
 def sine_fit(y, freq: float, dt: float) -> tuple[float, float, float]:
     """Fit ``y[n] = A sin(2 pi f n dt + phi) + offset`` by linear least squares.
 
@@ -112,8 +115,7 @@ def sine_fit(y, freq: float, dt: float) -> tuple[float, float, float]:
         Samples [any unit], at least 3.
     freq : float
         Known frequency of the sine [Hz], 0 < freq < 1/(2 dt).
-    dt : float
-        Sampling interval [s].
+    {dt}
 
     Returns
     -------
@@ -136,6 +138,7 @@ def _fit_nonzero(name: str, x: np.ndarray, freq: float, dt: float) -> tuple[floa
     return amp, phase
 
 
+@shared_params
 def phase_lag_deg(u, y, freq: float, dt: float) -> float:
     """Phase by which ``y`` lags ``u`` at ``freq``, from two sine fits.
 
@@ -147,8 +150,7 @@ def phase_lag_deg(u, y, freq: float, dt: float) -> float:
         Output signal, same length and sampling as ``u`` [any unit].
     freq : float
         Frequency of the excitation [Hz].
-    dt : float
-        Sampling interval [s].
+    {dt}
 
     Returns
     -------
@@ -162,6 +164,7 @@ def phase_lag_deg(u, y, freq: float, dt: float) -> float:
     return _wrap_deg(math.degrees(pu - py))
 
 
+@shared_params
 def gain_ratio(u, y, freq: float, dt: float) -> float:
     """Amplitude ratio ``A_y / A_u`` of the fitted sines at ``freq``.
 
@@ -173,8 +176,7 @@ def gain_ratio(u, y, freq: float, dt: float) -> float:
         Output signal, same length [unit_y].
     freq : float
         Frequency [Hz].
-    dt : float
-        Sampling interval [s].
+    {dt}
 
     Returns
     -------
@@ -378,44 +380,41 @@ def max_abs_error_pct(reference, actual, fit: str = "affine") -> float:
     return 100.0 * float(np.max(np.abs(actual - (g * reference + o)))) / scale
 
 
-def mae(reference, actual) -> float:
-    """Mean absolute error ``mean |actual - reference|`` [unit of the signals].
+def _error_metric(name: str, summary: str, result: str, reduce) -> Callable[[object, object], float]:
+    """Build ``name(reference, actual) -> float(reduce(actual - reference))`` with its docstring.
+
+    The error metrics differ only in how they reduce the error signal
+    ``actual - reference``; the validation and the docstring layout are shared.
+    """
+
+    def metric(reference, actual) -> float:
+        reference, actual = _pair("reference", reference, "actual", actual)
+        return float(reduce(actual - reference))
+
+    metric.__name__ = metric.__qualname__ = name
+    metric.__doc__ = f"""{summary}
 
     Parameters
     ----------
-    reference : array_like
-        Reference signal [unit].
-    actual : array_like
-        Compared signal, same length and unit [unit].
+    {{reference, actual}}
 
     Returns
     -------
     float
-        MAE [unit].
+        {result}
     """
-    reference, actual = _pair("reference", reference, "actual", actual)
-    return float(np.mean(np.abs(actual - reference)))
+    return shared_params(metric)
 
 
-def rmse(reference, actual) -> float:
-    """Root mean square error ``sqrt(mean (actual - reference)^2)`` [unit].
-
-    Parameters
-    ----------
-    reference : array_like
-        Reference signal [unit].
-    actual : array_like
-        Compared signal, same length and unit [unit].
-
-    Returns
-    -------
-    float
-        RMSE [unit].
-    """
-    reference, actual = _pair("reference", reference, "actual", actual)
-    return float(np.sqrt(np.mean((actual - reference) ** 2)))
+mae = _error_metric("mae", "Mean absolute error ``mean |actual - reference|`` [unit of the signals].",
+                    "MAE [unit].", lambda e: np.mean(np.abs(e)))
+rmse = _error_metric("rmse", "Root mean square error ``sqrt(mean (actual - reference)^2)`` [unit].",
+                     "RMSE [unit].", lambda e: np.sqrt(np.mean(e ** 2)))
+max_error = _error_metric("max_error", "Maximum absolute error ``max |actual - reference|`` [unit].",
+                          "Maximum error [unit].", lambda e: np.max(np.abs(e)))
 
 
+@shared_params
 def nrmse(reference, actual) -> float:
     """RMSE divided by the range (max - min) of the reference [-, a fraction, not %].
 
@@ -423,8 +422,7 @@ def nrmse(reference, actual) -> float:
     ----------
     reference : array_like
         Reference signal [unit], non-constant.
-    actual : array_like
-        Compared signal, same length and unit [unit].
+    {actual}
 
     Returns
     -------
@@ -433,25 +431,6 @@ def nrmse(reference, actual) -> float:
     """
     reference, actual = _pair("reference", reference, "actual", actual)
     return rmse(reference, actual) / _range("reference", reference)
-
-
-def max_error(reference, actual) -> float:
-    """Maximum absolute error ``max |actual - reference|`` [unit].
-
-    Parameters
-    ----------
-    reference : array_like
-        Reference signal [unit].
-    actual : array_like
-        Compared signal, same length and unit [unit].
-
-    Returns
-    -------
-    float
-        Maximum error [unit].
-    """
-    reference, actual = _pair("reference", reference, "actual", actual)
-    return float(np.max(np.abs(actual - reference)))
 
 
 # ----------------------------------------------------------------------------- step response
@@ -519,26 +498,23 @@ def sinad_db(x, freq: float, dt: float) -> float:
     ``freq`` (with an offset, which counts as neither signal nor noise) and
     P_res the mean square of everything else (noise and harmonics).
 
+    It is :func:`snr_db` with no harmonic removed (``n_harmonics=0``).
+
     Parameters
     ----------
-    x : array_like
-        Samples [any unit], at least 4.
-    freq : float
-        Fundamental frequency [Hz], below Nyquist.
-    dt : float
-        Sampling interval [s].
+    x, freq, dt
+        As in :func:`snr_db`: at least 4 samples [any unit], the fundamental
+        frequency [Hz] below Nyquist and the sampling interval [s].
 
     Returns
     -------
     float
         SINAD [dB]; ``inf`` for a residual of exactly zero.
     """
-    x = require_signal("x", x, min_length=4)
-    freq, dt = _validate_freq_dt(freq, dt)
-    coef, res = _harmonic_fit("x", x, freq, dt, (1,))
-    return _ratio_db(_fundamental_power(coef), float(np.mean(res ** 2)))
+    return snr_db(x, freq, dt, n_harmonics=0)
 
 
+@shared_params
 def snr_db(x, freq: float, dt: float, n_harmonics: int = 5) -> float:
     """Signal-to-noise ratio of a sampled sine, harmonics excluded [dB].
 
@@ -550,11 +526,10 @@ def snr_db(x, freq: float, dt: float, n_harmonics: int = 5) -> float:
     Parameters
     ----------
     x : array_like
-        Samples [any unit].
+        Samples [any unit], at least 4.
     freq : float
         Fundamental frequency [Hz], below Nyquist.
-    dt : float
-        Sampling interval [s].
+    {dt}
     n_harmonics : int
         Number of harmonics removed from the residual [-], >= 0.
 
