@@ -162,7 +162,7 @@ def pi_run(u, thresholds, weights, state, out):
         out[k] = pi_step(u[k], thresholds, weights, state)
 
 
-@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+@njit(cache=True)
 def maxwell_slip_trial(q, k, f, s):
     """Total Maxwell-slip voltage and its slope at charge ``q``, without moving the sliders.
 
@@ -183,13 +183,9 @@ def maxwell_slip_trial(q, k, f, s):
     -------
     (float, float)  Voltage [V] and slope dv/dq [V/C].
     """
-    v = 0.0
-    dv = 0.0
-    for i in range(k.shape[0]):
-        vi, dvi, _ = slip_element(q, k[i], s[i], f[i], f[i] / k[i])
-        v += vi
-        dv += dvi
-    return v, dv
+    # the trial of :func:`maxwell_slip_trial_next` with its slider positions discarded
+    # (not for the hot loop: it allocates ``f / k`` and the scratch positions)
+    return maxwell_slip_trial_next(q, k, f, f / k, s, np.empty_like(s))
 
 
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
@@ -396,6 +392,16 @@ def _state_vector(name: str, value, size: int) -> np.ndarray:
 # ---------------------------------------------------------------------------
 
 
+def _copy_property(attr: str, doc: str, first: int = 0) -> property:
+    """Read-only property returning a copy of the array ``self.<attr>[first:]``."""
+    return property(lambda self: getattr(self, attr)[first:].copy(), doc=doc)
+
+
+def _value_property(attr: str, doc: str) -> property:
+    """Read-only property returning ``self.<attr>`` (a float parameter)."""
+    return property(lambda self: getattr(self, attr), doc=doc)
+
+
 class PrandtlIshlinskii:
     """Play-type Prandtl-Ishlinskii model ``y = w0*u + sum_i w_i play_{r_i}[u] + offset``.
 
@@ -430,30 +436,11 @@ class PrandtlIshlinskii:
         self.reset()
 
     # -- read-only parameters
-    @property
-    def thresholds(self) -> np.ndarray:
-        """Play thresholds [input unit] (copy)."""
-        return self._thr[1:].copy()
-
-    @property
-    def weights(self) -> np.ndarray:
-        """Operator weights [output unit / input unit] (copy)."""
-        return self._w[1:].copy()
-
-    @property
-    def w0(self) -> float:
-        """Linear weight [output unit / input unit]."""
-        return self._w0
-
-    @property
-    def offset(self) -> float:
-        """Output offset [output unit]."""
-        return self._offset
-
-    @property
-    def rest_input(self) -> float:
-        """Input level of the virgin (relaxed) state [input unit]."""
-        return self._rest
+    thresholds = _copy_property("_thr", "Play thresholds [input unit] (copy).", first=1)
+    weights = _copy_property("_w", "Operator weights [output unit / input unit] (copy).", first=1)
+    w0 = _value_property("_w0", "Linear weight [output unit / input unit].")
+    offset = _value_property("_offset", "Output offset [output unit].")
+    rest_input = _value_property("_rest", "Input level of the virgin (relaxed) state [input unit].")
 
     @property
     def n_operators(self) -> int:
@@ -676,15 +663,8 @@ class MaxwellSlip:
         _require_positive_all("weights", w)
         return cls(w, w * r)
 
-    @property
-    def stiffness(self) -> np.ndarray:
-        """Element stiffnesses [V/C] (copy)."""
-        return self._k.copy()
-
-    @property
-    def breakaway(self) -> np.ndarray:
-        """Breakaway voltages [V] (copy)."""
-        return self._f.copy()
+    stiffness = _copy_property("_k", "Element stiffnesses [V/C] (copy).")
+    breakaway = _copy_property("_f", "Breakaway voltages [V] (copy).")
 
     @property
     def slip_thresholds(self) -> np.ndarray:
@@ -843,25 +823,10 @@ class Preisach:
         alpha, beta = preisach_grid(u_min, u_max, n)
         return cls(alpha, beta, preisach_weights(density, u_min, u_max, n), offset=offset)
 
-    @property
-    def alpha(self) -> np.ndarray:
-        """Switch-up thresholds [input unit] (copy)."""
-        return self._alpha.copy()
-
-    @property
-    def beta(self) -> np.ndarray:
-        """Switch-down thresholds [input unit] (copy)."""
-        return self._beta.copy()
-
-    @property
-    def weights(self) -> np.ndarray:
-        """Relay weights [output unit] (copy)."""
-        return self._mu.copy()
-
-    @property
-    def offset(self) -> float:
-        """Output offset [output unit]."""
-        return self._offset
+    alpha = _copy_property("_alpha", "Switch-up thresholds [input unit] (copy).")
+    beta = _copy_property("_beta", "Switch-down thresholds [input unit] (copy).")
+    weights = _copy_property("_mu", "Relay weights [output unit] (copy).")
+    offset = _value_property("_offset", "Output offset [output unit].")
 
     @property
     def n_relays(self) -> int:
