@@ -2,7 +2,7 @@
 import inspect
 
 from piezohybrid import signals
-from piezohybrid._docstrings import expand_params
+from piezohybrid._docstrings import PARAMS, expand_params, parse_entries
 from piezohybrid.analysis import dca
 
 
@@ -48,3 +48,16 @@ def test_no_placeholder_left_in_the_modules_that_use_it():
             assert "{duration" not in doc and "{c_load" not in doc and "{r_total" not in doc, name
     assert "    dt : float\n        Sampling interval [s].\n" in signals.sine.__doc__
     assert "    k : float\n        Loop gain [V/C].\n" in dca.closed_loop_pole.__doc__
+
+
+def test_entries_text_is_read_name_by_name():
+    table = parse_entries("""
+x : float
+    First line,
+    second line.
+
+y, z : array_like
+    Joint entry.
+""")
+    assert table == {"x": ("float", "First line,", "second line."), "y, z": ("array_like", "Joint entry.")}
+    assert PARAMS["r_adc"] == ("float", "ADC input resistance [Ohm]; ``math.inf`` for an ideal ADC.")

@@ -11,22 +11,69 @@ from __future__ import annotations
 
 from typing import Callable, Mapping
 
+#: The shared entries, written as a numpydoc Parameters section, grouped by the module that uses them.
+_ENTRIES = """
+duration : float
+    Signal duration [s].
+dt : float
+    Sampling interval [s].
+freq : float
+    Frequency [Hz]; > 0 and below 0.5/dt.
+offset : float
+    Centre value [signal unit].
+
+c_load : float
+    Piezo capacitance C_L [F].
+r_total : float
+    Total sensing resistance R_T [Ohm].
+ts : float
+    Sampling interval [s].
+k : float
+    Loop gain [V/C].
+
+rs : float
+    Sensing resistor [Ohm].
+rp : float
+    Protection resistor [Ohm].
+r_adc : float
+    ADC input resistance [Ohm]; ``math.inf`` for an ideal ADC.
+displacement_amplitude : float
+    Displacement amplitude D [m].
+charge_per_metre : float
+    Charge per metre of displacement Q' [C/m].
+
+reference : array_like
+    Reference signal [unit].
+actual : array_like
+    Compared signal, same length and unit [unit].
+"""
+# signals.py: duration, dt, freq, offset; analysis/dca.py (ch3 eq 10): c_load, r_total, ts, k;
+# analysis/sensing.py (ch3 section 3.6, ch5 Table 1): rs .. charge_per_metre; metrics.py: dt, reference, actual.
+
+
+def parse_entries(text: str) -> dict[str, tuple[str, ...]]:
+    """Read numpydoc entries (``name : type`` lines, each followed by indented description lines).
+
+    Returns
+    -------
+    dict
+        Parameter name -> ``(type, description line, ...)``.
+    """
+    table: dict[str, tuple[str, ...]] = {}
+    name = None
+    for line in text.split("\n"):
+        if not line.strip():
+            continue
+        if line.startswith(" "):
+            table[name] += (line.strip(),)
+        else:
+            name, kind = line.split(" : ", 1)
+            table[name] = (kind,)
+    return table
+
+
 #: Parameter name -> (type, description line, ...), the shared vocabulary of the docstrings.
-PARAMS: dict[str, tuple[str, ...]] = {
-    # signal generators (signals.py)
-    "duration": ("float", "Signal duration [s]."),
-    "dt": ("float", "Sampling interval [s]."),  # also metrics.py
-    "freq": ("float", "Frequency [Hz]; > 0 and below 0.5/dt."),
-    "offset": ("float", "Centre value [signal unit]."),
-    # DCA loop closed forms (analysis/dca.py, ch3 eq 10)
-    "c_load": ("float", "Piezo capacitance C_L [F]."),
-    "r_total": ("float", "Total sensing resistance R_T [Ohm]."),
-    "ts": ("float", "Sampling interval [s]."),
-    "k": ("float", "Loop gain [V/C]."),
-    # error metrics (metrics.py)
-    "reference": ("array_like", "Reference signal [unit]."),
-    "actual": ("array_like", "Compared signal, same length and unit [unit]."),
-}
+PARAMS: dict[str, tuple[str, ...]] = parse_entries(_ENTRIES)
 
 
 def expand_params(table: Mapping[str, tuple[str, ...]]) -> Callable:

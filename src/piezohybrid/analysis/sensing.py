@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 
+from piezohybrid._docstrings import shared_params
 from piezohybrid.analysis.dca import _is_open, total_resistance
 from piezohybrid.errors import require_finite, require_positive
 
@@ -66,6 +67,7 @@ def sensing_voltage_amplitude(r_total: float, freq: float, displacement_amplitud
     return r_total * _current_amplitude(freq, displacement_amplitude, charge_per_metre)
 
 
+@shared_params
 def choose_sensing_resistor(displacement_amplitude: float, freq: float, charge_per_metre: float,
                             v_adc_max: float, rp: float = 0.0, r_adc: float = math.inf) -> float:
     """Largest Rs whose peak V_s stays within the ADC range (ch3 section 3.6).
@@ -81,14 +83,12 @@ def choose_sensing_resistor(displacement_amplitude: float, freq: float, charge_p
         Largest displacement amplitude D to be driven [m].
     freq : float
         Highest frequency at that amplitude [Hz].
-    charge_per_metre : float
-        Charge per metre of displacement Q' [C/m].
+    {charge_per_metre}
     v_adc_max : float
         Largest admissible |V_s| (ADC full scale) [V].
     rp : float
         Protection resistor [Ohm], >= 0.
-    r_adc : float
-        ADC input resistance [Ohm]; ``math.inf`` for an ideal ADC.
+    {r_adc}
 
     Returns
     -------
@@ -110,6 +110,7 @@ def choose_sensing_resistor(displacement_amplitude: float, freq: float, charge_p
     return rt_max * branch / (branch - rt_max)
 
 
+@shared_params
 def snr_db(rs: float, freq: float, displacement_amplitude: float, charge_per_metre: float,
            noise_rms: float, rp: float = 0.0, r_adc: float = math.inf) -> float:
     """SNR of the sensing voltage, ``20 log10(V_s,rms / noise_rms)`` (ch5 Table 1).
@@ -119,20 +120,13 @@ def snr_db(rs: float, freq: float, displacement_amplitude: float, charge_per_met
 
     Parameters
     ----------
-    rs : float
-        Sensing resistor [Ohm].
+    {rs}
     freq : float
         Frequency [Hz].
-    displacement_amplitude : float
-        Displacement amplitude D [m].
-    charge_per_metre : float
-        Charge per metre of displacement Q' [C/m].
+    {displacement_amplitude, charge_per_metre}
     noise_rms : float
         RMS noise on the measured V_s [V], > 0.
-    rp : float
-        Protection resistor [Ohm].
-    r_adc : float
-        ADC input resistance [Ohm]; ``math.inf`` for an ideal ADC.
+    {rp, r_adc}
 
     Returns
     -------
@@ -155,20 +149,10 @@ def min_frequency_for_snr(rs: float, snr_db: float, displacement_amplitude: floa
 
     Parameters
     ----------
-    rs : float
-        Sensing resistor [Ohm].
     snr_db : float
         Required SNR [dB].
-    displacement_amplitude : float
-        Displacement amplitude D [m].
-    charge_per_metre : float
-        Charge per metre of displacement Q' [C/m].
-    noise_rms : float
-        RMS noise on the measured V_s [V].
-    rp : float
-        Protection resistor [Ohm].
-    r_adc : float
-        ADC input resistance [Ohm]; ``math.inf`` for an ideal ADC.
+    rs, displacement_amplitude, charge_per_metre, noise_rms, rp, r_adc : float
+        As in :func:`snr_db`.
 
     Returns
     -------
