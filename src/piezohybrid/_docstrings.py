@@ -42,13 +42,21 @@ displacement_amplitude : float
 charge_per_metre : float
     Charge per metre of displacement Q' [C/m].
 
+c_piezo : float
+    Piezo capacitance C_p [F].
+c_sense : float
+    Sensing capacitor C_s [F].
+v_piezo_amplitude : float
+    Amplitude of the voltage across the piezo [V].
+
 reference : array_like
     Reference signal [unit].
 actual : array_like
     Compared signal, same length and unit [unit].
 """
 # signals.py: duration, dt, freq, offset; analysis/dca.py (ch3 eq 10): c_load, r_total, ts, k;
-# analysis/sensing.py (ch3 section 3.6, ch5 Table 1): rs .. charge_per_metre; metrics.py: dt, reference, actual.
+# analysis/sensing.py (ch3 section 3.6, ch5 Table 1): rs .. charge_per_metre; analysis/baselines.py and
+# analysis/drops.py (ch2 section 2.3.3): c_piezo, c_sense, v_piezo_amplitude; metrics.py: dt, reference, actual.
 
 
 def parse_entries(text: str) -> dict[str, tuple[str, ...]]:

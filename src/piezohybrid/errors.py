@@ -77,25 +77,41 @@ def require_int(name: str, value: Any, *, minimum: int | None = None) -> int:
     return v
 
 
+def require_array(name: str, value: Any, ndim: int, *, shape_hint: str = "") -> np.ndarray:
+    """Return ``value`` as a float64 array of ``ndim`` dimensions; raise naming ``name`` otherwise.
+
+    ``shape_hint`` (e.g. ``" (n_samples, n_features)"``) is added to the expected
+    shape in the error. Finiteness is checked by :func:`require_all_finite`.
+    """
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise PiezoTypeError(f"{name}: expected a {ndim}-D array of numbers, got {_describe(value)}") from None
+    if arr.ndim != ndim:
+        raise PiezoTypeError(f"{name}: expected a {ndim}-D array{shape_hint}, got shape {arr.shape}")
+    return arr
+
+
+def require_all_finite(name: str, arr: np.ndarray, what: str = "values") -> np.ndarray:
+    """Return ``arr`` unless it holds NaN or inf; the error names the first bad index (row, column in 2-D)."""
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        where = f"row {idx[0]}, column {idx[1]}" if arr.ndim == 2 else f"index {', '.join(map(str, idx))}"
+        raise PiezoValueError(f"{name}: expected finite {what}, got {float(arr[idx])!r} at {where}")
+    return arr
+
+
 def require_signal(name: str, value: Any, *, min_length: int = 1) -> np.ndarray:
     """Return ``value`` as a 1-D float64 array of finite samples.
 
     Raises with the field name if it is not 1-D, is shorter than
     ``min_length`` or contains NaN or inf (the first bad index is named).
     """
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise PiezoTypeError(f"{name}: expected a 1-D array of numbers, got {_describe(value)}") from None
-    if arr.ndim != 1:
-        raise PiezoTypeError(f"{name}: expected a 1-D array, got shape {arr.shape}")
+    arr = require_array(name, value, 1)
     if arr.size < min_length:
         raise PiezoValueError(f"{name}: expected at least {min_length} samples, got {arr.size}")
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise PiezoValueError(f"{name}: expected finite samples, got {arr[i]!r} at index {i}")
-    return np.ascontiguousarray(arr)
+    return np.ascontiguousarray(require_all_finite(name, arr, "samples"))
 
 
 def require_choice(name: str, value: Any, choices) -> str:

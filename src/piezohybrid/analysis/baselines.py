@@ -15,6 +15,7 @@ import math
 
 import control
 
+from piezohybrid._docstrings import shared_params
 from piezohybrid.errors import require_positive
 
 __all__ = [
@@ -27,6 +28,7 @@ __all__ = [
 ]
 
 
+@shared_params
 def capacitor_insertion_ratio(c_series: float, c_piezo: float) -> float:
     """Sensitivity reduction factor ``a = C_series / (C_series + C_p)`` (ch2 eq 2.13).
 
@@ -34,8 +36,7 @@ def capacitor_insertion_ratio(c_series: float, c_piezo: float) -> float:
     ----------
     c_series : float
         Capacitor inserted in series [F].
-    c_piezo : float
-        Piezo capacitance C_p [F].
+    {c_piezo}
 
     Returns
     -------
@@ -48,13 +49,13 @@ def capacitor_insertion_ratio(c_series: float, c_piezo: float) -> float:
     return c_series / (c_series + c_piezo)
 
 
+@shared_params
 def dc_feedback_corner(c_piezo: float, r1: float) -> float:
     """High-pass corner of the DC-feedback charge amplifier, ``1 / (R1 C_p)`` (ch2 eq 2.17).
 
     Parameters
     ----------
-    c_piezo : float
-        Piezo capacitance C_p [F].
+    {c_piezo}
     r1 : float
         DC feedback resistor R1 (across the piezo side) [Ohm].
 
@@ -68,15 +69,13 @@ def dc_feedback_corner(c_piezo: float, r1: float) -> float:
     return 1.0 / (r1 * c_piezo)
 
 
+@shared_params
 def dc_feedback_charge_amplifier(c_sense: float, c_piezo: float, r1: float) -> control.TransferFunction:
     """``q_L / V_ref = C_s s / (s + 1 / (R1 C_p))`` (ch2 eq 2.16), continuous time.
 
     Parameters
     ----------
-    c_sense : float
-        Sensing capacitor C_s [F].
-    c_piezo : float
-        Piezo capacitance C_p [F].
+    {c_sense, c_piezo}
     r1 : float
         DC feedback resistor R1 [Ohm].
 
@@ -110,6 +109,7 @@ def dc_feedback_low_frequency_gain(r1: float, r2: float) -> float:
     return r1 / r2
 
 
+@shared_params
 def leakage_highpass_tf(r_leak: float, c_piezo: float) -> control.TransferFunction:
     """``q_p / q_in = R_L C_p s / (R_L C_p s + 1)`` (ch2 eq 2.10), continuous time.
 
@@ -117,8 +117,7 @@ def leakage_highpass_tf(r_leak: float, c_piezo: float) -> control.TransferFuncti
     ----------
     r_leak : float
         Leakage resistance R_L across the piezo [Ohm].
-    c_piezo : float
-        Piezo capacitance C_p [F].
+    {c_piezo}
 
     Returns
     -------
@@ -131,6 +130,7 @@ def leakage_highpass_tf(r_leak: float, c_piezo: float) -> control.TransferFuncti
     return control.tf([tau, 0.0], [tau, 1.0])
 
 
+@shared_params
 def leakage_highpass_corner_hz(r_leak: float, c_piezo: float) -> float:
     """Leakage corner ``f_c = 1 / (2 pi R_L C_p)`` (ch2 eq 2.10).
 
@@ -140,8 +140,7 @@ def leakage_highpass_corner_hz(r_leak: float, c_piezo: float) -> float:
     ----------
     r_leak : float
         Leakage resistance R_L [Ohm].
-    c_piezo : float
-        Piezo capacitance C_p [F].
+    {c_piezo}
 
     Returns
     -------

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from piezohybrid._docstrings import shared_params
 from piezohybrid.errors import require_positive
 
 __all__ = ["VoltageDrop", "dca_drop", "capacitor_insertion_drop", "charge_amplifier_drop"]
@@ -48,6 +49,7 @@ def _from_phasors(v_piezo: complex, v_drop: complex) -> VoltageDrop:
     return VoltageDrop(volts=abs(v_drop), percent=100.0 * abs(v_drop) / abs(v_driver))
 
 
+@shared_params
 def dca_drop(r_total: float, c_piezo: float, freq: float, v_piezo_amplitude: float) -> VoltageDrop:
     """Drop across the DCA's (or GDCDE's) sensing resistance at frequency ``freq``.
 
@@ -57,8 +59,7 @@ def dca_drop(r_total: float, c_piezo: float, freq: float, v_piezo_amplitude: flo
     ----------
     r_total : float
         Sensing resistance in series with the piezo, R_T [Ohm] (ch5 eq 4).
-    c_piezo : float
-        Piezo capacitance C_p [F].
+    {c_piezo}
     freq : float
         Frequency of the sinusoidal motion [Hz], > 0.
     v_piezo_amplitude : float
@@ -76,11 +77,16 @@ def dca_drop(r_total: float, c_piezo: float, freq: float, v_piezo_amplitude: flo
     return _from_phasors(v_p, r_total * current)
 
 
-def _series_capacitor_drop(c_series: float, c_piezo: float, v_p: complex) -> VoltageDrop:
+def _series_capacitor_drop(name: str, c_series, c_piezo, v_piezo_amplitude) -> VoltageDrop:
+    """Validate and return the drop of a capacitor ``c_series`` (called ``name``) in series with the piezo."""
+    c_series = require_positive(name, c_series)
+    c_piezo = require_positive("c_piezo", c_piezo)
+    v_p = complex(require_positive("v_piezo_amplitude", v_piezo_amplitude), 0.0)
     # Same current through both capacitors: V_series = (C_p / C_series) V_p at any frequency.
     return _from_phasors(v_p, (c_piezo / c_series) * v_p)
 
 
+@shared_params
 def capacitor_insertion_drop(c_series: float, c_piezo: float, v_piezo_amplitude: float) -> VoltageDrop:
     """Drop across the capacitor inserted in series with the piezo (ch2 section 2.3.3.2).
 
@@ -88,10 +94,7 @@ def capacitor_insertion_drop(c_series: float, c_piezo: float, v_piezo_amplitude:
     ----------
     c_series : float
         Inserted capacitor C_series [F].
-    c_piezo : float
-        Piezo capacitance C_p [F].
-    v_piezo_amplitude : float
-        Amplitude of the voltage across the piezo [V].
+    {c_piezo, v_piezo_amplitude}
 
     Returns
     -------
@@ -99,12 +102,10 @@ def capacitor_insertion_drop(c_series: float, c_piezo: float, v_piezo_amplitude:
         ``volts = (C_p / C_series) V_p``; ``percent = 100 C_p / (C_series + C_p)``
         = ``100 (1 - a)`` with a of ch2 eq 2.13.
     """
-    c_series = require_positive("c_series", c_series)
-    c_piezo = require_positive("c_piezo", c_piezo)
-    v_p = complex(require_positive("v_piezo_amplitude", v_piezo_amplitude), 0.0)
-    return _series_capacitor_drop(c_series, c_piezo, v_p)
+    return _series_capacitor_drop("c_series", c_series, c_piezo, v_piezo_amplitude)
 
 
+@shared_params
 def charge_amplifier_drop(c_sense: float, c_piezo: float, v_piezo_amplitude: float) -> VoltageDrop:
     """Drop across the sensing capacitor of a grounded-load charge amplifier.
 
@@ -116,19 +117,11 @@ def charge_amplifier_drop(c_sense: float, c_piezo: float, v_piezo_amplitude: flo
 
     Parameters
     ----------
-    c_sense : float
-        Sensing capacitor C_s [F].
-    c_piezo : float
-        Piezo capacitance C_p [F].
-    v_piezo_amplitude : float
-        Amplitude of the voltage across the piezo [V].
+    {c_sense, c_piezo, v_piezo_amplitude}
 
     Returns
     -------
     VoltageDrop
         ``volts = (C_p / C_s) V_p``; ``percent = 100 C_p / (C_s + C_p)``.
     """
-    c_sense = require_positive("c_sense", c_sense)
-    c_piezo = require_positive("c_piezo", c_piezo)
-    v_p = complex(require_positive("v_piezo_amplitude", v_piezo_amplitude), 0.0)
-    return _series_capacitor_drop(c_sense, c_piezo, v_p)
+    return _series_capacitor_drop("c_sense", c_sense, c_piezo, v_piezo_amplitude)

@@ -33,7 +33,8 @@ import math
 import numpy as np
 from numba import njit
 
-from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_model_dict, require_positive
+from piezohybrid.errors import (PiezoTypeError, PiezoValueError, require_all_finite, require_array, require_model_dict,
+                                 require_positive)
 
 __all__ = ["ARX", "ARX_KIND", "arx_eval", "arx_gradient", "arx_eval_rows", "arx_refinable"]
 
@@ -109,42 +110,24 @@ def check_matrix(name: str, X, n_features: int | None = None) -> np.ndarray:
     n_features : int, optional
         Required column count (the count seen at fit).
     """
-    try:
-        A = np.asarray(X, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise PiezoTypeError(f"{name}: expected a 2-D array of numbers, got {type(X).__name__}") from None
-    if A.ndim != 2:
-        raise PiezoTypeError(f"{name}: expected a 2-D array (n_samples, n_features), got shape {A.shape}")
+    A = require_array(name, X, 2, shape_hint=" (n_samples, n_features)")
     if A.shape[0] == 0 or A.shape[1] == 0:
         raise PiezoValueError(f"{name}: expected at least one sample and one feature, got shape {A.shape}")
     if n_features is not None and A.shape[1] != n_features:
         raise PiezoValueError(
             f"{name}: expected {n_features} features (as at fit), got {A.shape[1]}"
         )
-    bad = ~np.isfinite(A)
-    if bad.any():
-        i, j = (int(v) for v in np.argwhere(bad)[0])
-        raise PiezoValueError(f"{name}: expected finite values, got {float(A[i, j])!r} at row {i}, column {j}")
-    return np.ascontiguousarray(A)
+    return np.ascontiguousarray(require_all_finite(name, A))
 
 
 def check_target(name: str, y, n_samples: int) -> np.ndarray:
     """Return ``y`` as a finite 1-D float64 array of ``n_samples`` values [unit of y]."""
-    try:
-        v = np.asarray(y, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise PiezoTypeError(f"{name}: expected a 1-D array of numbers, got {type(y).__name__}") from None
-    if v.ndim == 2 and v.shape[1] == 1:
-        v = v[:, 0]
-    if v.ndim != 1:
-        raise PiezoTypeError(f"{name}: expected a 1-D array, got shape {v.shape}")
+    if np.ndim(y) == 2 and np.shape(y)[1] == 1:  # a column vector is accepted
+        y = np.asarray(y)[:, 0]
+    v = require_array(name, y, 1)
     if v.size != n_samples:
         raise PiezoValueError(f"{name}: expected {n_samples} values (one per row of X), got {v.size}")
-    bad = ~np.isfinite(v)
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise PiezoValueError(f"{name}: expected finite values, got {float(v[i])!r} at index {i}")
-    return np.ascontiguousarray(v)
+    return np.ascontiguousarray(require_all_finite(name, v))
 
 
 def _ridge_solve(X: np.ndarray, y: np.ndarray, ridge: float, fit_intercept: bool):

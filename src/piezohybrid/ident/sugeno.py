@@ -41,7 +41,8 @@ import numpy as np
 import scipy.linalg
 from numba import njit, prange
 
-from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int, require_signal
+from piezohybrid.errors import (PiezoTypeError, PiezoValueError, require_all_finite, require_array, require_finite,
+                                 require_int, require_signal)
 from piezohybrid.ident.subclust import subclust
 
 __all__ = [
@@ -489,17 +490,7 @@ def _count_distinct(c: np.ndarray, s: np.ndarray, tol: float) -> int:
 
 
 def _finite_matrix(name, X) -> np.ndarray:
-    try:
-        A = np.asarray(X, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise PiezoTypeError(f"{name}: expected a 2-D array of numbers, got {type(X).__name__}") from None
-    if A.ndim != 2:
-        raise PiezoTypeError(f"{name}: expected a 2-D array, got shape {A.shape}")
-    bad = ~np.isfinite(A)
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        raise PiezoValueError(f"{name}: expected finite values, got {A[i, j]!r} at row {i}, column {j}")
-    return A
+    return require_all_finite(name, require_array(name, X, 2))
 
 
 def sugeno_from_subclust(X, y, radii=0.5, squash: float = 1.25, accept: float = 0.5, reject: float = 0.15,
