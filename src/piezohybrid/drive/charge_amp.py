@@ -26,7 +26,7 @@ from numba import njit
 from ..errors import PiezoValueError, require_finite, require_positive
 from ..plant.twin import PlantConfig
 from .base import Drive
-from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_VSENSE
+from .layout import write_out
 
 CA_CS, CA_G2, CA_IBIAS, CA_TS = 0, 1, 2, 3
 CA_S_VPREV, CA_S_Q = 0, 1
@@ -47,10 +47,7 @@ def charge_amp_step(state, params, ref, vs, disp, t, out):
     i = params[CA_CS] * (ref - state[CA_S_VPREV]) / params[CA_TS] + ref * params[CA_G2] - params[CA_IBIAS]
     state[CA_S_VPREV] = ref
     state[CA_S_Q] += i * params[CA_TS]
-    out[OUT_DAC] = 0.0
-    out[OUT_IINJ] = i
-    out[OUT_VSENSE] = ref
-    out[OUT_AUX] = state[CA_S_Q]
+    write_out(out, 0.0, i, ref, state[CA_S_Q])
 
 
 def comstock_params(c_sense: float, ts: float, period: float, t_init: float, i_bias: float = 0.0,
@@ -97,10 +94,7 @@ def comstock_step(state, params, ref, vs, disp, t, out):
             state[CO_S_T] = 0.0
             state[CO_S_VPREV] = 0.0
     state[CO_S_Q] += i * ts
-    out[OUT_DAC] = 0.0
-    out[OUT_IINJ] = i
-    out[OUT_VSENSE] = vsense
-    out[OUT_AUX] = state[CO_S_Q]
+    write_out(out, 0.0, i, vsense, state[CO_S_Q])
 
 
 class ChargeAmplifier(Drive):

@@ -38,7 +38,7 @@ from piezohybrid.plant.stages import play
 from piezohybrid.plant.twin import Twin
 
 from .base import Drive
-from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_VSENSE
+from .layout import write_out
 
 __all__ = [
     "HEADER_SIZE",
@@ -225,10 +225,7 @@ class InversePIFeedforward:
 def inverse_pi_drive_step(state, params, ref, vs, disp, t, out):
     """One sample of the feedforward drive: params = [amplifier gain G [V/V], *inverse_pi_params]."""
     v = inverse_pi_step(state, params[1:], ref)
-    out[OUT_DAC] = v / params[0]
-    out[OUT_IINJ] = 0.0
-    out[OUT_VSENSE] = 0.0
-    out[OUT_AUX] = v
+    write_out(out, v / params[0], 0.0, 0.0, v)
 
 
 class InversePIDrive(Drive):

@@ -16,7 +16,7 @@ from numba import njit
 from ..errors import PiezoValueError, require_finite, require_positive
 from ..plant.twin import Twin
 from .base import Drive
-from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_SAT, OUT_VSENSE
+from .layout import OUT_SAT, write_out
 
 P_KP, P_KI, P_KD, P_TS, P_UMIN, P_UMAX, P_TF, P_GAIN = range(8)
 S_I, S_EPREV, S_D = 0, 1, 2
@@ -60,10 +60,7 @@ def pid_step(state, params, ref, vs, disp, t, out):
     elif u < params[P_UMIN]:
         u = params[P_UMIN]
         out[OUT_SAT] = 1.0
-    out[OUT_DAC] = u * (1.0 / params[P_GAIN])
-    out[OUT_IINJ] = 0.0
-    out[OUT_VSENSE] = 0.0
-    out[OUT_AUX] = state[S_I]
+    write_out(out, u * (1.0 / params[P_GAIN]), 0.0, 0.0, state[S_I])
 
 
 class PIDDrive(Drive):

@@ -9,7 +9,7 @@ from numba import njit
 from ..errors import require_positive
 from ..plant.twin import PlantConfig
 from .base import Drive
-from .layout import OUT_AUX, OUT_DAC, OUT_IINJ, OUT_VSENSE
+from .layout import write_out
 
 P_GAIN = 0
 N_PARAMS = 1
@@ -24,10 +24,7 @@ def voltage_params(amp_gain: float) -> np.ndarray:
 @njit(cache=True, inline="always", _nrt=False, error_model="numpy")
 def voltage_step(state, params, ref, vs, disp, t, out):
     """One sample of open-loop voltage drive (see module docstring)."""
-    out[OUT_DAC] = ref * (1.0 / params[P_GAIN])
-    out[OUT_IINJ] = 0.0
-    out[OUT_VSENSE] = 0.0
-    out[OUT_AUX] = ref
+    write_out(out, ref * (1.0 / params[P_GAIN]), 0.0, 0.0, ref)
 
 
 class VoltageDrive(Drive):

@@ -125,8 +125,6 @@ def plant_substep(p, st, hs_next, znew, qsol, hslope, vh_prev):
     """
     PhiT, GamT, eidx, htheta = p.PhiT, p.GamT, p.eidx, p.htheta
     z, u, hs, shs = st.z, st.u, st.hs, st.shs
-    nz = z.shape[0]
-    nu = u.shape[0]
     E = eidx.shape[0]
     for e in range(E):
         vh_prev[e] = u[eidx[e, EI_UVH]]
@@ -135,13 +133,7 @@ def plant_substep(p, st, hs_next, znew, qsol, hslope, vh_prev):
         if nsh > 0:
             q0 = z[eidx[e, EI_Q]]
             u[eidx[e, EI_UH2]] = p.shfrac[e] * (pi_step(q0, p.shr[e, :nsh], p.shw[e, :nsh], shs[e, :nsh]) - q0)
-    for r in range(nz):
-        acc = 0.0  # a register accumulator: znew may alias the other arrays, so no += into memory
-        for c in range(nz):
-            acc += PhiT[c, r] * z[c]
-        for c in range(nu):
-            acc += GamT[c, r] * u[c]
-        znew[r] = acc
+    outputs(PhiT, GamT, z, u, znew)  # znew = Phi z + Gamma u: the output product on the state matrices
     for e in range(E):
         nh = eidx[e, EI_NHYST]
         iq = eidx[e, EI_Q]
@@ -157,7 +149,7 @@ def plant_substep(p, st, hs_next, znew, qsol, hslope, vh_prev):
                                          hs_next[e, :nh], p.hmax[e], z[iq], vh0, hslope[e])
         hslope[e] = slope
         vmean = theta_mean(th, vh0, vh)
-        for r in range(nz):
+        for r in range(z.shape[0]):
             znew[r] = znew[r] + GamT[ivh, r] * vmean
         u[ivh] = vh
         qsol[e] = q
