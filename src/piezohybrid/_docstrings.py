@@ -2,7 +2,8 @@
 
 Parameters that many functions share (``duration`` and ``dt`` of every signal
 generator, ``c_load`` and ``ts`` of every DCA closed form) are described once in
-:data:`PARAMS`; a docstring names them on one line as ``{duration, dt}`` and
+:data:`PARAMS`; a docstring names them on one line as ``{duration, dt}`` (a
+joint entry such as ``u, y`` by its whole name, ``{u, y}``) and
 :func:`shared_params` writes the full entries in their place, so ``help()``
 shows the same text as if each were written out. A function whose parameter
 means something more specific writes its own entry instead.
@@ -53,10 +54,22 @@ reference : array_like
     Reference signal [unit].
 actual : array_like
     Compared signal, same length and unit [unit].
+
+X : array_like (N, n)
+    Inputs [input units].
+y : array_like (N,)
+    Targets [output units].
+model : NarxModel
+    Fitted model.
+u, y : array_like (n,)
+    Measured input [input units] and output [output units].
+exog : mapping, optional
+    The model's exogenous signals [their units].
 """
 # signals.py: duration, dt, freq, offset; analysis/dca.py (ch3 eq 10): c_load, r_total, ts, k;
 # analysis/sensing.py (ch3 section 3.6, ch5 Table 1): rs .. charge_per_metre; analysis/baselines.py and
-# analysis/drops.py (ch2 section 2.3.3): c_piezo, c_sense, v_piezo_amplitude; metrics.py: dt, reference, actual.
+# analysis/drops.py (ch2 section 2.3.3): c_piezo, c_sense, v_piezo_amplitude; metrics.py: dt, reference, actual;
+# ident/ (fits on data X, y; validation of a NarxModel on measured u, y): X .. exog.
 
 
 def parse_entries(text: str) -> dict[str, tuple[str, ...]]:
@@ -75,7 +88,7 @@ def parse_entries(text: str) -> dict[str, tuple[str, ...]]:
         if line.startswith(" "):
             table[name] += (line.strip(),)
         else:
-            name, kind = line.split(" : ", 1)
+            name, kind = line.split(" : ", 1)  # a joint entry "u, y : ..." is one name
             table[name] = (kind,)
     return table
 
@@ -102,7 +115,8 @@ def expand_params(table: Mapping[str, tuple[str, ...]]) -> Callable:
             stripped = line.strip()
             if stripped.startswith("{") and stripped.endswith("}"):
                 indent = line[: len(line) - len(line.lstrip())]
-                for name in stripped[1:-1].split(", "):
+                inner = stripped[1:-1]
+                for name in [inner] if inner in table else inner.split(", "):
                     kind, *desc = table[name]
                     lines.append(f"{indent}{name} : {kind}")
                     lines += [f"{indent}    {d}" for d in desc]

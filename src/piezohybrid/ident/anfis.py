@@ -39,6 +39,7 @@ from typing import Mapping, Sequence
 import numpy as np
 from numba import njit, prange
 
+from piezohybrid._docstrings import shared_params
 from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int, \
     require_model_dict, require_positive, require_signal
 from piezohybrid.ident.sugeno import (
@@ -99,6 +100,7 @@ def _gradient(C, S, Q, X, y, W=None):
     return float(e @ e), gC, gS
 
 
+@shared_params
 def premise_gradient(fis: SugenoFIS, X, y) -> tuple[float, np.ndarray, np.ndarray]:
     """Squared error and its gradient with respect to the premises, consequents fixed.
 
@@ -106,10 +108,7 @@ def premise_gradient(fis: SugenoFIS, X, y) -> tuple[float, np.ndarray, np.ndarra
     ----------
     fis : SugenoFIS
         Model [input units].
-    X : array_like (N, n)
-        Inputs [input units].
-    y : array_like (N,)
-        Targets [output units].
+    {X, y}
 
     Returns
     -------

@@ -41,6 +41,7 @@ import numpy as np
 import scipy.linalg
 from numba import njit, prange
 
+from piezohybrid._docstrings import shared_params
 from piezohybrid.errors import (PiezoTypeError, PiezoValueError, require_all_finite, require_array, require_finite,
                                  require_int, require_signal)
 from piezohybrid.ident.subclust import subclust
@@ -353,15 +354,13 @@ class SugenoFIS:
         _predict_kernel(normalised_weights(self.centres, self.sigmas, A), self.consequents, A, out)
         return out
 
+    @shared_params
     def fit_consequents(self, X, y, rcond: float | None = None) -> "SugenoFIS":
         """Fit all consequents at once by linear least squares, premises fixed.
 
         Parameters
         ----------
-        X : array_like (N, n)
-            Inputs [input units].
-        y : array_like (N,)
-            Targets [output units].
+        {X, y}
 
         Returns
         -------
@@ -493,6 +492,7 @@ def _finite_matrix(name, X) -> np.ndarray:
     return require_all_finite(name, require_array(name, X, 2))
 
 
+@shared_params
 def sugeno_from_subclust(X, y, radii=0.5, squash: float = 1.25, accept: float = 0.5, reject: float = 0.15,
                          x_bounds=None, input_names: Sequence[str] | None = None,
                          output_name: str = "y", rcond: float | None = None) -> SugenoFIS:
@@ -500,10 +500,7 @@ def sugeno_from_subclust(X, y, radii=0.5, squash: float = 1.25, accept: float = 
 
     Parameters
     ----------
-    X : array_like (N, n)
-        Inputs [input units].
-    y : array_like (N,)
-        Targets [output units].
+    {X, y}
     radii : float or array_like (n+1,)
         Range of influence per dimension of [X y] [fraction of the hyperbox side].
     squash, accept, reject : float

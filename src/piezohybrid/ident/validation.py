@@ -30,6 +30,7 @@ import numpy as np
 from numba import njit
 
 from piezohybrid import metrics
+from piezohybrid._docstrings import shared_params
 from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_choice, require_int, require_signal
 from piezohybrid.ident.kernel import measured_history, measured_push, pack_params, step_exog
 from piezohybrid.ident.narx import fitted_model
@@ -122,13 +123,13 @@ def prediction_metrics(reference, prediction, first: int = 0) -> dict:
     }
 
 
+@shared_params
 def validate(model, u, y, exog: Mapping | None = None) -> dict:
     """One-step and free-run validation of a fitted model on measured data (ch4.2 sec 4.2).
 
     Parameters
     ----------
-    model : NarxModel
-        Fitted model.
+    {model}
     u, y : array_like (n,)
         Measured input [input units] and output [output units]; the free run
         reads only ``y[:first_index]`` as initial conditions.
@@ -153,20 +154,18 @@ def validate(model, u, y, exog: Mapping | None = None) -> dict:
     }
 
 
+@shared_params
 def kstep_predict(model, u, y, horizon: int, exog: Mapping | None = None) -> np.ndarray:
     """h-step-ahead prediction: each sample predicted from the measurements h samples back.
 
     Parameters
     ----------
-    model : NarxModel
-        Fitted model.
-    u, y : array_like (n,)
-        Measured input [input units] and output [output units].
+    {model}
+    {u, y}
     horizon : int
         h >= 1 [samples]; 1 is one-step prediction, h >= n - first_index the
         free run (module docstring).
-    exog : mapping, optional
-        The model's exogenous signals [their units].
+    {exog}
 
     Returns
     -------
@@ -183,21 +182,19 @@ def kstep_predict(model, u, y, horizon: int, exog: Mapping | None = None) -> np.
     return out
 
 
+@shared_params
 def error_vs_horizon(model, u, y, horizons, exog: Mapping | None = None, mode: str = "sliding",
                      metric: str = "rmse") -> np.ndarray:
     """Error of h-step-ahead prediction for each horizon: the error-accumulation picture.
 
     Parameters
     ----------
-    model : NarxModel
-        Fitted model.
-    u, y : array_like (n,)
-        Measured input [input units] and output [output units].
+    {model}
+    {u, y}
     horizons : int or sequence of int
         Horizons h >= 1 [samples]; h = 1 is one-step, h >= n - first_index
         (e.g. ``len(u)``) the free run.
-    exog : mapping, optional
-        The model's exogenous signals [their units].
+    {exog}
     mode : {"sliding", "reset"}
         ``"sliding"``: true h-step-ahead prediction (:func:`kstep_predict`);
         ``"reset"``: ``predict(..., steps_ahead=h)`` (reset to measurements
