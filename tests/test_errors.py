@@ -33,3 +33,12 @@ def test_require_signal_is_both_checks_and_contiguous():
         require_signal("x", x, min_length=6)
     with pytest.raises(PiezoValueError, match=r"x: expected finite samples, got -inf at index 1"):
         require_signal("x", [0.0, -math.inf])
+
+
+def test_require_limits_takes_an_ordered_finite_pair_and_names_the_low_end():
+    from piezohybrid.errors import PiezoValueError, require_limits
+    assert require_limits("u_min", -1, "u_max", 2.5) == (-1.0, 2.5)
+    with pytest.raises(PiezoValueError, match=r"^u_min: expected a value below u_max=1.0 V, got 1.0$"):
+        require_limits("u_min", 1.0, "u_max", 1.0, "V")
+    with pytest.raises(PiezoValueError, match=r"u_max: expected a finite number"):
+        require_limits("u_min", 0.0, "u_max", float("inf"))

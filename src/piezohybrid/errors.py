@@ -40,6 +40,15 @@ def require_finite(name: str, value: Any) -> float:
     return v
 
 
+def require_limits(lo_name: str, lo: Any, hi_name: str, hi: Any, unit: str = "") -> tuple[float, float]:
+    """Return ``(lo, hi)`` as floats; raise unless both are finite and ``lo < hi`` (an output range, ...)."""
+    lo, hi = require_finite(lo_name, lo), require_finite(hi_name, hi)
+    if lo >= hi:
+        u = f" {unit}" if unit else ""
+        raise PiezoValueError(f"{lo_name}: expected a value below {hi_name}={hi}{u}, got {lo}")
+    return lo, hi
+
+
 def require_positive(name: str, value: Any, *, allow_zero: bool = False, allow_inf: bool = False) -> float:
     """Return ``value`` as float; raise unless it is finite (or +inf if allowed) and > 0 (or >= 0)."""
     if allow_inf:

@@ -13,7 +13,7 @@ state: [0] integrator [V], [1] previous error [m], [2] filtered derivative [m/s]
 import numpy as np
 from numba import njit
 
-from ..errors import PiezoValueError, require_finite, require_positive
+from ..errors import PiezoValueError, require_finite, require_limits, require_positive
 from ..plant.twin import Twin
 from .base import Drive
 from .layout import OUT_SAT, write_out
@@ -29,9 +29,7 @@ def pid_params(kp: float, ki: float, kd: float, ts: float, u_min: float, u_max: 
     for name, v in (("kp", kp), ("ki", ki), ("kd", kd)):
         if v < 0:
             raise PiezoValueError(f"{name}: expected a gain >= 0, got {v}")
-    u_min, u_max = require_finite("u_min", u_min), require_finite("u_max", u_max)
-    if u_min >= u_max:
-        raise PiezoValueError(f"u_min: expected a value below u_max={u_max}, got {u_min}")
+    u_min, u_max = require_limits("u_min", u_min, "u_max", u_max)
     ts = require_positive("ts", ts)
     tf = 10 * ts if t_filter is None else require_positive("t_filter", t_filter)
     return np.array([kp, ki, kd, ts, u_min, u_max, tf, require_positive("amp_gain", amp_gain)])

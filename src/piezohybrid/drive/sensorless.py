@@ -47,7 +47,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..errors import PiezoValueError, require_choice, require_finite, require_int, require_positive
+from ..errors import PiezoValueError, require_choice, require_finite, require_int, require_limits, require_positive
 from ..ident import kernel
 from ..plant.stages import clip, outside
 from ..plant.twin import Twin
@@ -86,9 +86,7 @@ def sensorless_params(kc: float, k: float, r_total: float, ts: float, amp_gain: 
         raise PiezoValueError(f"estimator: expected one of {sorted(ESTIMATORS)}, got {estimator!r}")
     if estimator != "gdcde" and model is None:
         raise PiezoValueError(f"model: expected a packed ANN model for estimator {estimator!r}, got None")
-    u_min, u_max = require_finite("u_min", u_min), require_finite("u_max", u_max)
-    if u_min >= u_max:
-        raise PiezoValueError(f"u_min: expected a value below u_max={u_max} V, got {u_min}")
+    u_min, u_max = require_limits("u_min", u_min, "u_max", u_max, "V")
     head = np.array([require_positive("kc", kc), require_positive("k", k), require_positive("r_total", r_total),
                      require_positive("ts", ts), require_positive("amp_gain", amp_gain),
                      require_finite("offset", offset), filter_weight(wc, ts), float(ESTIMATORS[estimator]),
