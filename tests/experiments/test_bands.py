@@ -469,3 +469,25 @@ def test_hybrid_velocity_aggregates_realisations_by_median_and_publishes_table_1
     # each realisation's own share: realisation 0 has alone 1.0, best 0.6, one-step 0.4 at 15 Hz
     assert r.params["accumulated_removed_pct_per_realisation"]["15"][0] == pytest.approx(100 * 0.4 / 0.6, rel=1e-12)
     assert set(p) <= set(m)
+
+
+# --- the bands as data (experiments/bands.py): the quick run lands in every band declared for it -------
+def _band_ids():
+    from piezohybrid.experiments.bands import BANDS
+    return sorted(BANDS)
+
+
+@pytest.mark.parametrize("eid", _band_ids())
+def test_quick_run_lands_in_every_declared_band(results, eid):
+    """Each band the package declares with quick=True holds on the quick run (seed 0); the check is written
+    here from the band's ends, not with bands.verdict."""
+    from piezohybrid.experiments.bands import BANDS
+    r = results(eid)
+    for name, band in BANDS[eid].items():
+        assert name in r.metrics, (eid, name)  # a band names a metric the experiment reports
+        if not band.quick or (band.lo is None and band.hi is None):
+            continue
+        v = r.metrics[name]
+        lo = -math.inf if band.lo is None else band.lo
+        hi = math.inf if band.hi is None else band.hi
+        assert lo <= v <= hi, (eid, name, v, band.text(), band.reason)
