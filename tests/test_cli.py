@@ -67,7 +67,7 @@ def test_reproduce_json(capsys):
     direct = get("ch3-sensing-resistor").run(quick=False, seed=0)
     assert entry["metrics"] == pytest.approx(direct.metrics, rel=1e-15)
     assert entry["published"] == direct.published == {"rs_ohm": 50.0, "min_frequency_hz": 3.0}
-    assert entry["params"]["wall_time_s"] >= 0
+    assert entry["wall_time_s"] >= 0 and entry["seed"] == 0 and entry["quick"] is False
 
 
 def test_reproduce_table(capsys):
@@ -104,7 +104,7 @@ def test_reproduce_out_writes_results_and_report(capsys, tmp_path):
     assert data["experiments"][0]["id"] == "ch3-sensing-resistor"
     assert set(data["experiments"][0]["metrics"]) >= {"rs_ohm", "min_frequency_hz"}
     html = (out_dir / "report.html").read_text(encoding="utf-8")
-    assert "ch3-sensing-resistor" in html and "<table>" in html
+    assert "ch3-sensing-resistor" in html and "<table" in html
 
 
 def test_reproduce_json_with_out_keeps_stdout_pure_json(capsys, tmp_path):

@@ -1,4 +1,4 @@
-"""Command line: ``piezohybrid experiments | reproduce | simulate | presets | bench``."""
+"""Command line: ``piezohybrid experiments | reproduce | report | simulate | presets | identify | predict | bench``."""
 from __future__ import annotations
 
 import argparse
@@ -33,24 +33,41 @@ def cmd_experiments(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from .experiments import get, ids
-    from .report.html import write_report
+    from .experiments import ExperimentResult, get, ids
+    from .experiments.base import default_jobs, run_many
+    from .report.html import provenance, write_report
+    from .report.progress import Progress
     chosen = args.only or ids()
     for eid in chosen:
         get(eid)  # validate every id before running anything
-    results = []
-    for eid in chosen:
-        t0 = time.perf_counter()
-        res = get(eid).run(quick=args.quick, seed=args.seed)
-        res.params["wall_time_s"] = round(time.perf_counter() - t0, 3)
-        results.append(res)
-        if not args.json:
-            _print_result(res)
+    jobs = default_jobs() if args.jobs is None else args.jobs
+    if jobs < 1:
+        raise PiezoValueError(f"--jobs: expected an integer >= 1, got {jobs}")
+    with Progress(len(chosen), "reproduce", "quiet" if args.quiet else "auto") as bar:
+        bar.start(chosen[0] if len(chosen) == 1 or jobs == 1 else f"{min(jobs, len(chosen))} jobs")
+        entries = run_many(chosen, quick=args.quick, seed=args.seed, figures=bool(args.out) and not args.no_figures,
+                           jobs=jobs, progress=lambda eid, e: bar.step(f"{eid} ({e['wall_time_s']:.1f} s)"))
     if args.json:
-        print(json.dumps({"experiments": [r.to_dict() for r in results]}, indent=2))
+        print(json.dumps({"experiments": [_public(e) for e in entries]}, indent=2))
+    else:
+        for e in entries:
+            _print_result(ExperimentResult(e["id"], e["title"], e["metrics"], e["published"]))
     if args.out:
-        path = write_report(results, Path(args.out), figures=not args.no_figures)
+        path = write_report(entries, Path(args.out), figures=not args.no_figures,
+                            provenance_info=provenance(entries, jobs=jobs))
         print(f"report written to {path}", file=sys.stderr if args.json else sys.stdout)
+    return 0
+
+
+def _public(entry: dict) -> dict:
+    """A run entry as --json prints it: everything but the figures' bytes."""
+    return {k: v for k, v in entry.items() if k != "figures"}
+
+
+def cmd_report(args) -> int:
+    from .report.html import render_saved
+    path = render_saved(Path(args.results), Path(args.out) if args.out else None)
+    print(f"report written to {path}")
     return 0
 
 
@@ -175,12 +192,23 @@ def cmd_identify(args) -> int:
     from .ident.modelfile import save_model
     from .ident.workflow import IdentifyOptions, identify_trace
     from .io.traces import read_trace
+    from .report.progress import Progress
+    # a bar on a terminal only: the per-step lines off a terminal would mix with the notices on stderr that
+    # tests/io/test_recordings.py reads (left for its owner)
+    bar = Progress(2, "identify", "bar" if sys.stderr.isatty() and not args.quiet else "quiet")
+    bar.start(f"reading {args.data}")
     tr = _read_io_trace(read_trace, args.data, [args.input, args.output], args)
+    bar.step(f"read {tr.n_samples} samples")
+    bar.start(f"fitting {args.model}" + (" and refining" if args.refine else ""))
     opts = IdentifyOptions(model=args.model, input_lags=args.input_lags, output_lags=args.output_lags,
                            delay=args.delay, extrema=args.extrema, threshold=args.threshold, holdout=args.holdout,
                            radius=args.radius, accept=args.accept, reject=args.reject, epochs=args.epochs,
                            hidden=args.hidden, seed=args.seed, rcond=_rcond_arg(args.rcond), refine=args.refine)
-    model, met = identify_trace(tr[args.input], tr[args.output], tr.dt, opts)
+    try:
+        model, met = identify_trace(tr[args.input], tr[args.output], tr.dt, opts)
+        bar.step(f"fitted {args.model}" + (", refined" if args.refine else "") + ", validated")
+    finally:
+        bar.close()
     model.set_signals(args.input, tr.unit(args.input), args.output, tr.unit(args.output))
     model.training_["source"] = str(args.data)
     unit = tr.unit(args.output) or "output units"
@@ -275,7 +303,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     r.add_argument("--out", metavar="DIR", help="write results.json, figures and report.html here")
     r.add_argument("--no-figures", action="store_true", help="do not draw figures")
+    r.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="experiments run in N parallel processes (default: the cores); results do not depend on N")
+    r.add_argument("--quiet", action="store_true", help="no progress on stderr")
     r.set_defaults(func=cmd_reproduce)
+    rp = sub.add_parser("report", help="re-render report.html from a saved results.json (runs nothing)")
+    rp.add_argument("results", help="results.json written by reproduce --out")
+    rp.add_argument("--out", help="HTML file to write (default: report.html beside results.json)")
+    rp.set_defaults(func=cmd_report)
     s = sub.add_parser("simulate", help="drive a twin with a reference displacement")
     s.add_argument("--preset", default="nec-ae0505d44h40")
     s.add_argument("--drive", choices=_DRIVES, default="dca")
@@ -317,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--refine", action="store_true",
                    help="refine the fitted map for its free-run error on the fit data (output error)")
     i.add_argument("--out", help="model file base path (writes .json and .npz)")
+    i.add_argument("--quiet", action="store_true", help="no progress on stderr")
     i.set_defaults(func=cmd_identify)
     pd = sub.add_parser("predict", help="run a saved model on a trace")
     pd.add_argument("--model", required=True, help="model file base path")

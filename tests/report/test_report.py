@@ -6,6 +6,7 @@ one with figures); the files are checked for content: results.json against
 and one PNG (by its magic bytes) per figure the result draws. The figure
 functions are checked on synthetic data whose plotted values are known.
 """
+import base64
 import html
 import json
 import re
@@ -36,13 +37,29 @@ def report_dir(results, tmp_path_factory):
 
 
 def _rows(html_text):
-    """{(section id, metric): (twin cell, thesis cell, ratio cell)} of the report's tables."""
+    """{(section id, metric): (twin, thesis, ratio, band, verdict)} of the report's per-experiment tables."""
     out = {}
-    for section in re.split(r"<h2 id='", html_text)[1:]:
-        sid = section.split("'", 1)[0]
-        for name, twin, pub, ratio in re.findall(r"<tr><td>([^<]*)</td><td>([^<]*)</td><td>([^<]*)</td>"
-                                                 r"<td>([^<]*)</td></tr>", section):
-            out[(sid, name)] = (twin, pub, ratio)
+    for section in re.split(r'<h2 id="exp-', html_text)[1:]:
+        sid = html.unescape(section.split('"', 1)[0])
+        for name, twin, pub, ratio, band, verdict in re.findall(
+                r'<tr class="metric"><td>([^<]*)</td><td>([^<]*)</td><td>([^<]*)</td><td>([^<]*)</td>'
+                r'<td>([^<]*)</td><td class="[^"]*">([^<]*)</td>', section):
+            out[(sid, html.unescape(name))] = (twin, pub, ratio, html.unescape(band), verdict)
+    return out
+
+
+def _summary(html_text):
+    """{(experiment, metric): (twin, thesis, band, verdict)} of the summary table."""
+    table = html_text.split('<table class="summary">', 1)[1].split("</table>", 1)[0]
+    out, current = {}, None
+    for row in re.findall(r'<tr class="summary-row" data-experiment="([^"]*)">(.*?)</tr>', table, re.S):
+        eid, body = html.unescape(row[0]), row[1]
+        cells = re.findall(r"<td[^>]*>(.*?)</td>", body, re.S)
+        if cells and "summary-link" in cells[0]:
+            cells = cells[1:]
+        out[(eid, html.unescape(cells[0]))] = tuple(html.unescape(c) for c in cells[1:5])
+        current = eid
+    assert current is not None
     return out
 
 
@@ -51,11 +68,18 @@ def test_results_json_is_valid_and_holds_the_metrics(report_dir, results):
     data = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))
     assert [e["id"] for e in data["experiments"]] == list(IDS)
     for entry, res in zip(data["experiments"], results):
-        assert entry == json.loads(json.dumps(res.to_dict()))
+        expected = json.loads(json.dumps(res.to_dict()))
+        assert {k: entry[k] for k in expected} == expected
         assert set(entry["metrics"]) == set(res.metrics)
         for k, v in res.metrics.items():
             assert entry["metrics"][k] == pytest.approx(v, rel=1e-15)
     assert data["experiments"][0]["published"] == {"rs_ohm": 50.0, "min_frequency_hz": 3.0}
+    prov = data["provenance"]
+    import numba
+    import platform
+    assert prov["numpy"] == np.__version__ and prov["numba"] == numba.__version__
+    assert prov["python"] == platform.python_version() and prov["piezohybrid"] == "0.1.0"
+    assert set(prov["wall_time_s"]) == set(IDS)
 
 
 def test_report_html_has_ids_metrics_and_published_values(report_dir, results):
@@ -63,9 +87,9 @@ def test_report_html_has_ids_metrics_and_published_values(report_dir, results):
     assert text.startswith("<!doctype html>") and text.rstrip().endswith("</html>")
     rows = _rows(text)
     for res in results:
-        assert f"id='{res.id}'" in text and res.title in text
+        assert f'id="exp-{res.id}"' in text and res.title in text
         for name, value in res.metrics.items():
-            twin, pub, ratio = rows[(res.id, name)]
+            twin, pub, ratio, _band, _verdict = rows[(res.id, name)]
             assert float(twin) == pytest.approx(value, rel=1e-3)
             if name in res.published:
                 assert float(pub) == pytest.approx(res.published[name], rel=1e-3)
@@ -78,24 +102,32 @@ def test_report_html_has_ids_metrics_and_published_values(report_dir, results):
     assert rows[("ch3-sensing-resistor", "min_frequency_hz")][1] == "3"
 
 
-def test_one_png_per_figure(report_dir, results):
+def test_figures_as_png_and_svg_beside_the_report_and_embedded_in_it(report_dir, results):
     expected = set()
     for res in results:
         if res.figures is not None:
-            expected |= {f"{res.id}-{name}.png" for name in res.figures()}
-    assert expected == {"ch3-charge-displacement-loops.png"}
-    assert {p.name for p in report_dir.glob("*.png")} == expected
+            expected |= {f"{res.id}-{name}" for name in res.figures()}
+    assert expected == {"ch3-charge-displacement-loops"}
+    assert {p.stem for p in report_dir.glob("*.png")} == expected == {p.stem for p in report_dir.glob("*.svg")}
     html_text = (report_dir / "report.html").read_text(encoding="utf-8")
-    for name in expected:
-        data = (report_dir / name).read_bytes()
+    uris = re.findall(r'<img src="([^"]*)"', html_text)
+    assert len(uris) == len(expected)
+    for name, uri in zip(sorted(expected), uris):
+        data = (report_dir / f"{name}.png").read_bytes()
         assert data[:8] == PNG_MAGIC and len(data) > 1000
-        assert f"<img src='{name}'" in html_text
+        prefix = "data:image/png;base64,"
+        assert uri.startswith(prefix) and base64.b64decode(uri[len(prefix):]) == data  # embedded, the same bytes
+        svg = (report_dir / f"{name}.svg").read_text(encoding="utf-8")
+        assert "<svg" in svg and svg.rstrip().endswith("</svg>")
+    # self-contained: nothing is fetched (no URL, no file reference in src or href)
+    assert not re.search(r'(src|href)="(?!data:|#)', html_text)
+    assert "http://" not in html_text.replace("http://www.w3.org", "") and "https://" not in html_text
     assert not list(report_dir.glob("*.tmp*"))  # atomic writes leave no temporary files
 
 
 def test_no_figures_and_rewrite(results, tmp_path):
     write_report(results, tmp_path, figures=False)
-    assert not list(tmp_path.glob("*.png"))
+    assert not list(tmp_path.glob("*.png")) and not list(tmp_path.glob("*.svg"))
     assert "<img" not in (tmp_path / "report.html").read_text(encoding="utf-8")
     # writing again into the same directory replaces the files
     write_report(results[:1], tmp_path, figures=False)
@@ -110,9 +142,124 @@ def test_html_escapes_text_and_survives_nan(tmp_path):
     text = (tmp_path / "report.html").read_text(encoding="utf-8")
     assert "<script>" not in text and "&lt;script&gt;" in text
     assert "a &amp; b" in text and "x-&lt;b&gt;" in text
-    assert "<tr><td>z</td><td>1</td><td>0</td><td>-</td></tr>" in text  # no division by a zero thesis value
+    rows = _rows(text)
+    assert rows[("x-<b>", "z")][:3] == ("1", "0", "-")  # no division by a zero thesis value
+    assert rows[("x-<b>", "m")][:3] == ("-", "2", "-")
     data = json.loads((tmp_path / "results.json").read_text(encoding="utf-8"))
     assert data["experiments"][0]["metrics"]["m"] is None
+
+
+# --- verdicts: the report's against an independent check of the numbers against the bands ---------------
+def _stub_results():
+    """One result per experiment that declares bands, each banded metric placed by a fixed pattern inside,
+    just outside or missing, so every verdict occurs."""
+    from piezohybrid.experiments.bands import BANDS
+    out = []
+    for i, (eid, per) in enumerate(sorted(BANDS.items())):
+        if eid == IDS[0]:
+            continue  # its real quick result is in the same report
+        metrics, published = {}, {}
+        for j, (name, b) in enumerate(per.items()):
+            lo, hi = b.lo, b.hi
+            where = (i + j) % 4
+            if where == 3:
+                continue  # missing metric
+            if lo is None and hi is None:
+                metrics[name] = 1.0
+            elif where == 0:  # inside
+                metrics[name] = lo if hi is None else (hi if lo is None else 0.5 * (lo + hi))
+            elif where == 1:  # above
+                metrics[name] = (hi + abs(hi) * 0.01 + 1e-6) if hi is not None else lo + 1.0
+            else:  # below
+                metrics[name] = (lo - abs(lo) * 0.01 - 1e-6) if lo is not None else hi - 1.0
+            published[name] = 2.0
+        metrics["unbanded"] = 3.0
+        out.append(ExperimentResult(eid, f"stub {eid}", metrics, published))
+    return out
+
+
+def _independent(band_lo, band_hi, value):
+    if band_lo is None and band_hi is None:
+        return "not judged"
+    if value is None:
+        return "missing"
+    ok = (band_lo is None or value >= band_lo) and (band_hi is None or value <= band_hi)
+    return "pass" if ok else "fail"
+
+
+def test_report_verdicts_equal_an_independent_check_of_the_numbers(tmp_path, results):
+    from piezohybrid.experiments.bands import BANDS
+    stubs = _stub_results()
+    write_report(stubs + list(results[:1]), tmp_path, figures=False)
+    text = (tmp_path / "report.html").read_text(encoding="utf-8")
+    rows, summary = _rows(text), _summary(text)
+    seen = set()
+    for res in stubs + list(results[:1]):
+        per = BANDS[res.id]
+        verdicts = []
+        for name, b in per.items():
+            expected = _independent(b.lo, b.hi, res.metrics.get(name))
+            verdicts.append(expected)
+            if name in res.metrics:
+                assert rows[(res.id, name)][4] == expected, (res.id, name)
+            if b.headline:
+                assert summary[(res.id, name)][3] == expected, (res.id, name)
+            seen.add(expected)
+        if res.id != IDS[0]:
+            assert rows[(res.id, "unbanded")][3:] == ("", "")  # no band, no verdict
+        overall = ("fail" if "fail" in verdicts else "missing" if "missing" in verdicts
+                   else "pass" if "pass" in verdicts else "not judged")
+        after_link = text.split(f'href="#exp-{res.id}"', 1)[1]
+        assert after_link.split('class="overall ', 1)[1].split('"', 1)[0] == overall, res.id
+    assert seen == {"pass", "fail", "missing", "not judged"}
+    # the real quick result of the sensing-resistor rule lands in both its bands
+    assert rows[("ch3-sensing-resistor", "rs_ohm")][4] == "pass"
+    assert rows[("ch3-sensing-resistor", "min_frequency_hz")][4] == "pass"
+
+
+def test_summary_links_to_every_section(report_dir):
+    text = (report_dir / "report.html").read_text(encoding="utf-8")
+    links = re.findall(r'class="summary-link" href="#([^"]*)"', text)
+    assert links == [f"exp-{eid}" for eid in IDS]
+    for anchor in links:
+        assert text.count(f'id="{anchor}"') == 1
+
+
+def test_report_rerenders_from_saved_results_without_running(report_dir, tmp_path, monkeypatch, capsys):
+    """`piezohybrid report results.json` rebuilds the same HTML; no experiment runs (each would raise)."""
+    import shutil
+
+    from piezohybrid import cli
+    from piezohybrid.experiments import REGISTRY, Experiment, ids
+
+    def boom(**kw):
+        raise AssertionError("an experiment ran")
+    for eid in ids():
+        monkeypatch.setitem(REGISTRY, eid, Experiment(eid, "x", boom))
+    saved = tmp_path / "saved"
+    shutil.copytree(report_dir, saved)
+    (saved / "report.html").unlink()
+    assert cli.main(["report", str(saved / "results.json")]) == 0
+    assert "report written to" in capsys.readouterr().out
+    assert (saved / "report.html").read_text(encoding="utf-8") == (report_dir / "report.html").read_text(
+        encoding="utf-8")
+    other = tmp_path / "elsewhere" / "r.html"
+    assert cli.main(["report", str(saved / "results.json"), "--out", str(other)]) == 0
+    assert other.read_text(encoding="utf-8") == (report_dir / "report.html").read_text(encoding="utf-8")
+    (saved / "bad.json").write_text("[1, 2]", encoding="utf-8")
+    assert cli.main(["report", str(saved / "bad.json")]) == 2
+    assert "expected a results.json with an 'experiments' list" in capsys.readouterr().err
+
+
+def test_run_one_records_the_presets_as_used_and_the_seed():
+    from piezohybrid import Twin
+    from piezohybrid.experiments.base import preset_hash, run_one
+    e = run_one("ch3-sensing-resistor", quick=True, seed=3, figures=False)
+    assert e["presets"] == {"nec-ae0505d44h40": preset_hash(Twin("nec-ae0505d44h40").preset.values)}
+    assert e["seed"] == 3 and e["quick"] is True and e["wall_time_s"] >= 0
+    # an override changes the hash
+    assert preset_hash(Twin("nec-ae0505d44h40", {"sensing.sensing_resistor": 51.0}).preset.values) != \
+        e["presets"]["nec-ae0505d44h40"]
 
 
 # --- figure functions -----------------------------------------------------------------------------

@@ -9,9 +9,14 @@ that draws its figures on demand.
 """
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import json
 import math
+import os
+import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -90,3 +95,92 @@ def ids() -> list[str]:
 
 def _load_all() -> None:
     from . import ch3, ch4  # noqa: F401  (register on import)
+
+
+# --- running: one experiment as the report needs it, and many in parallel processes -------------------------
+def preset_hash(values: dict) -> str:
+    """SHA-256 (first 16 hex digits) of a preset's values as canonical JSON (sorted keys)."""
+    text = json.dumps(_clean(values), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+@contextlib.contextmanager
+def _recording_presets() -> Iterator[dict[str, str]]:
+    """Record every twin built inside the block: '{preset name}' -> hash of its values as used (overrides
+    included); a preset used with different overrides appears as 'name#2', 'name#3'."""
+    from ..plant.twin import Twin
+    seen: dict[str, str] = {}
+    original = Twin.__init__
+
+    def init(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        h = preset_hash(self.preset.values)
+        if h not in seen.values():
+            name, k = self.preset.name, 2
+            key = name
+            while key in seen:
+                key, k = f"{name}#{k}", k + 1
+            seen[key] = h
+    Twin.__init__ = init
+    try:
+        yield seen
+    finally:
+        Twin.__init__ = original
+
+
+def run_one(exp_id: str, quick: bool = False, seed: int = 0, figures: bool = True) -> dict[str, Any]:
+    """Run one experiment and return its report entry: ``to_dict()`` plus ``wall_time_s`` [s] (the run,
+    figures excluded), ``presets`` (name -> hash as used), ``seed``, ``quick`` and, if ``figures``,
+    ``figures``: a list of {name, png, svg} (bytes) drawn from the result."""
+    exp = get(exp_id)
+    with _recording_presets() as presets:
+        t0 = time.perf_counter()
+        res = exp.run(quick=quick, seed=seed)
+        wall = time.perf_counter() - t0
+    entry = res.to_dict()
+    entry.update({"wall_time_s": round(wall, 3), "presets": dict(presets), "seed": seed, "quick": quick})
+    if figures and res.figures is not None:
+        from ..report.html import draw_figures
+        entry["figures"] = draw_figures(res.figures())
+    return entry
+
+
+def default_jobs() -> int:
+    """The cores this process may use (at least 1)."""
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(os.cpu_count() or 1, 1)
+
+
+def run_many(exp_ids: Sequence[str], quick: bool = False, seed: int = 0, figures: bool = True, jobs: int = 1,
+             progress: Callable[[str, dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+    """:func:`run_one` for each id, in ``jobs`` worker processes (1: in this process), entries in the order
+    of ``exp_ids``. ``progress(exp_id, entry)`` is called as each experiment finishes.
+
+    Each experiment is seeded by ``seed`` alone, so the entries do not depend on ``jobs`` (apart from the
+    wall times). Workers are forked, so experiments registered at run time are seen by them.
+    """
+    if not isinstance(jobs, int) or jobs < 1:
+        raise PiezoValueError(f"jobs: expected an integer >= 1, got {jobs!r}")
+    for eid in exp_ids:
+        get(eid)
+    jobs = min(jobs, len(exp_ids))
+    out: dict[str, dict[str, Any]] = {}
+    if jobs <= 1:
+        for eid in exp_ids:
+            out[eid] = run_one(eid, quick, seed, figures)
+            if progress:
+                progress(eid, out[eid])
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        ctx = mp.get_context("fork")
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            futures = {pool.submit(run_one, eid, quick, seed, figures): eid for eid in exp_ids}
+            for fut in as_completed(futures):
+                eid = futures[fut]
+                out[eid] = fut.result()
+                if progress:
+                    progress(eid, out[eid])
+    return [out[eid] for eid in exp_ids]
