@@ -46,7 +46,8 @@ def cmd_reproduce(args) -> int:
     with Progress(len(chosen), "reproduce", "quiet" if args.quiet else "auto") as bar:
         bar.start(chosen[0] if len(chosen) == 1 or jobs == 1 else f"{min(jobs, len(chosen))} jobs")
         entries = run_many(chosen, quick=args.quick, seed=args.seed, figures=bool(args.out) and not args.no_figures,
-                           jobs=jobs, progress=lambda eid, e: bar.step(f"{eid} ({e['wall_time_s']:.1f} s)"))
+                           jobs=jobs, progress=lambda eid, e: bar.step(f"{eid} ({e['wall_time_s']:.1f} s)"),
+                           cost=_earlier_wall_times(args.out))
     if args.json:
         print(json.dumps({"experiments": [_public(e) for e in entries]}, indent=2))
     else:
@@ -57,6 +58,15 @@ def cmd_reproduce(args) -> int:
                             provenance_info=provenance(entries, jobs=jobs))
         print(f"report written to {path}", file=sys.stderr if args.json else sys.stdout)
     return 0
+
+
+def _earlier_wall_times(out) -> dict:
+    """Wall times [s] of a results.json an earlier run left in --out (none if there is none or it is unreadable)."""
+    try:
+        data = json.loads((Path(out) / "results.json").read_text(encoding="utf-8"))
+        return {k: float(v) for k, v in data["provenance"]["wall_time_s"].items() if v is not None}
+    except (TypeError, OSError, ValueError, KeyError, AttributeError):
+        return {}
 
 
 def _public(entry: dict) -> dict:

@@ -154,9 +154,12 @@ def default_jobs() -> int:
 
 
 def run_many(exp_ids: Sequence[str], quick: bool = False, seed: int = 0, figures: bool = True, jobs: int = 1,
-             progress: Callable[[str, dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+             progress: Callable[[str, dict[str, Any]], None] | None = None,
+             cost: dict[str, float] | None = None) -> list[dict[str, Any]]:
     """:func:`run_one` for each id, in ``jobs`` worker processes (1: in this process), entries in the order
-    of ``exp_ids``. ``progress(exp_id, entry)`` is called as each experiment finishes.
+    of ``exp_ids``. ``progress(exp_id, entry)`` is called as each experiment finishes. ``cost``: expected
+    wall times [s] (e.g. of an earlier run); workers take the costliest first (unknown ones before all),
+    so the longest experiment does not start last.
 
     Each experiment is seeded by ``seed`` alone, so the entries do not depend on ``jobs`` (apart from the
     wall times). Workers are forked, so experiments registered at run time are seen by them.
@@ -177,7 +180,9 @@ def run_many(exp_ids: Sequence[str], quick: bool = False, seed: int = 0, figures
         from concurrent.futures import ProcessPoolExecutor, as_completed
         ctx = mp.get_context("fork")
         with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-            futures = {pool.submit(run_one, eid, quick, seed, figures): eid for eid in exp_ids}
+            known = cost or {}
+            order = sorted(exp_ids, key=lambda e: -known.get(e, math.inf))
+            futures = {pool.submit(run_one, eid, quick, seed, figures): eid for eid in order}
             for fut in as_completed(futures):
                 eid = futures[fut]
                 out[eid] = fut.result()
