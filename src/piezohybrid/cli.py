@@ -1,4 +1,4 @@
-"""Command line: ``piezohybrid experiments | reproduce | simulate | presets | identify | predict | validate | bench``."""
+"""Command line: ``piezohybrid experiments | reproduce | report | simulate | presets | identify | predict | validate | bench``."""
 from __future__ import annotations
 
 import argparse
@@ -38,33 +38,40 @@ def cmd_experiments(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from .experiments import get, ids
-    from .report.html import write_report
+    from .experiments import ExperimentResult, get, ids
+    from .experiments.base import default_jobs, run_many
+    from .report.html import provenance, write_report
+    from .report.progress import Progress
     chosen = args.only or ids()
     for eid in chosen:
         get(eid)  # validate every id before running anything
     if args.out:
         _check_report_dir(args.out)
-    results = []
-    for eid in chosen:
-        t0 = time.perf_counter()
-        res = get(eid).run(quick=args.quick, seed=args.seed)
-        res.params["wall_time_s"] = round(time.perf_counter() - t0, 3)
-        results.append(res)
-        if not args.json:
-            _print_result(res)
+    jobs = default_jobs() if args.jobs is None else args.jobs
+    if jobs < 1:
+        raise PiezoValueError(f"--jobs: expected an integer >= 1, got {jobs}")
+    with Progress(len(chosen), "reproduce", "quiet" if args.quiet else "auto") as bar:
+        bar.start(chosen[0] if len(chosen) == 1 or jobs == 1 else f"{min(jobs, len(chosen))} jobs")
+        entries = run_many(chosen, quick=args.quick, seed=args.seed, figures=bool(args.out) and not args.no_figures,
+                           jobs=jobs, progress=lambda eid, e: bar.step(f"{eid} ({e['wall_time_s']:.1f} s)"),
+                           cost=_earlier_wall_times(args.out))
     if args.json:
-        print(json.dumps({"experiments": [r.to_dict() for r in results]}, indent=2))
+        print(json.dumps({"experiments": [_public(e) for e in entries]}, indent=2))
+    else:
+        for e in entries:
+            _print_result(ExperimentResult(e["id"], e["title"], e["metrics"], e["published"]))
     if args.out:
         from .io.atomic import atomic_directory
         with atomic_directory(args.out) as tmp:  # the whole set is swapped in at the end
-            name = write_report(results, tmp, figures=not args.no_figures).name
-        print(f"report written to {Path(args.out) / name}", file=sys.stderr if args.json else sys.stdout)
+            path = write_report(entries, tmp, figures=not args.no_figures,
+                                provenance_info=provenance(entries, jobs=jobs))
+        print(f"report written to {Path(args.out) / path.name}", file=sys.stderr if args.json else sys.stdout)
     return 0
 
 
 #: What ``reproduce --out`` writes: a folder holding anything else is not replaced.
 _REPORT_FILES = ("results.json", "report.html")
+_REPORT_SUFFIXES = (".png", ".svg")
 
 
 def _check_report_dir(out) -> None:
@@ -76,11 +83,32 @@ def _check_report_dir(out) -> None:
                           "remove it or choose another path")
     check_outputs([("--out", d / "results.json")])
     if d.is_dir():
-        foreign = sorted(f.name for f in d.iterdir() if f.name not in _REPORT_FILES and f.suffix != ".png")
+        foreign = sorted(f.name for f in d.iterdir() if f.name not in _REPORT_FILES and f.suffix not in _REPORT_SUFFIXES)
         if foreign:
             raise OutputError(f"--out: the folder {str(d)!r} holds files reproduce did not write "
                               f"({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}), and the whole "
                               "folder is replaced: choose a new or empty folder")
+
+
+def _earlier_wall_times(out) -> dict:
+    """Wall times [s] of a results.json an earlier run left in --out (none if there is none or it is unreadable)."""
+    try:
+        data = json.loads((Path(out) / "results.json").read_text(encoding="utf-8"))
+        return {k: float(v) for k, v in data["provenance"]["wall_time_s"].items() if v is not None}
+    except (TypeError, OSError, ValueError, KeyError, AttributeError):
+        return {}
+
+
+def _public(entry: dict) -> dict:
+    """A run entry as --json prints it: everything but the figures' bytes."""
+    return {k: v for k, v in entry.items() if k != "figures"}
+
+
+def cmd_report(args) -> int:
+    from .report.html import render_saved
+    path = render_saved(Path(args.results), Path(args.out) if args.out else None)
+    print(f"report written to {path}")
+    return 0
 
 
 def _print_result(res) -> None:
@@ -330,7 +358,14 @@ def cmd_identify(args) -> int:
     from .io.traces import read_trace
     if args.out:
         _check_model_out(args.out, [("--data", args.data)])
+    from .report.progress import Progress
+    # a bar on a terminal only: the per-step lines off a terminal would mix with the notices on stderr that
+    # tests/io/test_recordings.py reads (left for its owner)
+    bar = Progress(2, "identify", "bar" if sys.stderr.isatty() and not args.quiet else "quiet")
+    bar.start(f"reading {args.data}")
     tr = _read_io_trace(read_trace, args.data, [args.input, args.output], args)
+    bar.step(f"read {tr.n_samples} samples")
+    bar.start(f"fitting {args.model}" + (" and refining" if args.refine else ""))
     opts = IdentifyOptions(model=args.model, input_lags=args.input_lags, output_lags=args.output_lags,
                            delay=args.delay, extrema=args.extrema, threshold=args.threshold, holdout=args.holdout,
                            radius=args.radius, accept=args.accept, reject=args.reject, epochs=args.epochs,
@@ -348,7 +383,11 @@ def cmd_identify(args) -> int:
         warnings += [f"data screen: {x}" for x in rep.lines() if "saturated" in x]
     else:
         warnings += [f"data screen: {x} (--clean interpolates outliers and non-finite samples)" for x in rep.lines()]
-    model, met = identify_trace(cols[args.input], cols[args.output], tr.dt, opts)
+    try:
+        model, met = identify_trace(cols[args.input], cols[args.output], tr.dt, opts)
+        bar.step(f"fitted {args.model}" + (", refined" if args.refine else "") + ", validated")
+    finally:
+        bar.close()
     model.set_signals(args.input, tr.unit(args.input), args.output, tr.unit(args.output))
     model.training_["source"] = str(args.data)
     unit = tr.unit(args.output) or "output units"
@@ -548,7 +587,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     r.add_argument("--out", metavar="DIR", help="write results.json, figures and report.html here")
     r.add_argument("--no-figures", action="store_true", help="do not draw figures")
+    r.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="experiments run in N parallel processes (default: the cores); results do not depend on N")
+    r.add_argument("--quiet", action="store_true", help="no progress on stderr")
     r.set_defaults(func=cmd_reproduce)
+    rp = sub.add_parser("report", help="re-render report.html from a saved results.json (runs nothing)")
+    rp.add_argument("results", help="results.json written by reproduce --out")
+    rp.add_argument("--out", help="HTML file to write (default: report.html beside results.json)")
+    rp.set_defaults(func=cmd_report)
     s = sub.add_parser("simulate", help="drive a twin with a reference displacement")
     s.add_argument("--preset", default="nec-ae0505d44h40")
     s.add_argument("--drive", choices=_DRIVES, default="dca")
@@ -606,6 +652,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "screen finds (each reported) before fitting")
     i.add_argument("--allow-poor", action="store_true", help="exit 0 even when the fit or the data is flagged "
                    "(diverged free run, far outside the training range, worse than ARX; default: exit 3)")
+    i.add_argument("--quiet", action="store_true", help="no progress on stderr")
     i.set_defaults(func=cmd_identify)
     pd = sub.add_parser("predict", help="run a saved model on a trace")
     pd.add_argument("--model", required=True, help="model file base path")
