@@ -50,14 +50,15 @@ class IdentifyOptions:
     seed: int = 0
     rcond: float | str | None = None  # consequent cutoff of the fuzzy models: None, a number in (0, 1), or "auto"
     refine: bool = False  # output-error refinement of the fitted map on the fit data (refine.refine_output_error)
+    refine_iter: int = 30  # Levenberg-Marquardt iterations of each refinement stage (ident.search shortens them)
 
     def validate(self) -> None:
         require_choice("model", self.model, MODELS)
         require_choice("extrema", self.extrema, EXTREMA)
         for name, top in (("input_lags", MAX_LAGS), ("output_lags", MAX_LAGS), ("delay", MAX_LAGS),
-                          ("epochs", MAX_EPOCHS), ("hidden", MAX_HIDDEN)):
+                          ("epochs", MAX_EPOCHS), ("hidden", MAX_HIDDEN), ("refine_iter", MAX_EPOCHS)):
             value = getattr(self, name)
-            require_int(name, value, minimum=1 if name == "hidden" else 0)
+            require_int(name, value, minimum=1 if name in ("hidden", "refine_iter") else 0)
             if value > top:
                 raise PiezoValueError(f"{name}: expected an integer <= {top}, got {value!r}")
         require_in_range("holdout", self.holdout, 0.05, 0.9)
@@ -125,7 +126,7 @@ def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOption
         rcond, _ = choose_rcond(spec, us, ys, dt, radius=opts.radius, accept=opts.accept, reject=opts.reject)
     model = NarxModel(spec, make_estimator(opts, rcond), dt=dt).fit(u[:n_fit], y[:n_fit])
     if opts.refine:
-        res = refine_output_error(model, u[:n_fit], y[:n_fit])
+        res = refine_output_error(model, u[:n_fit], y[:n_fit], max_iter=opts.refine_iter)
         model = res.model
         model.training_["refined"] = {"free_run_rmse_before": res.free_run_rmse_before,
                                       "free_run_rmse_after": res.free_run_rmse_after,

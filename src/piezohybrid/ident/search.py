@@ -1,0 +1,302 @@
+"""Structure search of a NARX model, scored by free-run error on held-out validation data.
+
+A candidate is one structure: input lags r_u, output lags r_y, delay d, the
+last-extremum features (ch4.2 sec 3), the static map (ARX, semi-linear ANN with
+its number of sigmoid neurons, Sugeno by subtractive clustering with its
+range of influence, with or without ANFIS) and whether the fit is refined for
+its output error (:mod:`~piezohybrid.ident.refine`). One-step error does not
+rank models by their simulation error (ch4.2 Table 1), so candidates are
+ranked by the **free-run** RMSE (ch4.2 eq 16) on a validation part cut from
+the end of the fit data. A test part (``test``) is cut off before anything
+else and never read by the search.
+
+Strategy: successive halving over a coarse grid. Round 0 fits many candidates
+cheaply (on the last fraction 3^-(R-1) of the training part, with fewer ANFIS
+epochs and refinement iterations), the best third goes on to the next round
+with three times the data, until one candidate is fitted on the whole training
+part in round R-1. The candidates are the grid in a seeded order (round robin
+over the maps, so a small budget still tries each map), so a search with a
+budget in candidates is deterministic for a seed; a budget in seconds stops
+launching fits when its share of the time is spent.
+
+Every fit goes through :func:`~piezohybrid.ident.workflow.identify_trace`
+(fit on the first part of the record it is given, validate on the rest).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+from dataclasses import dataclass, replace
+from itertools import product
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import PiezoValueError, require_in_range, require_int, require_positive, require_signal
+from .narx import NarxModel
+from .validation import validate
+from .workflow import IdentifyOptions, identify_trace
+
+__all__ = ["search", "SearchResult", "default_grid", "table_csv", "write_table", "table_lines", "TABLE_COLUMNS"]
+
+#: Columns of the search table (errors in output units, fit time in seconds).
+TABLE_COLUMNS = ("structure", "model", "input_lags", "output_lags", "delay", "extrema", "hidden", "radius",
+                 "refine", "one_step_rmse", "free_run_rmse", "free_run_nrmse", "fit_s", "round", "error")
+#: Default number of candidates of a search without a budget.
+DEFAULT_CANDIDATES = 27
+#: Fraction of the training part fitted in the first round is at least this (the rest of the halving schedule
+#: scales by 3 per round).
+MIN_FRACTION = 1.0 / 9.0
+#: Successive halving keeps the best 1/ETA of each round.
+ETA = 3
+
+
+def default_grid() -> dict:
+    """The coarse grid searched by default: lags, delay, extrema, maps with their sizes, refinement."""
+    return {
+        "input_lags": (1, 2, 4, 7),
+        "output_lags": (1, 2, 4, 8),
+        "delay": (1, 2),
+        "extrema": ("none", "u"),
+        "maps": (("arx", {}), ("semilinear", {"hidden": 5}), ("semilinear", {"hidden": 10}),
+                 ("semilinear", {"hidden": 20}), ("fuzzy", {"radius": 0.3}), ("fuzzy", {"radius": 0.6}),
+                 ("anfis", {"radius": 0.5})),
+        "refine": (False, True),
+    }
+
+
+def _candidates(grid: dict, base: IdentifyOptions, seed: int) -> list[IdentifyOptions]:
+    """The grid's structures in a seeded order: shuffled within each map, then round robin over the maps."""
+    for key in ("input_lags", "output_lags", "delay", "extrema", "maps", "refine"):
+        if key not in grid or len(grid[key]) == 0:
+            raise PiezoValueError(f"grid: expected a non-empty entry {key!r}, got {grid.get(key)!r}")
+    rng = np.random.default_rng(seed)
+    per_map = []
+    for model, extra in grid["maps"]:
+        combos = list(product(grid["input_lags"], grid["output_lags"], grid["delay"], grid["extrema"],
+                              grid["refine"]))
+        order = rng.permutation(len(combos))
+        opts = []
+        for i in order:
+            ru, ry, d, ext, ref = combos[int(i)]
+            o = replace(base, model=model, input_lags=int(ru), output_lags=int(ry), delay=int(d), extrema=ext,
+                        refine=bool(ref), rcond=None, **extra)
+            o.validate()
+            opts.append(o)
+        per_map.append(opts)
+    out = []
+    for i in range(max(len(p) for p in per_map)):
+        out += [p[i] for p in per_map if i < len(p)]
+    return out
+
+
+def _structure(o: IdentifyOptions) -> str:
+    size = {"semilinear": f"(h={o.hidden})", "fuzzy": f"(r={o.radius:g})", "anfis": f"(r={o.radius:g})"}
+    return (f"{o.model}{size.get(o.model, '')} u{o.input_lags} y{o.output_lags} d{o.delay} ext={o.extrema}"
+            + (" refine" if o.refine else ""))
+
+
+def _row(o: IdentifyOptions) -> dict:
+    sized = o.model in ("fuzzy", "anfis")
+    return {"structure": _structure(o), "model": o.model, "input_lags": o.input_lags, "output_lags": o.output_lags,
+            "delay": o.delay, "extrema": o.extrema, "hidden": o.hidden if o.model == "semilinear" else None,
+            "radius": o.radius if sized else None, "refine": o.refine, "one_step_rmse": None,
+            "free_run_rmse": None, "free_run_nrmse": None, "fit_s": 0.0, "round": 0, "error": None}
+
+
+def _finite_or_none(x):
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+@dataclass
+class SearchResult:
+    """Outcome of :func:`search`.
+
+    ``model`` is the best candidate fitted in the last round it reached,
+    ``options`` its settings, ``table`` one row per candidate (columns
+    :data:`TABLE_COLUMNS`; errors on the validation part [output units], None
+    where a fit failed or diverged) sorted by round reached and free-run error,
+    and ``test`` the :func:`~piezohybrid.ident.validation.validate` metrics of
+    the model on the test part (None without a finite test part).
+    """
+
+    model: NarxModel
+    options: IdentifyOptions
+    table: list
+    test: dict | None
+
+
+def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: int | None = None,
+           test: float = 0.0, validation: float = 0.3, grid: dict | None = None,
+           base: IdentifyOptions | None = None, seed: int = 0, log=None) -> SearchResult:
+    """Search the NARX structure of one record by successive halving (module docstring).
+
+    Parameters
+    ----------
+    us, ys : array_like (n,)
+        Input [input units] and output [output units] of one record.
+    dt : float
+        Sampling interval [s].
+    budget_s : float, optional
+        Time budget [s]: round 0 stops launching fits after 1/R of it, the
+        search after all of it (the best of the highest round reached wins).
+    max_candidates : int, optional
+        Number of structures tried (rows of the table), exactly, unless the
+        grid has fewer. Default: 27 without a time budget, the whole grid
+        with one.
+    test : float
+        Fraction at the end of the record kept as the test part: never read by
+        the search, only by the final report of the chosen model (0: none).
+    validation : float
+        Fraction at the end of the remaining fit data that scores the candidates.
+    grid : dict, optional
+        Grid as :func:`default_grid` returns.
+    base : IdentifyOptions, optional
+        Settings not searched (accept, reject, threshold, seed, epochs, refine_iter).
+    seed : int
+        Seed of the candidate order.
+    log : callable, optional
+        Called with one line per finished fit: ``round R: <structure>: one-step RMSE x, free-run RMSE y (t s)``.
+    """
+    u_all = np.asarray(us, dtype=float)
+    y_all = np.asarray(ys, dtype=float)
+    if u_all.ndim != 1 or y_all.shape != u_all.shape:
+        raise PiezoValueError(f"ys: expected a 1-D record as long as us {u_all.shape}, got shape {y_all.shape}")
+    require_positive("dt", dt)
+    if test != 0.0:
+        require_in_range("test", test, 0.05, 0.9)
+    require_in_range("validation", validation, 0.05, 0.9)
+    if budget_s is not None:
+        require_positive("budget_s", budget_s)
+    n_fit = int(round(u_all.size * (1.0 - test)))
+    u = require_signal("us (fit part)", u_all[:n_fit])
+    y = require_signal("ys (fit part)", y_all[:n_fit])
+    base = IdentifyOptions() if base is None else base
+    if base.threshold is None:  # one extremum threshold for every sub-record of the search
+        base = replace(base, threshold=0.01 * float(np.ptp(u)))
+    cands = _candidates(default_grid() if grid is None else grid, base, seed)
+    if max_candidates is not None:
+        require_int("max_candidates", max_candidates, minimum=1)
+        cands = cands[:max_candidates]
+    elif budget_s is None:
+        cands = cands[:DEFAULT_CANDIDATES]
+    n_val = int(round(n_fit * validation))
+    n_train = n_fit - n_val
+    rows = [_row(o) for o in cands]
+    scores = [math.inf] * len(cands)
+    models: list = [None] * len(cands)
+    start = time.perf_counter()
+
+    def n_rounds(n):
+        r = 1
+        while n > 1:
+            n = -(-n // ETA)
+            r += 1
+        return r
+
+    def fit(i, rnd, total):
+        # holdout of the sub-record at most 0.85 (IdentifyOptions accepts up to 0.9)
+        frac = min(1.0, max(MIN_FRACTION, n_val * (1.0 / 0.85 - 1.0) / n_train, float(ETA) ** -(total - 1 - rnd)))
+        k0 = n_train - int(round(n_train * frac))
+        o = cands[i]
+        o = replace(o, holdout=n_val / (n_fit - k0), epochs=max(2, int(round(o.epochs * frac))),
+                    refine_iter=max(3, int(round(o.refine_iter * frac))))
+        t0 = time.perf_counter()
+        try:
+            model, met = identify_trace(u[k0:], y[k0:], dt, o)
+            fr = met["free_run"]["rmse"]
+            score = fr if math.isfinite(fr) else math.inf
+            rows[i].update(one_step_rmse=_finite_or_none(met["one_step"]["rmse"]), free_run_rmse=_finite_or_none(fr),
+                           free_run_nrmse=_finite_or_none(met["free_run"]["nrmse"]), error=None)
+        except (PiezoValueError, ArithmeticError, np.linalg.LinAlgError, ValueError) as exc:
+            model, score = None, math.inf
+            rows[i].update(one_step_rmse=None, free_run_rmse=None, free_run_nrmse=None, error=str(exc)[:200])
+        rows[i]["fit_s"] = round(rows[i]["fit_s"] + time.perf_counter() - t0, 4)
+        rows[i]["round"] = rnd
+        scores[i], models[i] = score, model
+        if log is not None:
+            os_, fr = rows[i]["one_step_rmse"], rows[i]["free_run_rmse"]
+            log(f"round {rnd}: {rows[i]['structure']}: one-step RMSE {'failed' if os_ is None else format(os_, '.6g')}"
+                f", free-run RMSE {'failed' if fr is None else format(fr, '.6g')} ({rows[i]['fit_s']:.2f} s)")
+
+    total = n_rounds(len(cands))
+    alive = []
+    for i in range(len(cands)):  # round 0
+        if budget_s is not None and alive and time.perf_counter() - start > budget_s / total:
+            break
+        fit(i, 0, total)
+        alive.append(i)
+    if len(alive) < len(cands):  # a time budget cut the list: the table holds what was tried
+        rows, cands, scores, models = rows[:len(alive)], cands[:len(alive)], scores[:len(alive)], models[:len(alive)]
+        total = n_rounds(len(alive))
+    rnd = 0
+    while len(alive) > 1 and rnd + 1 < total:
+        keep = sorted(alive, key=lambda i: (scores[i], i))[:-(-len(alive) // ETA)]
+        if budget_s is not None and time.perf_counter() - start > budget_s:
+            break
+        rnd += 1
+        done = []
+        for i in keep:
+            if budget_s is not None and done and time.perf_counter() - start > budget_s:
+                break
+            fit(i, rnd, total)
+            done.append(i)
+        alive = done
+    best = min(alive, key=lambda i: (scores[i], i))
+    if models[best] is None:
+        raise PiezoValueError(f"search: expected at least one candidate to fit, got {len(rows)} failures; "
+                              f"first error: {rows[0]['error']}")
+    order = sorted(range(len(rows)), key=lambda i: (-rows[i]["round"], scores[i], i))
+    table = [rows[i] for i in order]
+    model = models[best]
+    test_metrics = None
+    if n_fit < u_all.size:
+        ut, yt = u_all[n_fit:], y_all[n_fit:]
+        if np.isfinite(ut).all() and np.isfinite(yt).all() and ut.size > model.first_index:
+            test_metrics = validate(model, u_all[n_fit - model.first_index:], y_all[n_fit - model.first_index:])
+    model.training_["search"] = {
+        "chosen": rows[best]["structure"], "table": table, "rounds": rnd + 1, "seed": seed,
+        "budget_s": budget_s, "max_candidates": max_candidates, "validation": validation, "test": test,
+        "elapsed_s": round(time.perf_counter() - start, 3),
+    }
+    return SearchResult(model=model, options=cands[best], table=table, test=test_metrics)
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return format(v, ".6g")
+    return str(v)
+
+
+def table_csv(table) -> str:
+    """The search table as CSV text (header :data:`TABLE_COLUMNS`)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(TABLE_COLUMNS)
+    for row in table:
+        w.writerow([_cell(row.get(c)) for c in TABLE_COLUMNS])
+    return buf.getvalue()
+
+
+def write_table(table, path) -> Path:
+    """Write the search table as CSV to ``path`` (replaced atomically)."""
+    from ..io.atomic import atomic_write_text
+    return atomic_write_text(Path(path), table_csv(table))
+
+
+def table_lines(table, unit: str = "") -> list[str]:
+    """The search table as aligned text lines (validation errors in ``unit``)."""
+    width = max([len("structure")] + [len(r["structure"]) for r in table])
+    out = [f"{'structure':{width}s}  {'one-step RMSE':>13s}  {'free-run RMSE':>13s}  {'fit s':>7s}  round"]
+    for r in table:
+        one = "failed" if r["one_step_rmse"] is None else format(r["one_step_rmse"], ".4g")
+        free = ("failed" if r.get("error") else "diverged") if r["free_run_rmse"] is None \
+            else format(r["free_run_rmse"], ".4g")
+        out.append(f"{r['structure']:{width}s}  {one:>13s}  {free:>13s}  {r['fit_s']:7.2f}  {r['round']:5d}")
+    if unit:
+        out[0] += f"   (RMSE in {unit})"
+    return out

@@ -1,0 +1,120 @@
+"""ident.search: successive-halving structure search scored by free-run error on held-out validation data."""
+import numpy as np
+import pytest
+
+from piezohybrid.ident.modelfile import load_model, save_model
+from piezohybrid.ident.search import search, table_csv
+
+DT = 1e-3
+
+
+def _arx22(n=1500, seed=1):
+    """ARX(2,2) with equation noise: y[k] = 1.2 y[k-1] - 0.5 y[k-2] + 0.4 u[k-1] + 0.2 u[k-2] + e[k].
+
+    Returns u, y and the noise-free free run of the true system (the best a model can do in free run).
+    """
+    rng = np.random.default_rng(seed)
+    u = np.convolve(rng.standard_normal(n), np.ones(5) / 5, "same")
+    e = 0.02 * rng.standard_normal(n)
+    y, clean = np.zeros(n), np.zeros(n)
+    for k in range(2, n):
+        y[k] = 1.2 * y[k - 1] - 0.5 * y[k - 2] + 0.4 * u[k - 1] + 0.2 * u[k - 2] + e[k]
+        clean[k] = 1.2 * clean[k - 1] - 0.5 * clean[k - 2] + 0.4 * u[k - 1] + 0.2 * u[k - 2]
+    return u, y, clean
+
+
+def _hammerstein(n=1500, seed=2):
+    """Static tanh(2u) then the linear y[k] = 1.5 y[k-1] - 0.7 y[k-2] + 0.2 v[k-1], plus output noise."""
+    rng = np.random.default_rng(seed)
+    u = np.convolve(rng.uniform(-1.5, 1.5, n), np.ones(4) / 4, "same")
+    v = np.tanh(2.0 * u)
+    y = np.zeros(n)
+    for k in range(2, n):
+        y[k] = 1.5 * y[k - 1] - 0.7 * y[k - 2] + 0.2 * v[k - 1]
+    return u, y + 0.002 * rng.standard_normal(n)
+
+
+ARX_GRID = {"input_lags": (0, 1, 3), "output_lags": (1, 2, 4), "delay": (1, 2), "extrema": ("none",),
+            "maps": (("arx", {}),), "refine": (False,)}
+
+
+def test_search_reaches_the_true_systems_free_run_error_on_arx22():
+    u, y, clean = _arx22()
+    r = search(u, y, dt=DT, max_candidates=9, test=0.3, grid=ARX_GRID, seed=0)
+    n_fit = int(round(u.size * 0.7))
+    true_rmse = float(np.sqrt(np.mean((y[n_fit:] - clean[n_fit:]) ** 2)))
+    # the true system's free run misses only the noise; the chosen model may not do much worse
+    assert r.test["free_run"]["rmse"] <= 1.3 * true_rmse
+    assert r.options.delay == 1 and r.options.output_lags >= 2 and r.options.input_lags >= 1
+
+
+def test_search_prefers_a_nonlinear_map_on_a_hammerstein_system():
+    u, y = _hammerstein()
+    grid = {"input_lags": (1, 2), "output_lags": (2, 3), "delay": (1,), "extrema": ("none",),
+            "maps": (("arx", {}), ("semilinear", {"hidden": 5})), "refine": (False,)}
+    r = search(u, y, dt=DT, max_candidates=8, test=0.3, grid=grid, seed=0)
+    assert r.options.model == "semilinear"
+    best_arx = min(row["free_run_rmse"] for row in r.table if row["model"] == "arx")
+    chosen = r.table[0]
+    assert chosen["structure"] == r.model.training_["search"]["chosen"]
+    assert chosen["free_run_rmse"] < 0.5 * best_arx
+
+
+def test_a_budget_in_candidates_is_honoured_exactly_and_the_search_is_deterministic():
+    u, y, _ = _arx22(n=800)
+    r1 = search(u, y, dt=DT, max_candidates=5, grid=ARX_GRID, seed=3)
+    r2 = search(u, y, dt=DT, max_candidates=5, grid=ARX_GRID, seed=3)
+    assert len(r1.table) == 5
+    assert len({row["structure"] for row in r1.table}) == 5
+    assert [row["structure"] for row in r1.table] == [row["structure"] for row in r2.table]
+    # 5 candidates: round 0 all, round 1 the best 2, round 2 the best one
+    assert sorted(row["round"] for row in r1.table) == [0, 0, 0, 1, 2]
+
+
+def test_the_test_part_is_never_read_by_the_search():
+    u, y, _ = _arx22(n=1000)
+    n_fit = int(round(u.size * 0.7))
+    u[n_fit:] = np.nan
+    y[n_fit:] = np.nan
+    r = search(u, y, dt=DT, max_candidates=4, test=0.3, grid=ARX_GRID)
+    assert r.test is None  # nothing finite to report on
+    assert np.isfinite(r.table[0]["free_run_rmse"])
+
+
+def test_the_table_is_kept_in_the_saved_model(tmp_path):
+    u, y, _ = _arx22(n=800)
+    r = search(u, y, dt=DT, max_candidates=3, grid=ARX_GRID)
+    save_model(r.model, tmp_path / "m")
+    back = load_model(tmp_path / "m").training_["search"]
+    assert back["chosen"] == r.table[0]["structure"]
+    assert [row["structure"] for row in back["table"]] == [row["structure"] for row in r.table]
+    assert back["table"][0]["free_run_rmse"] == pytest.approx(r.table[0]["free_run_rmse"])
+    lines = table_csv(r.table).splitlines()
+    assert len(lines) == 4 and lines[0].startswith("structure,model,")
+
+
+def test_bad_budgets_are_named():
+    u, y, _ = _arx22(n=400)
+    with pytest.raises(ValueError, match="max_candidates"):
+        search(u, y, dt=DT, max_candidates=0, grid=ARX_GRID)
+    with pytest.raises(ValueError, match="budget_s"):
+        search(u, y, dt=DT, budget_s=-1.0, grid=ARX_GRID)
+
+
+def test_each_round_keeps_the_best_third_by_free_run_error_not_one_step():
+    import re
+    rng = np.random.default_rng(1)
+    u, _, clean = _arx22()
+    y = clean + 0.05 * rng.standard_normal(u.size)  # output noise: one-step and free-run rank differently
+    grid = dict(ARX_GRID, input_lags=(0, 1, 3, 7), output_lags=(1, 2, 4, 8))
+    lines = []
+    search(u, y, dt=DT, max_candidates=27, test=0.3, grid=grid, log=lines.append)
+    pat = re.compile(r"round (\d+): (.+): one-step RMSE (\S+), free-run RMSE (\S+) \(")
+    fits = [pat.match(x).groups() for x in lines]
+    r0 = [(s, float(o), float(f)) for r, s, o, f in fits if r == "0"]
+    promoted = {s for r, s, o, f in fits if r == "1"}
+    assert len(r0) == 27 and len(promoted) == 9
+    by_free = {s for s, o, f in sorted(r0, key=lambda t: t[2])[:9]}
+    by_one = {s for s, o, f in sorted(r0, key=lambda t: t[1])[:9]}
+    assert by_free != by_one  # the data tells the two rules apart
+    assert promoted == by_free
