@@ -112,3 +112,32 @@ def test_identify_refine_lowers_the_free_run_error_on_held_out_data(files, capsy
     # a first-order ARX cannot fit the second-order system one step ahead; refining it for the free run
     # lowers the held-out free-run error
     assert free_rmse(refined) < free_rmse(plain)
+
+
+def test_identify_auto_prints_and_stores_the_search_table_and_predict_info_shows_it(tmp_path, capsys):
+    import csv
+    u, y = _system(n=3000)
+    write_trace(Trace({"volts": u, "disp": y}, {"volts": "mV", "disp": "nm"}, DT), tmp_path / "rec.csv")
+    code, out, err = _run(capsys, "identify", "--data", str(tmp_path / "rec.csv"), "--input", "volts", "--output",
+                          "disp", "--auto", "--budget", "3", "--out", str(tmp_path / "m"), "--allow-poor")
+    assert code == 0, err
+    chosen = [x for x in out.splitlines() if x.startswith("chosen structure: ")]
+    assert len(chosen) == 1
+    name = chosen[0][len("chosen structure: "):]
+    with open(tmp_path / "m.search.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 and rows[0]["structure"] == name  # a budget of 3 candidates, best first
+    assert all(r["structure"] in out for r in rows)
+    code, out, err = _run(capsys, "predict", "--model", str(tmp_path / "m"), "--info")
+    assert code == 0, err
+    assert f"chosen by the structure search: {name} (3 candidates" in out
+    assert all(r["structure"] in out for r in rows)
+    assert "input volts [mV] -> output disp [nm]" in out
+
+
+def test_identify_budget_and_predict_info_errors_name_the_option(files, capsys):
+    code, out, err = _run(capsys, "identify", "--data", str(files / "rec.csv"), "--input", "volts", "--output",
+                          "disp", "--auto", "--budget", "soon")
+    assert code != 0 and "--budget" in err
+    code, out, err = _run(capsys, "predict", "--model", str(files / "arx"))
+    assert code != 0 and "--data" in err

@@ -348,7 +348,12 @@ def cmd_identify(args) -> int:
         warnings += [f"data screen: {x}" for x in rep.lines() if "saturated" in x]
     else:
         warnings += [f"data screen: {x} (--clean interpolates outliers and non-finite samples)" for x in rep.lines()]
-    model, met = identify_trace(cols[args.input], cols[args.output], tr.dt, opts)
+    found = None
+    if args.auto:
+        found = _auto_search(args, opts, cols[args.input], cols[args.output], tr)
+        model, met, opts = found.model, found.test, found.options
+    else:
+        model, met = identify_trace(cols[args.input], cols[args.output], tr.dt, opts)
     model.set_signals(args.input, tr.unit(args.input), args.output, tr.unit(args.output))
     model.training_["source"] = str(args.data)
     unit = tr.unit(args.output) or "output units"
@@ -358,7 +363,7 @@ def cmd_identify(args) -> int:
     if ref is not None:
         cut_text += (f", refined for free run: training RMSE {ref['free_run_rmse_before']:.4g} -> "
                      f"{ref['free_run_rmse_after']:.4g}")
-    print(f"{args.model} NARX fitted on {args.data} ({tr.n_samples} samples at dt = {tr.dt:g} s{cut_text}); "
+    print(f"{opts.model} NARX fitted on {args.data} ({tr.n_samples} samples at dt = {tr.dt:g} s{cut_text}); "
           f"held-out last {args.holdout:.0%}:")
     for mode in ("one_step", "free_run"):
         m = met[mode]
@@ -373,7 +378,67 @@ def cmd_identify(args) -> int:
     if args.out:
         paths = save_model(model, args.out)
         print("model written to " + " and ".join(str(p) for p in paths))
+        if found is not None:
+            from .ident.search import write_table
+            csv_path = paths[0].with_name(paths[0].name[:-len(".json")] + ".search.csv")
+            print(f"search table written to {write_table(found.table, csv_path)}")
     return _report_health(warnings, args.allow_poor, "the model is written, so it can be inspected")
+
+
+def _budget_arg(text: str) -> tuple[float | None, int | None]:
+    """--budget: '120s' (seconds) or '40' (candidates) -> (budget_s, max_candidates)."""
+    t = text.strip().lower()
+    try:
+        if t.endswith("s"):
+            value = float(t[:-1])
+            if value > 0 and value < float("inf"):
+                return value, None
+        else:
+            value = int(t)
+            if value >= 1:
+                return None, value
+    except ValueError:
+        pass
+    raise PiezoValueError(f"--budget: expected seconds such as '120s' or a number of candidates such as '40', "
+                          f"got {text!r}")
+
+
+def _auto_search(args, opts, u, y, tr):
+    """identify --auto: the structure search of ident.search on the fit part; the test part is the holdout."""
+    from .ident.search import search, table_lines
+    budget_s, max_candidates = _budget_arg(args.budget)
+    print(f"searching the structure on the first {1 - opts.holdout:.0%} of {args.data} (budget "
+          f"{args.budget}; scored by free-run error on the last 30 % of that part)", flush=True)
+    found = search(u, y, dt=tr.dt, budget_s=budget_s, max_candidates=max_candidates, test=opts.holdout,
+                   base=opts, seed=opts.seed)
+    if found.test is None:
+        raise PiezoValueError("--data: expected finite samples in the held-out test part "
+                              "(--clean interpolates non-finite samples)")
+    for line in table_lines(found.table, tr.unit(args.output) or ""):
+        print("  " + line)
+    print(f"chosen structure: {found.model.training_['search']['chosen']}")
+    return found
+
+
+def _print_info(model, path) -> None:
+    """predict --info: a saved model's structure, signals and its search table."""
+    from .ident.search import table_lines
+    inner = getattr(model, "model", model)
+    spec = inner.spec
+    ext = "both" if spec.use_y_ext else ("u" if spec.use_u_ext else "none")
+    sig = inner.signals
+    print(f"{inner.kind_} NARX model {path}: input lags {spec.input_lags}, output lags {spec.output_lags}, "
+          f"delay {spec.delay}, extrema {ext}, dt " + (f"{inner.dt:g} s" if inner.dt is not None else "not recorded"))
+    print(f"  input {sig.get('input_name')} [{sig.get('input_unit') or ''}] -> output {sig.get('output_name')} "
+          f"[{sig.get('output_unit') or ''}]")
+    found = inner.training_.get("search")
+    if not found:
+        print("  no structure search recorded (fitted without --auto)")
+        return
+    print(f"  chosen by the structure search: {found['chosen']} ({len(found['table'])} candidates, "
+          f"{found['rounds']} rounds)")
+    for line in table_lines(found["table"], sig.get("output_unit") or ""):
+        print("  " + line)
 
 
 def _report_health(warnings, allow_poor: bool, note: str) -> int:
@@ -447,6 +512,12 @@ def cmd_predict(args) -> int:
     from .io.trace import Trace
     from .ident.modelfile import model_files
     from .io.traces import read_trace
+    if args.info:
+        _print_info(load_model(args.model), args.model)
+        return 0
+    for flag, value in (("--data", args.data), ("--out", args.out)):
+        if value is None:
+            raise PiezoValueError(f"{flag}: expected a path (needed unless --info), got none")
     jpath, npath = model_files(args.model)
     _check_trace_out("--out", args.out, [("--data", args.data), ("--model", jpath), ("--model", npath)])
     model = load_model(args.model)
@@ -606,15 +677,21 @@ def build_parser() -> argparse.ArgumentParser:
                    "screen finds (each reported) before fitting")
     i.add_argument("--allow-poor", action="store_true", help="exit 0 even when the fit or the data is flagged "
                    "(diverged free run, far outside the training range, worse than ARX; default: exit 3)")
+    i.add_argument("--auto", action="store_true", help="search the structure (lags, delay, extrema, map and its "
+                                                         "size, refinement) by free-run error on validation data "
+                                                         "cut from the fit part; the other structure options are "
+                                                         "ignored")
+    i.add_argument("--budget", default="120s", help="--auto: seconds ('120s') or a number of candidates ('40')")
     i.set_defaults(func=cmd_identify)
     pd = sub.add_parser("predict", help="run a saved model on a trace")
     pd.add_argument("--model", required=True, help="model file base path")
-    pd.add_argument("--data", required=True)
+    pd.add_argument("--data", help="trace file (needed unless --info)")
+    pd.add_argument("--info", action="store_true", help="print the model's structure and its search table, then exit")
     pd.add_argument("--mode", choices=("free-run", "one-step"), default="free-run")
     pd.add_argument("--input", help="input column (default: the one the model was fitted on)")
     pd.add_argument("--output", help="measured output column (initial conditions; needed for one-step)")
     _add_time_options(pd)
-    pd.add_argument("--out", required=True, help="output trace file (.csv, .mat, .h5): not the --data file")
+    pd.add_argument("--out", help="output trace file (.csv, .mat, .h5): not the --data file (needed unless --info)")
     pd.set_defaults(func=cmd_predict)
     v = sub.add_parser("validate", help="errors and health of a saved model on a recorded trace")
     v.add_argument("--model", required=True, help="model file base path")
