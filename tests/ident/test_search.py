@@ -118,3 +118,13 @@ def test_each_round_keeps_the_best_third_by_free_run_error_not_one_step():
     by_one = {s for s, o, f in sorted(r0, key=lambda t: t[1])[:9]}
     assert by_free != by_one  # the data tells the two rules apart
     assert promoted == by_free
+
+
+def test_a_spent_time_budget_stops_the_search_and_refits_the_best_on_the_whole_training_part():
+    u, y, clean = _arx22()
+    r = search(u, y, dt=DT, budget_s=1e-9, test=0.3, grid=ARX_GRID)
+    # every fit outlasts 1 ns: round 0 fits one candidate on a ninth of the data, then it is refitted on all
+    assert len(r.table) == 1 and r.table[0]["round"] == 1
+    n_fit = int(round(u.size * 0.7))
+    n_train = n_fit - int(round(n_fit * 0.3))
+    assert r.model.training_["n_samples"] == n_train

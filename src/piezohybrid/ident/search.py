@@ -141,7 +141,8 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
         Sampling interval [s].
     budget_s : float, optional
         Time budget [s]: round 0 stops launching fits after 1/R of it, the
-        search after all of it (the best of the highest round reached wins).
+        rounds after all of it; the best of the highest round reached is then
+        refitted on the whole training part if it was not yet.
     max_candidates : int, optional
         Number of structures tried (rows of the table), exactly, unless the
         grid has fewer. Default: 27 without a time budget, the whole grid
@@ -196,9 +197,15 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
             r += 1
         return r
 
-    def fit(i, rnd, total):
+    def fraction(rnd, total):
+        """Fraction of the training part fitted in round ``rnd`` of ``total`` (1 in the last round)."""
         # holdout of the sub-record at most 0.85 (IdentifyOptions accepts up to 0.9)
-        frac = min(1.0, max(MIN_FRACTION, n_val * (1.0 / 0.85 - 1.0) / n_train, float(ETA) ** -(total - 1 - rnd)))
+        return min(1.0, max(MIN_FRACTION, n_val * (1.0 / 0.85 - 1.0) / n_train, float(ETA) ** -(total - 1 - rnd)))
+
+    full = [False] * len(cands)  # fitted on the whole training part
+
+    def fit(i, rnd, frac):
+        full[i] = frac >= 1.0
         k0 = n_train - int(round(n_train * frac))
         o = cands[i]
         o = replace(o, holdout=n_val / (n_fit - k0), epochs=max(2, int(round(o.epochs * frac))),
@@ -226,7 +233,7 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
     for i in range(len(cands)):  # round 0
         if budget_s is not None and alive and time.perf_counter() - start > budget_s / total:
             break
-        fit(i, 0, total)
+        fit(i, 0, fraction(0, total))
         alive.append(i)
     if len(alive) < len(cands):  # a time budget cut the list: the table holds what was tried
         rows, cands, scores, models = rows[:len(alive)], cands[:len(alive)], scores[:len(alive)], models[:len(alive)]
@@ -241,10 +248,13 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
         for i in keep:
             if budget_s is not None and done and time.perf_counter() - start > budget_s:
                 break
-            fit(i, rnd, total)
+            fit(i, rnd, fraction(rnd, total))
             done.append(i)
         alive = done
     best = min(alive, key=lambda i: (scores[i], i))
+    if not full[best] and models[best] is not None:  # a time budget cut the rounds: refit the best on all of it
+        rnd += 1
+        fit(best, rnd, 1.0)
     if models[best] is None:
         raise PiezoValueError(f"search: expected at least one candidate to fit, got {len(rows)} failures; "
                               f"first error: {rows[0]['error']}")
