@@ -410,7 +410,8 @@ def _auto_search(args, opts, u, y, tr):
     print(f"searching the structure on the first {1 - opts.holdout:.0%} of {args.data} (budget "
           f"{args.budget}; scored by free-run error on the last 30 % of that part)", flush=True)
     found = search(u, y, dt=tr.dt, budget_s=budget_s, max_candidates=max_candidates, test=opts.holdout,
-                   base=opts, seed=opts.seed)
+                   base=opts, seed=opts.seed, log=lambda line: print(f"piezohybrid: search: {line}", file=sys.stderr,
+                                                                     flush=True))
     if found.test is None:
         raise PiezoValueError("--data: expected finite samples in the held-out test part "
                               "(--clean interpolates non-finite samples)")
