@@ -128,3 +128,11 @@ def test_a_spent_time_budget_stops_the_search_and_refits_the_best_on_the_whole_t
     n_fit = int(round(u.size * 0.7))
     n_train = n_fit - int(round(n_fit * 0.3))
     assert r.model.training_["n_samples"] == n_train
+
+
+def test_a_search_where_no_candidate_fits_names_the_first_error():
+    u, y, _ = _arx22(n=200)
+    grid = dict(ARX_GRID, input_lags=(60,), output_lags=(60,))  # longer than the training part
+    with pytest.raises(ValueError, match=r"search: expected at least one candidate to fit, got 2 failures; "
+                                         r"first error: data: expected at least"):
+        search(u, y, dt=DT, max_candidates=2, grid=grid)

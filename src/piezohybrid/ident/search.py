@@ -255,9 +255,12 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
     if not full[best] and models[best] is not None:  # a time budget cut the rounds: refit the best on all of it
         rnd += 1
         fit(best, rnd, 1.0)
-    if models[best] is None:
-        raise PiezoValueError(f"search: expected at least one candidate to fit, got {len(rows)} failures; "
-                              f"first error: {rows[0]['error']}")
+    if models[best] is None:  # its last fit failed: the best fitted candidate of the highest round instead
+        fitted = [i for i in range(len(rows)) if models[i] is not None]
+        if not fitted:
+            raise PiezoValueError(f"search: expected at least one candidate to fit, got {len(rows)} failures; "
+                                  f"first error: {rows[0]['error']}")
+        best = min(fitted, key=lambda i: (-rows[i]["round"], scores[i], i))
     order = sorted(range(len(rows)), key=lambda i: (-rows[i]["round"], scores[i], i))
     table = [rows[i] for i in order]
     model = models[best]
