@@ -140,7 +140,7 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
     dt : float
         Sampling interval [s].
     budget_s : float, optional
-        Time budget [s]: round 0 stops launching fits after 1/R of it, the
+        Time budget [s]: round 0 stops launching fits after 1/min(R, 3) of it, the
         rounds after all of it; the best of the highest round reached is then
         refitted on the whole training part if it was not yet.
     max_candidates : int, optional
@@ -231,7 +231,9 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
     total = n_rounds(len(cands))
     alive = []
     for i in range(len(cands)):  # round 0
-        if budget_s is not None and alive and time.perf_counter() - start > budget_s / total:
+        # each round costs about as much as round 0 (a third of the candidates on three times the data); a grid cut
+        # by time has a few rounds, so round 0 gets a third of the budget at most
+        if budget_s is not None and alive and time.perf_counter() - start > budget_s / min(total, 3):
             break
         fit(i, 0, fraction(0, total))
         alive.append(i)
