@@ -287,7 +287,7 @@ def test_reproduce_out_interrupted_keeps_the_old_report(tmp_path, capsys, monkey
     old = (out / "results.json").read_text()
     import piezohybrid.report.html as rh
 
-    def half(results, out_dir, figures=True):
+    def half(results, out_dir, figures=True, provenance_info=None):
         (Path(out_dir) / "results.json").write_text("half")
         raise KeyboardInterrupt
 
