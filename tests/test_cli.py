@@ -328,3 +328,13 @@ def test_simulate_sensorless_drive(capsys, tmp_path, estimator):
                         reference_kind="displacement", ts=1e-5, seed=0)
     np.testing.assert_array_equal(res["x_sensor"], expected["x_sensor"])
     np.testing.assert_array_equal(res["drive_aux"], expected["drive_aux"])
+
+
+def test_the_text_table_prints_a_metric_without_a_value(capsys):
+    # ch5-drift's time_to_rail_s_<drive> is None for a drive that never reaches a rail
+    from piezohybrid.cli import _print_result
+    from piezohybrid.experiments import ExperimentResult
+    _print_result(ExperimentResult("x-1", "t", {"time_to_rail_s_fused": None, "drift": 0.5}, {"drift": 1.0}))
+    out = capsys.readouterr().out
+    assert "time_to_rail_s_fused" in out and out.splitlines()[-2].split()[1:] == ["-", "-"]
+    assert out.splitlines()[-1].split()[1:] == ["0.5", "1"]

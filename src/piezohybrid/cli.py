@@ -115,9 +115,12 @@ def _print_result(res) -> None:
     print(f"\n== {res.id}: {res.title}")
     print(f"   {'metric':34s} {'twin':>12s} {'thesis':>12s}")
     for name, value in res.metrics.items():
-        pub = res.published.get(name)
-        pub_s = f"{pub:12.4g}" if pub is not None else f"{'-':>12s}"
-        print(f"   {name:34s} {value:12.4g} {pub_s}")
+        print(f"   {name:34s} {_cell(value)} {_cell(res.published.get(name))}")
+
+
+def _cell(value) -> str:
+    """A metric for the text table: a number, or '-' where there is none (a rail never reached is None)."""
+    return f"{value:12.4g}" if isinstance(value, (int, float)) else f"{'-':>12s}"
 
 
 def cmd_presets(args) -> int:
