@@ -355,26 +355,71 @@ def _rcond_arg(text):
         raise PiezoValueError(f"--rcond: expected 'auto' or a number in (0, 1), got {text!r}") from None
 
 
+def _json_out(doc) -> None:
+    """--json: one JSON document on stdout (non-finite numbers as null, so any JSON reader takes it)."""
+    from .ident.modelfile import _json_safe
+    print(json.dumps(_json_safe(doc), indent=2, allow_nan=False))
+
+
+def _metric_lines(met: dict, unit: str, stream) -> None:
+    for mode in ("one_step", "free_run"):
+        m = met[mode]
+        div = f"  (diverged at sample {m['diverged_at']})" if m.get("diverged_at") is not None else ""
+        print(f"  {mode:9s} MAE {m['mae']:.6g} {unit}  RMSE {m['rmse']:.6g} {unit}  NRMSE {m['nrmse']:.4g}  "
+              f"max {m['max_error']:.6g} {unit}{div}", file=stream)
+
+
+#: What identify falls back to when the order estimate cannot run (IdentifyOptions' defaults, ch4.2 eq 17).
+_FALLBACK_STRUCTURE = {"model": "anfis", "input_lags": 2, "output_lags": 3, "delay": 1}
+
+
+def _structure_options(args, u, y) -> dict:
+    """identify's model, lags and delay: the given options, the rest from the data (said on stderr)."""
+    from .ident.workflow import default_structure
+    given = {"model": args.model, "input_lags": args.input_lags, "output_lags": args.output_lags,
+             "delay": args.delay}
+    if args.auto or all(v is not None for v in given.values()):
+        return {k: (_FALLBACK_STRUCTURE[k] if v is None else v) for k, v in given.items()}
+    try:
+        chosen, reason = default_structure(u, y, args.holdout, **given)
+    except PiezoValueError as exc:
+        chosen = {k: (_FALLBACK_STRUCTURE[k] if v is None else v) for k, v in given.items()}
+        reason = (f"structure: the order estimate could not run ({exc}); the defaults: model {chosen['model']}, "
+                  f"input lags {chosen['input_lags']}, output lags {chosen['output_lags']}, delay {chosen['delay']}")
+    print(f"piezohybrid: {reason} (--model, --input-lags, --output-lags and --delay set them)", file=sys.stderr,
+          flush=True)
+    return chosen
+
+
+def _identify_options(args, structure: dict):
+    """IdentifyOptions of identify's options with the structure (model, lags, delay) given."""
+    from .ident.workflow import IdentifyOptions
+    return IdentifyOptions(model=structure["model"], input_lags=structure["input_lags"],
+                           output_lags=structure["output_lags"], delay=structure["delay"], extrema=args.extrema,
+                           threshold=args.threshold, holdout=args.holdout, radius=args.radius, accept=args.accept,
+                           reject=args.reject, epochs=args.epochs, hidden=args.hidden, seed=args.seed,
+                           rcond=_rcond_arg(args.rcond), refine=args.refine)
+
+
 def cmd_identify(args) -> int:
+    from .ident.fitprogress import fit_progress
     from .ident.modelfile import save_model
-    from .ident.workflow import IdentifyOptions, fit_length, identify_trace
+    from .ident.workflow import fit_length, identify_trace
     from .io.traces import read_trace
     if args.out:
         _check_model_out(args.out, [("--data", args.data)])
     from .report.progress import Progress
-    # a bar on a terminal only: the per-step lines off a terminal would mix with the notices on stderr that
-    # tests/io/test_recordings.py reads (left for its owner)
-    bar = Progress(2, "identify", "bar" if sys.stderr.isatty() and not args.quiet else "quiet")
+    text = sys.stderr if args.json else sys.stdout  # the human-readable lines; stdout holds only JSON with --json
+    mode = "quiet" if args.quiet else "auto"  # a bar on a terminal, a line per step otherwise (stderr)
+    bar = Progress(3, "identify", mode)
     bar.start(f"reading {args.data}")
     tr = _read_io_trace(read_trace, args.data, [args.input, args.output], args)
     bar.step(f"read {tr.n_samples} samples")
-    bar.start(f"fitting {args.model}" + (" and refining" if args.refine else ""))
-    opts = IdentifyOptions(model=args.model, input_lags=args.input_lags, output_lags=args.output_lags,
-                           delay=args.delay, extrema=args.extrema, threshold=args.threshold, holdout=args.holdout,
-                           radius=args.radius, accept=args.accept, reject=args.reject, epochs=args.epochs,
-                           hidden=args.hidden, seed=args.seed, rcond=_rcond_arg(args.rcond), refine=args.refine)
     from .ident.health import clean, fit_health, screen, training_ranges
-    opts.validate()
+    if args.rcond is not None and args.model is None:
+        args.model = _FALLBACK_STRUCTURE["model"]  # a consequent cutoff is for the fuzzy maps only
+    _identify_options(args, {k: (_FALLBACK_STRUCTURE[k] if getattr(args, k) is None else getattr(args, k))
+                             for k in _FALLBACK_STRUCTURE}).validate()  # every option checked before any work
     cols = {args.input: tr[args.input], args.output: tr[args.output]}
     warnings = []
     rep = screen(cols)
@@ -386,14 +431,23 @@ def cmd_identify(args) -> int:
         warnings += [f"data screen: {x}" for x in rep.lines() if "saturated" in x]
     else:
         warnings += [f"data screen: {x} (--clean interpolates outliers and non-finite samples)" for x in rep.lines()]
+    bar.start("choosing the structure")
+    structure = _structure_options(args, cols[args.input], cols[args.output])
+    bar.step(f"structure {structure['model']} u{structure['input_lags']} y{structure['output_lags']} "
+             f"d{structure['delay']}")
+    opts = _identify_options(args, structure)
+    opts.validate()
+    bar.start(f"fitting {opts.model}" + (" and refining" if args.refine else ""))
     found = None
     try:
-        if args.auto:
-            found = _auto_search(args, opts, cols[args.input], cols[args.output], tr)
-            model, met, opts = found.model, found.test, found.options
-        else:
-            model, met = identify_trace(cols[args.input], cols[args.output], tr.dt, opts)
-        bar.step(f"fitted {args.model}" + (", refined" if args.refine else "") + ", validated")
+        # the search reports each candidate itself; its fits' epochs would drown that
+        with fit_progress("quiet" if args.auto else mode):
+            if args.auto:
+                found = _auto_search(args, opts, cols[args.input], cols[args.output], tr, text)
+                model, met, opts = found.model, found.test, found.options
+            else:
+                model, met = identify_trace(cols[args.input], cols[args.output], tr.dt, opts)
+        bar.step(f"fitted {opts.model}" + (", refined" if opts.refine else "") + ", validated")
     finally:
         bar.close()
     model.set_signals(args.input, tr.unit(args.input), args.output, tr.unit(args.output))
@@ -406,24 +460,32 @@ def cmd_identify(args) -> int:
         cut_text += (f", refined for free run: training RMSE {ref['free_run_rmse_before']:.4g} -> "
                      f"{ref['free_run_rmse_after']:.4g}")
     print(f"{opts.model} NARX fitted on {args.data} ({tr.n_samples} samples at dt = {tr.dt:g} s{cut_text}); "
-          f"held-out last {args.holdout:.0%}:")
-    for mode in ("one_step", "free_run"):
-        m = met[mode]
-        div = f"  (diverged at sample {m['diverged_at']})" if m.get("diverged_at") is not None else ""
-        print(f"  {mode:9s} MAE {m['mae']:.6g} {unit}  RMSE {m['rmse']:.6g} {unit}  NRMSE {m['nrmse']:.4g}  "
-              f"max {m['max_error']:.6g} {unit}{div}")
+          f"held-out last {args.holdout:.0%}:", file=text)
+    _metric_lines(met, unit, text)
     n_fit = fit_length(tr.n_samples, opts.holdout)
     health = fit_health(model, cols[args.input], cols[args.output], n_fit, met)
     model.training_["ranges"] = training_ranges(cols[args.input][:n_fit], cols[args.output][:n_fit])
     warnings += health.problems
     model.training_["health"] = {"problems": warnings, **health.details}
+    paths, csv_path = (), None
     if args.out:
         paths = save_model(model, args.out)
-        print("model written to " + " and ".join(str(p) for p in paths))
+        print("model written to " + " and ".join(str(p) for p in paths), file=text)
         if found is not None:
             from .ident.search import write_table
-            csv_path = paths[0].with_name(paths[0].name[:-len(".json")] + ".search.csv")
-            print(f"search table written to {write_table(found.table, csv_path)}")
+            csv_path = write_table(found.table, paths[0].with_name(paths[0].name[:-len(".json")] + ".search.csv"))
+            print(f"search table written to {csv_path}", file=text)
+    if args.json:
+        spec = model.spec
+        _json_out({"data": str(args.data), "n_samples": tr.n_samples, "dt": tr.dt, "model": opts.model,
+                   "structure": {"input_lags": spec.input_lags, "output_lags": spec.output_lags, "delay": spec.delay,
+                                 "extrema": opts.extrema, "features": spec.feature_names()},
+                   "chosen_by": "search" if found is not None else (
+                       "given" if None not in (args.model, args.input_lags, args.output_lags, args.delay)
+                       else "order estimate"),
+                   "holdout": args.holdout, "held_out": met, "unit": tr.unit(args.output) or None,
+                   "model_files": [str(p) for p in paths], "search_table": None if csv_path is None else str(csv_path),
+                   "warnings": warnings})
     return _report_health(warnings, args.allow_poor, "the model is written, so it can be inspected")
 
 
@@ -445,12 +507,12 @@ def _budget_arg(text: str) -> tuple[float | None, int | None]:
                           f"got {text!r}")
 
 
-def _auto_search(args, opts, u, y, tr):
+def _auto_search(args, opts, u, y, tr, text=sys.stdout):
     """identify --auto: the structure search of ident.search on the fit part; the test part is the holdout."""
     from .ident.search import search, table_lines
     budget_s, max_candidates = _budget_arg(args.budget)
     print(f"searching the structure on the first {1 - opts.holdout:.0%} of {args.data} (budget "
-          f"{args.budget}; scored by free-run error on the last 30 % of that part)", flush=True)
+          f"{args.budget}; scored by free-run error on the last 30 % of that part)", file=text, flush=True)
     found = search(u, y, dt=tr.dt, budget_s=budget_s, max_candidates=max_candidates, test=opts.holdout,
                    base=opts, seed=opts.seed, log=lambda line: print(f"piezohybrid: search: {line}", file=sys.stderr,
                                                                      flush=True))
@@ -458,8 +520,8 @@ def _auto_search(args, opts, u, y, tr):
         raise PiezoValueError("--data: expected finite samples in the held-out test part "
                               "(--clean interpolates non-finite samples)")
     for line in table_lines(found.table, tr.unit(args.output) or ""):
-        print("  " + line)
-    print(f"chosen structure: {found.model.training_['search']['chosen']}")
+        print("  " + line, file=text)
+    print(f"chosen structure: {found.model.training_['search']['chosen']}", file=text)
     return found
 
 
@@ -494,16 +556,29 @@ def _report_health(warnings, allow_poor: bool, note: str) -> int:
     return 0
 
 
+#: validate warns when more than this share of a record's free run has a regressor outside its training range.
+EXTRAPOLATION_WARN = 0.0
+
+
+def _extrapolation_text(ext: dict, top: int = 4) -> str:
+    """'12.5 % of the free run's samples (y[k-1] 12.5 %, u[k-1] 3 %, ...)': the regressors most often outside."""
+    worst = sorted(((f, n) for n, f in ext["per_feature"].items() if f > 0), reverse=True)
+    parts = ", ".join(f"{n} {f:.3g}" for f, n in worst[:top]) + (", ..." if len(worst) > top else "")
+    return f"{ext['overall']:.3g} of the free run's {ext['n_samples']} samples" + (f" ({parts})" if parts else "")
+
+
 def cmd_validate(args) -> int:
-    """One-step and free-run errors of a saved model on a recording, and its health there."""
+    """One-step and free-run errors of a saved model on each recording given, its extrapolation and health there."""
     import numpy as np
 
     from .ident.health import fit_health, screen
     from .ident.modelfile import load_model
     from .ident.narx import NarxModel
-    from .ident.validation import validate
+    from .ident.validation import RANGES_KEY, validate
     from .ident.workflow import fit_length
     from .io.traces import read_trace
+    from .report.progress import Progress
+    text = sys.stderr if args.json else sys.stdout
     model = load_model(args.model)
     if not isinstance(model, NarxModel):
         raise PiezoValueError(f"--model: expected a NARX model file, got a {type(model).__name__}")
@@ -512,31 +587,58 @@ def cmd_validate(args) -> int:
     out_name = args.output or meta.get("output_name")
     if not in_name or not out_name:
         raise PiezoValueError("--input/--output: expected the input and output columns (the model file names none)")
-    tr = _read_io_trace(read_trace, args.data, [in_name, out_name], args)
-    if model.dt is not None and abs(tr.dt / model.dt - 1.0) > 1e-6:
-        raise PiezoValueError(f"--data: sampling interval {tr.dt:g} s differs from the model's dt = {model.dt:g} s")
-    u = _in_model_unit("--input", in_name, tr[in_name], tr.unit(in_name), meta.get("input_unit"))
-    y = _in_model_unit("--output", out_name, tr[out_name], tr.unit(out_name), meta.get("output_unit"))
-    u, y = np.asarray(u, dtype=float), np.asarray(y, dtype=float)
-    met = validate(model, u, y)
-    unit = meta.get("output_unit") or "output units"
-    print(f"{model.kind_} NARX model {args.model} on {args.data} ({tr.n_samples} samples):")
-    for mode in ("one_step", "free_run"):
-        m = met[mode]
-        div = f"  (diverged at sample {m['diverged_at']})" if m.get("diverged_at") is not None else ""
-        print(f"  {mode:9s} MAE {m['mae']:.6g} {unit}  RMSE {m['rmse']:.6g} {unit}  NRMSE {m['nrmse']:.4g}  "
-              f"max {m['max_error']:.6g} {unit}{div}")
-    warnings = [f"data screen: {x}" for x in screen({in_name: u, out_name: y}).lines()]
-    if met["free_run"]["diverged_at"] is not None:
-        warnings.append(f"the free run diverged at sample {met['free_run']['diverged_at']}")
-    n_fit = fit_length(u.size, 0.3)
-    held = validate(model, u[n_fit:], y[n_fit:])
-    health = fit_health(model, u, y, n_fit, held, ranges=model.training_.get("ranges"))
-    warnings += [p for p in health.problems if not (p.startswith("the held-out free run diverged")
-                                                   and met["free_run"]["diverged_at"] is not None)]
+    has_ranges = model.training_.get(RANGES_KEY) is not None
+    if not has_ranges:
+        print("piezohybrid: note: the model file holds no training range of the regressors (saved before it was "
+              "recorded): the free run's extrapolation is not checked; fit it again with identify to have it",
+              file=sys.stderr)
     if model.training_.get("ranges") is None:
         print("piezohybrid: note: the model file holds no training range (saved before it was recorded): "
               "not checked", file=sys.stderr)
+    unit = meta.get("output_unit") or "output units"
+    warnings, records = [], []
+    several = len(args.data) > 1
+    with Progress(len(args.data), "validate", "quiet" if args.quiet else "auto") as bar:
+        for path in args.data:
+            bar.start(str(path))
+            tr = _read_io_trace(read_trace, path, [in_name, out_name], args)
+            if model.dt is not None and abs(tr.dt / model.dt - 1.0) > 1e-6:
+                raise PiezoValueError(f"--data {path}: sampling interval {tr.dt:g} s differs from the model's "
+                                      f"dt = {model.dt:g} s")
+            u = _in_model_unit("--input", in_name, tr[in_name], tr.unit(in_name), meta.get("input_unit"))
+            y = _in_model_unit("--output", out_name, tr[out_name], tr.unit(out_name), meta.get("output_unit"))
+            u, y = np.asarray(u, dtype=float), np.asarray(y, dtype=float)
+            met = validate(model, u, y)
+            print(f"{model.kind_} NARX model {args.model} on {path} ({tr.n_samples} samples):", file=text)
+            _metric_lines(met, unit, text)
+            where = f"{path}: " if several else ""
+            ext = met["extrapolation"]
+            if ext is not None:
+                print(f"  free run outside the training range of the regressors: {_extrapolation_text(ext)}",
+                      file=text)
+                if ext["overall"] > EXTRAPOLATION_WARN:
+                    print(f"piezohybrid: warning: {where}extrapolation: the free run leaves the training range of "
+                          f"the regressors on {_extrapolation_text(ext)}; the map is used where it was not fitted",
+                          file=sys.stderr)
+            rec_warn = [f"data screen: {x}" for x in screen({in_name: u, out_name: y}).lines()]
+            if met["free_run"]["diverged_at"] is not None:
+                rec_warn.append(f"the free run diverged at sample {met['free_run']['diverged_at']}")
+            n_fit = fit_length(u.size, 0.3)
+            held = validate(model, u[n_fit:], y[n_fit:])
+            health = fit_health(model, u, y, n_fit, held, ranges=model.training_.get("ranges"))
+            rec_warn += [p for p in health.problems if not (p.startswith("the held-out free run diverged")
+                                                            and met["free_run"]["diverged_at"] is not None)]
+            warnings += [where + w for w in rec_warn]
+            records.append({"data": str(path), "n_samples": tr.n_samples, "one_step": met["one_step"],
+                            "free_run": met["free_run"], "extrapolation": ext, "warnings": rec_warn})
+            bar.step(f"{path}: free-run RMSE {met['free_run']['rmse']:.4g} {unit}")
+    if several:
+        worst = max(records, key=lambda r: r["free_run"]["rmse"])
+        print(f"free-run RMSE over {len(records)} records: " + ", ".join(
+            f"{r['free_run']['rmse']:.4g}" for r in records) + f" {unit} (largest on {worst['data']})", file=text)
+    if args.json:
+        _json_out({"model": str(args.model), "kind": model.kind_, "unit": meta.get("output_unit"),
+                   "training_ranges_recorded": has_ranges, "records": records, "warnings": warnings})
     return _report_health(warnings, args.allow_poor, "the ARX baseline is fitted on the first 70 % of --data")
 
 
@@ -705,10 +807,12 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--input", required=True, help="input column")
     i.add_argument("--output", required=True, help="output column")
     _add_time_options(i)
-    i.add_argument("--model", choices=("anfis", "fuzzy", "semilinear", "arx"), default="anfis")
-    i.add_argument("--input-lags", type=int, default=2, help="r_u: u(k-d) ... u(k-d-r_u)")
-    i.add_argument("--output-lags", type=int, default=3, help="r_y: y(k-1) ... y(k-r_y)")
-    i.add_argument("--delay", type=int, default=1, help="d [samples]")
+    i.add_argument("--model", choices=("anfis", "fuzzy", "semilinear", "arx"), default=None,
+                   help="the static map (default: arx if the order estimate finds the data linear, else anfis)")
+    i.add_argument("--input-lags", type=int, default=None, help="r_u: u(k-d) ... u(k-d-r_u) (default: estimated "
+                   "from the fit part of the data, and said on stderr)")
+    i.add_argument("--output-lags", type=int, default=None, help="r_y: y(k-1) ... y(k-r_y) (default: estimated)")
+    i.add_argument("--delay", type=int, default=None, help="d [samples] (default: estimated)")
     i.add_argument("--extrema", choices=("none", "u", "both"), default="none", help="last-extremum features")
     i.add_argument("--threshold", type=float, help="extremum threshold [input units] (default 1 %% of range)")
     i.add_argument("--holdout", type=float, default=0.3, help="fraction at the end kept for validation")
@@ -728,6 +832,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--allow-poor", action="store_true", help="exit 0 even when the fit or the data is flagged "
                    "(diverged free run, far outside the training range, worse than ARX; default: exit 3)")
     i.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    i.add_argument("--json", action="store_true", help="print the result as JSON on stdout (the text on stderr)")
     i.add_argument("--auto", action="store_true", help="search the structure (lags, delay, extrema, map and its "
                                                          "size, refinement) by free-run error on validation data "
                                                          "cut from the fit part; the other structure options are "
@@ -746,11 +851,14 @@ def build_parser() -> argparse.ArgumentParser:
     pd.set_defaults(func=cmd_predict)
     v = sub.add_parser("validate", help="errors and health of a saved model on a recorded trace")
     v.add_argument("--model", required=True, help="model file base path")
-    v.add_argument("--data", required=True, help="trace file")
+    v.add_argument("--data", required=True, nargs="+", metavar="FILE",
+                   help="trace file(s): held-out records, each validated in free run")
     v.add_argument("--input", help="input column (default: the one the model was fitted on)")
     v.add_argument("--output", help="output column (default: the one the model was fitted on)")
     _add_time_options(v)
     v.add_argument("--allow-poor", action="store_true", help="exit 0 even when the fit is flagged (default: exit 3)")
+    v.add_argument("--json", action="store_true", help="print the results as JSON on stdout (the text on stderr)")
+    v.add_argument("--quiet", action="store_true", help="no progress on stderr")
     v.set_defaults(func=cmd_validate)
     b = sub.add_parser("bench", help="speed of the compiled loop against plain Python and python-control")
     b.add_argument("--json", action="store_true")

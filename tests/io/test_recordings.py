@@ -4,6 +4,8 @@ The step of a time column is the median of its differences, its jitter max |diff
 it is accepted up to ``time_tolerance`` (default 1 % of the step). Gaps (a difference of 1.5
 steps or more) are reported by index. A given dt is used instead of the time column, with a notice.
 """
+import re
+
 import numpy as np
 import pytest
 
@@ -107,11 +109,23 @@ def test_uniform_time_base_error_states_the_options():
 
 # ----------------------------------------------------------------------------- through the command line
 
+#: A progress line of identify off a terminal (report/progress.py): '<what>: [i/n] <label> (<t> s elapsed)'.
+_PROGRESS = re.compile(r"^[\w ]+: \[\d+/\d+\] .* \(\d+\.\d s elapsed\)$")
+
+
 def _identify(capsys, path, *extra):
+    """identify with the system's structure given; stderr without its progress lines (checked to be only those)."""
     code = main(["identify", "--data", str(path), "--input", "u", "--output", "y", "--model", "arx",
-                 "--input-lags", "0", "--output-lags", "2", *extra])
+                 "--input-lags", "0", "--output-lags", "2", "--delay", "1", *extra])
     out, err = capsys.readouterr()
-    return code, out, err
+    lines = err.splitlines(keepends=True)
+    progress = [x for x in lines if _PROGRESS.match(x.rstrip("\n"))]
+    assert not any(_PROGRESS.match(x) for x in out.splitlines())  # progress never on stdout
+    if "--quiet" in extra:
+        assert progress == []  # nothing with --quiet
+    elif code == 0:
+        assert progress and progress[-1].startswith("identify: [3/3] fitted arx")
+    return code, out, "".join(x for x in lines if x not in progress)
 
 
 def _free_run_nrmse(out):
@@ -147,6 +161,8 @@ def test_identify_refuses_5_percent_jitter_and_says_what_to_do(tmp_path, capsys,
     # either option makes it load: a larger tolerance, or a given dt (which the CLI says it used)
     code, out, err = _identify(capsys, path, "--time-tolerance", "0.06")
     assert code == 0 and "at dt = 0.0005 s" in out and err == ""
+    code, out, err = _identify(capsys, path, "--time-tolerance", "0.06", "--quiet")
+    assert code == 0 and "at dt = 0.0005 s" in out and err == ""  # --quiet: stderr is empty
     code, out, err = _identify(capsys, path, "--dt", "5e-4")
     assert code == 0 and "at dt = 0.0005 s" in out
     assert err.startswith("piezohybrid: note: bad.csv: dt = 0.0005 s given: used instead of the time column 'time'")

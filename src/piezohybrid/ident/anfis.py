@@ -42,6 +42,7 @@ from numba import njit, prange
 from piezohybrid._docstrings import shared_params
 from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_finite, require_int, \
     require_model_dict, require_positive, require_signal
+from piezohybrid.ident.fitprogress import fit_bar
 from piezohybrid.ident.sugeno import (
     SugenoFIS,
     _finite_matrix,
@@ -268,34 +269,37 @@ class Anfis:
         train, check, steps = [], [], []
         best_score, best = np.inf, None
         last_dec = last_inc = 0
-        for epoch in range(n_epochs):
-            W = normalised_weights(C, S, A)
-            Q = np.ascontiguousarray(_solve_lstsq(consequent_design(W, A), t, self.rcond).reshape(C.shape[0], -1))
-            E, gC, gS = _gradient(C, S, Q, A, t, W)
-            rmse = float(np.sqrt(E / t.size))
-            train.append(rmse)
-            if has_check:
-                _, _, yc = _forward(C, S, Q, Ac)
-                crmse = float(np.sqrt(np.mean((yc - tc) ** 2)))
-            else:
-                crmse = np.nan
-            check.append(crmse)
-            score = crmse if has_check else rmse
-            if score < best_score:
-                best_score, best = score, (epoch, C.copy(), S.copy(), Q.copy())
-            step, last_dec, last_inc = step_size_update(train, step, last_dec, last_inc, inc, dec)
-            steps.append(step)
-            if self.verbose and (epoch % every == 0 or epoch == n_epochs - 1):
-                msg = f"anfis: epoch {epoch + 1}/{n_epochs}  train RMSE {rmse:.6g}"
+        with fit_bar(n_epochs, "anfis epochs") as bar:  # silent unless the command line asked for progress
+            for epoch in range(n_epochs):
+                W = normalised_weights(C, S, A)
+                Q = np.ascontiguousarray(_solve_lstsq(consequent_design(W, A), t, self.rcond).reshape(C.shape[0], -1))
+                E, gC, gS = _gradient(C, S, Q, A, t, W)
+                rmse = float(np.sqrt(E / t.size))
+                train.append(rmse)
                 if has_check:
-                    msg += f"  check RMSE {crmse:.6g}"
-                print(msg + f"  step {step:.4g}", file=sys.stderr, flush=True)
-            if rmse <= tol:
-                break
-            norm = float(np.sqrt(np.sum(gC * gC) + np.sum(gS * gS)))
-            if norm > 0.0 and epoch < n_epochs - 1:
-                C -= (step / norm) * gC
-                S = np.maximum(S - (step / norm) * gS, s_floor)
+                    _, _, yc = _forward(C, S, Q, Ac)
+                    crmse = float(np.sqrt(np.mean((yc - tc) ** 2)))
+                else:
+                    crmse = np.nan
+                check.append(crmse)
+                score = crmse if has_check else rmse
+                if score < best_score:
+                    best_score, best = score, (epoch, C.copy(), S.copy(), Q.copy())
+                step, last_dec, last_inc = step_size_update(train, step, last_dec, last_inc, inc, dec)
+                steps.append(step)
+                if self.verbose and (epoch % every == 0 or epoch == n_epochs - 1):
+                    msg = f"anfis: epoch {epoch + 1}/{n_epochs}  train RMSE {rmse:.6g}"
+                    if has_check:
+                        msg += f"  check RMSE {crmse:.6g}"
+                    print(msg + f"  step {step:.4g}", file=sys.stderr, flush=True)
+                bar.step(f"epoch {epoch + 1}: train RMSE {rmse:.4g}"
+                         + (f", check RMSE {crmse:.4g}" if has_check else ""))
+                if rmse <= tol:
+                    break
+                norm = float(np.sqrt(np.sum(gC * gC) + np.sum(gS * gS)))
+                if norm > 0.0 and epoch < n_epochs - 1:
+                    C -= (step / norm) * gC
+                    S = np.maximum(S - (step / norm) * gS, s_floor)
 
         epoch, Cb, Sb, Qb = best
         self.model_ = SugenoFIS(Cb, Sb, Qb, init.input_names, init.output_name)

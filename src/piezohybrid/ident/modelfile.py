@@ -389,6 +389,19 @@ def _rebuild_estimator(kind: str, est_doc: dict, arrays: dict):
     return _ESTIMATOR_CLASSES[kind].from_dict(est)
 
 
+def _check_training_ranges(jpath: Path, model: NarxModel) -> None:
+    """The regressors' training ranges in "training" (identify writes them) must fit the spec; files saved
+    before they were recorded have none (``validate`` then says it cannot check extrapolation)."""
+    from .validation import RANGES_KEY, _check_ranges
+    ranges = model.training_.get(RANGES_KEY)
+    if ranges is None:
+        return
+    try:
+        _check_ranges(ranges, model.spec.feature_names())
+    except (PiezoValueError, TypeError, ValueError) as exc:
+        raise ModelFileError(f"{jpath}: 'training'.{RANGES_KEY}: {str(exc).split(': ', 1)[-1]}") from None
+
+
 def load_model(path):
     """Read a model written by :func:`save_model`.
 
@@ -425,6 +438,7 @@ def load_model(path):
     except (PiezoValueError, PiezoTypeError, KeyError, TypeError, ValueError) as exc:
         what = f"missing key {exc.args[0]!r}" if isinstance(exc, KeyError) else str(exc)
         raise ModelFileError(f"{jpath}: invalid {kind!r} model description: {what}") from None
+    _check_training_ranges(jpath, model)
     flat = model.estimator_.to_flat()
     if flat.shape != arrays["kernel_params"].shape or not np.array_equal(flat, arrays["kernel_params"]):
         raise ModelFileError(f"{npath}: array 'kernel_params' disagrees with the parameters rebuilt from the files")

@@ -2,20 +2,26 @@
 
 What ``identify`` uses when no structure option is given (issue 15 item 3). The NARX
 regressor of ch2 eq 2.9 (``u[k-d] .. u[k-d-r_u]``, ``y[k-1] .. y[k-r_y]``) is scored for
-every (d, r_u, r_y) of a small grid by the **one-step validation error of a quadratic
-map** of those regressors (constant, linear and all pairwise products, ch2 sec 2.3's
-polynomial NARX), fitted by least squares on the first part of the rows and scored on
-the last part. The chosen structure is the one with the **fewest regressors** whose
-validation RMSE is within ``tolerance`` of the best one (plus an absolute floor of
-``FLOOR`` of the output's standard deviation, for noise-free data), ties broken by the
-error: a regressor that is missing leaves an error that no other lag removes, one too
-many lowers the error by no more than the noise it fits.
+every (d, r_u, r_y) of a small grid by the **free-run** validation error (ch4.2 eq 16) of
+a linear and of a quadratic map of those regressors (constant, linear and all pairwise
+products: a polynomial NARX), each fitted by least squares on the first part of the
+record and simulated over the last part. A candidate's error is the smaller of the two.
+The chosen structure is the one with the **fewest regressors** whose error is within
+``tolerance`` of the best one (plus an absolute floor of ``FLOOR`` of the output's
+standard deviation, for noise-free data), ties broken by the error: a regressor that is
+missing leaves an error no other lag removes, one too many lowers it by little.
 
-The quadratic map is fitted once for the largest regressor set: its Gram matrices on
-the fit and validation rows hold every candidate's normal equations as a sub-block, so
-each candidate is a small solve, not a pass over the data. The comparison of the
-linear and the quadratic map at the chosen orders says whether the recording looks
-linear (then ARX is the sensible map).
+Why free run and not one-step: with measurement noise on the output, more output lags
+keep lowering the one-step error (they model the noise, ch4.2 Table 1's lesson), while the
+free-run error of an over-ordered model stays at the noise level.
+
+The quadratic map is fitted once for the largest regressor set: its Gram matrix holds
+every candidate's normal equations as a sub-block, so each candidate is a small solve
+and one compiled simulation (:func:`_quadratic_free_run`), not a pass over the data.
+The comparison of the linear and the quadratic map at the chosen orders says whether
+the recording looks linear (then ARX is the sensible map). The estimate is quick, not
+exhaustive: terms that change the free-run error by less than ``tolerance`` are left
+out; ``identify --auto`` searches further.
 
 All errors here are on the standardised output (divide by its standard deviation), so
 they are fractions of that standard deviation.
@@ -75,9 +81,9 @@ class OrderEstimate:
         """One line: what was picked and why."""
         gain = 1.0 - self.rmse / self.linear_rmse if self.linear_rmse > 0 else 0.0
         return (f"input lags {self.input_lags}, output lags {self.output_lags}, delay {self.delay}: the fewest "
-                f"regressors whose one-step validation RMSE of a quadratic map ({self.rmse:.3g} of the output's "
+                f"regressors whose free-run validation RMSE ({min(self.rmse, self.linear_rmse):.3g} of the output's "
                 f"std) is within {TOLERANCE:.0%} of the best of {len(self.table)} structures ({self.best_rmse:.3g}); "
-                f"the quadratic terms lower the linear map's error by {max(gain, 0.0):.0%}, so the data look "
+                f"a quadratic map lowers the linear one's error there by {max(gain, 0.0):.0%}, so the data look "
                 + ("linear" if self.linear else "nonlinear"))
 
 

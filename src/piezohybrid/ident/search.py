@@ -19,6 +19,13 @@ over the maps, so a small budget still tries each map), so a search with a
 budget in candidates is deterministic for a seed; a budget in seconds stops
 launching fits when its share of the time is spent.
 
+Extrapolation: a candidate whose free run on the validation part drives its regressors
+outside the range they took on its fit data (:func:`~piezohybrid.ident.validation.extrapolation`)
+is asked for values its map was never fitted on, and may hold by luck on this validation
+part only; its score is the free-run RMSE times ``1 + EXTRAPOLATION_PENALTY * f``, with f the
+fraction of validation samples with any regressor outside, and f is in the table
+(column ``extrapolation``).
+
 Every fit goes through :func:`~piezohybrid.ident.workflow.identify_trace`
 (fit on the first part of the record it is given, validate on the rest).
 """
@@ -43,7 +50,9 @@ __all__ = ["search", "SearchResult", "default_grid", "table_csv", "write_table",
 
 #: Columns of the search table (errors in output units, fit time in seconds).
 TABLE_COLUMNS = ("structure", "model", "input_lags", "output_lags", "delay", "extrema", "hidden", "radius",
-                 "refine", "one_step_rmse", "free_run_rmse", "free_run_nrmse", "fit_s", "round", "error")
+                 "refine", "one_step_rmse", "free_run_rmse", "free_run_nrmse", "extrapolation", "fit_s", "round", "error")
+#: Weight of the extrapolation fraction in a candidate's score (module docstring).
+EXTRAPOLATION_PENALTY = 1.0
 #: Default number of candidates of a search without a budget.
 DEFAULT_CANDIDATES = 27
 #: Fraction of the training part fitted in the first round is at least this (the rest of the halving schedule
@@ -103,7 +112,7 @@ def _row(o: IdentifyOptions) -> dict:
     return {"structure": _structure(o), "model": o.model, "input_lags": o.input_lags, "output_lags": o.output_lags,
             "delay": o.delay, "extrema": o.extrema, "hidden": o.hidden if o.model == "semilinear" else None,
             "radius": o.radius if sized else None, "refine": o.refine, "one_step_rmse": None,
-            "free_run_rmse": None, "free_run_nrmse": None, "fit_s": 0.0, "round": 0, "error": None}
+            "free_run_rmse": None, "free_run_nrmse": None, "extrapolation": None, "fit_s": 0.0, "round": 0, "error": None}
 
 
 def _finite_or_none(x):
@@ -214,12 +223,16 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
         try:
             model, met = identify_trace(u[k0:], y[k0:], dt, o)
             fr = met["free_run"]["rmse"]
-            score = fr if math.isfinite(fr) else math.inf
+            ext = met.get("extrapolation")
+            outside = None if ext is None else ext["overall"]
+            score = fr * (1.0 + EXTRAPOLATION_PENALTY * (outside or 0.0)) if math.isfinite(fr) else math.inf
             rows[i].update(one_step_rmse=_finite_or_none(met["one_step"]["rmse"]), free_run_rmse=_finite_or_none(fr),
-                           free_run_nrmse=_finite_or_none(met["free_run"]["nrmse"]), error=None)
+                           free_run_nrmse=_finite_or_none(met["free_run"]["nrmse"]), extrapolation=outside,
+                           error=None)
         except (PiezoValueError, ArithmeticError, np.linalg.LinAlgError, ValueError) as exc:
             model, score = None, math.inf
-            rows[i].update(one_step_rmse=None, free_run_rmse=None, free_run_nrmse=None, error=str(exc)[:200])
+            rows[i].update(one_step_rmse=None, free_run_rmse=None, free_run_nrmse=None, extrapolation=None,
+                           error=str(exc)[:200])
         rows[i]["fit_s"] = round(rows[i]["fit_s"] + time.perf_counter() - t0, 4)
         rows[i]["round"] = rnd
         scores[i], models[i] = score, model
@@ -306,12 +319,15 @@ def write_table(table, path) -> Path:
 def table_lines(table, unit: str = "") -> list[str]:
     """The search table as aligned text lines (validation errors in ``unit``)."""
     width = max([len("structure")] + [len(r["structure"]) for r in table])
-    out = [f"{'structure':{width}s}  {'one-step RMSE':>13s}  {'free-run RMSE':>13s}  {'fit s':>7s}  round"]
+    out = [f"{'structure':{width}s}  {'one-step RMSE':>13s}  {'free-run RMSE':>13s}  {'outside':>7s}  {'fit s':>7s}  "
+           "round"]
     for r in table:
         one = "failed" if r["one_step_rmse"] is None else format(r["one_step_rmse"], ".4g")
         free = ("failed" if r.get("error") else "diverged") if r["free_run_rmse"] is None \
             else format(r["free_run_rmse"], ".4g")
-        out.append(f"{r['structure']:{width}s}  {one:>13s}  {free:>13s}  {r['fit_s']:7.2f}  {r['round']:5d}")
-    if unit:
-        out[0] += f"   (RMSE in {unit})"
+        ext = "-" if r.get("extrapolation") is None else f"{r['extrapolation']:.1%}"
+        out.append(f"{r['structure']:{width}s}  {one:>13s}  {free:>13s}  {ext:>7s}  {r['fit_s']:7.2f}  "
+                   f"{r['round']:5d}")
+    out[0] += f"   (RMSE in {unit}; " if unit else "   ("
+    out[0] += "outside: share of the free run with a regressor beyond its training range)"
     return out

@@ -523,7 +523,13 @@ def sugeno_from_subclust(X, y, radii=0.5, squash: float = 1.25, accept: float = 
     t = require_signal("y", y)
     if t.size != A.shape[0]:
         raise PiezoValueError(f"y: expected {A.shape[0]} samples (the rows of X), got {t.size}")
-    centres, sigmas = subclust(np.column_stack((A, t)), radii, x_bounds, squash, accept, reject)
-    n = A.shape[1]
-    fis = SugenoFIS(centres[:, :n], sigmas[:n], None, input_names, output_name)
-    return fis.fit_consequents(A, t, rcond)
+    from .fitprogress import fit_bar
+    with fit_bar(2, "fuzzy fit") as bar:  # silent unless the command line asked for progress
+        bar.start(f"subtractive clustering of {A.shape[0]} points")
+        centres, sigmas = subclust(np.column_stack((A, t)), radii, x_bounds, squash, accept, reject)
+        bar.step(f"{centres.shape[0]} clusters")
+        n = A.shape[1]
+        fis = SugenoFIS(centres[:, :n], sigmas[:n], None, input_names, output_name)
+        fis = fis.fit_consequents(A, t, rcond)
+        bar.step(f"consequents of {centres.shape[0]} rules")
+    return fis

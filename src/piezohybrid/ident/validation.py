@@ -34,12 +34,15 @@ from piezohybrid._docstrings import shared_params
 from piezohybrid.errors import PiezoTypeError, PiezoValueError, require_choice, require_int, require_signal
 from piezohybrid.ident.kernel import measured_history, measured_push, pack_params, step_exog
 from piezohybrid.ident.narx import fitted_model
-from piezohybrid.ident.regressors import stack_exog
+from piezohybrid.ident.regressors import build_regressors, stack_exog
 
-__all__ = ["prediction_metrics", "validate", "kstep_predict", "error_vs_horizon", "METRICS"]
+__all__ = ["prediction_metrics", "validate", "validate_records", "kstep_predict", "error_vs_horizon",
+           "regressor_ranges", "extrapolation", "METRICS", "RANGES_KEY"]
 
 #: Names of the metrics in the dictionaries of :func:`prediction_metrics`.
 METRICS = ("mae", "rmse", "nrmse", "max_error")
+#: Key of ``NarxModel.training_`` (and of the model file's "training") holding :func:`regressor_ranges`.
+RANGES_KEY = "regressor_ranges"
 
 
 @njit(cache=True)
@@ -139,19 +142,123 @@ def validate(model, u, y, exog: Mapping | None = None) -> dict:
     Returns
     -------
     dict
-        ``{"one_step": {...}, "free_run": {...}, "n_samples": int, "first_index": int}``,
-        each inner dict as :func:`prediction_metrics` (over samples
-        ``first_index..n-1``, ``n_samples`` of them).
+        ``{"one_step": {...}, "free_run": {...}, "n_samples": int, "first_index": int,
+        "extrapolation": {...} or None}``, each error dict as :func:`prediction_metrics`
+        (over samples ``first_index..n-1``, ``n_samples`` of them); ``extrapolation`` is
+        :func:`extrapolation` of the free run against the model's training ranges
+        (``training_[RANGES_KEY]``), None when the model holds none (fitted or saved before
+        they were recorded) or the free run diverged.
     """
     m, u, y, first = _signals(model, u, y, exog)
     one = m.predict(u, y, exog=exog, steps_ahead=1)
     free = m.predict(u, y, exog=exog, steps_ahead=None)
-    return {
+    ranges = (getattr(m, "training_", None) or {}).get(RANGES_KEY)
+    out = {
         "one_step": prediction_metrics(y, one, first),
         "free_run": prediction_metrics(y, free, first),
         "n_samples": int(u.size - first),
         "first_index": int(first),
+        "extrapolation": None,
     }
+    if ranges is not None and out["free_run"]["diverged_at"] is None:
+        out["extrapolation"] = extrapolation(m, u, free, ranges, exog)
+    return out
+
+
+def validate_records(model, us, ys, exogs=None) -> list[dict]:
+    """:func:`validate` on each of several held-out records (lists of arrays; one dict per record)."""
+    if not isinstance(us, (list, tuple)) or not isinstance(ys, (list, tuple)):
+        raise PiezoTypeError(f"us, ys: expected lists of records, got {type(us).__name__} and {type(ys).__name__}")
+    if len(us) != len(ys) or not us:
+        raise PiezoValueError(f"ys: expected {len(us)} records (one per record of us, at least one), got {len(ys)}")
+    exs = [None] * len(us) if exogs is None else list(exogs)
+    if len(exs) != len(us):
+        raise PiezoValueError(f"exogs: expected {len(us)} mappings (one per record), got {len(exs)}")
+    out = []
+    for i, (u, y, e) in enumerate(zip(us, ys, exs)):
+        try:
+            out.append(validate(model, u, y, e))
+        except (PiezoValueError, PiezoTypeError) as exc:
+            raise type(exc)(f"record {i}: {exc}") from None
+    return out
+
+
+def regressor_ranges(spec, u, y, exog: Mapping | None = None) -> dict:
+    """Smallest and largest value of each regressor over the one-step rows of a fit record.
+
+    Parameters
+    ----------
+    spec : NarxSpec
+        The model's regressor definition.
+    u, y : array_like (n,)
+        The measured fit data [input units], [output units] (one record, or a list of records:
+        the range is over all of them).
+    exog : mapping, optional
+        Exogenous signals of ``spec``.
+
+    Returns
+    -------
+    dict
+        ``{"features": [names], "min": [...], "max": [...]}`` [each feature's units], JSON-safe,
+        as identify stores it in ``training_[RANGES_KEY]`` and the model file.
+    """
+    us = list(u) if isinstance(u, (list, tuple)) else [u]
+    ys = list(y) if isinstance(y, (list, tuple)) else [y]
+    exs = list(exog) if isinstance(exog, (list, tuple)) else [exog] * len(us)
+    X = np.vstack([build_regressors(spec, uu, yy, ee)[0] for uu, yy, ee in zip(us, ys, exs)])
+    return {"features": list(spec.feature_names()), "min": X.min(axis=0).tolist(), "max": X.max(axis=0).tolist()}
+
+
+def _check_ranges(ranges, names) -> tuple[np.ndarray, np.ndarray]:
+    if not isinstance(ranges, Mapping) or not all(k in ranges for k in ("features", "min", "max")):
+        raise PiezoValueError(f"ranges: expected a mapping with features, min and max, got {ranges!r}")
+    if list(ranges["features"]) != list(names):
+        raise PiezoValueError(f"ranges: expected the features {list(names)}, got {list(ranges['features'])}")
+    lo = np.asarray(ranges["min"], dtype=np.float64)
+    hi = np.asarray(ranges["max"], dtype=np.float64)
+    if lo.shape != (len(names),) or hi.shape != (len(names),) or np.any(lo > hi):
+        raise PiezoValueError(f"ranges: expected {len(names)} minima each <= its maximum, got {ranges!r}")
+    return lo, hi
+
+
+def extrapolation(model, u, prediction, ranges=None, exog: Mapping | None = None) -> dict:
+    """Share of the free run's samples whose regressors leave the training range (the map extrapolates).
+
+    The free-run regressor of sample k holds the measured inputs and the model's own
+    outputs ``prediction[k-1], ...`` (ch4.2 eq 16); a value beyond the range seen in
+    training asks the static map for a value it was never fitted on.
+
+    Parameters
+    ----------
+    model : NarxModel
+        The fitted model.
+    u : array_like (n,)
+        The input of the run [input units].
+    prediction : array_like (n,)
+        Its free run [output units] (finite), as :meth:`NarxModel.predict` returns it.
+    ranges : dict, optional
+        :func:`regressor_ranges` of the fit data; default ``model.training_[RANGES_KEY]``.
+    exog : mapping, optional
+        Exogenous signals.
+
+    Returns
+    -------
+    dict
+        ``{"per_feature": {name: fraction}, "overall": fraction, "n_samples": int}``:
+        the fraction of the predicted samples (``first_index..n-1``) with that regressor
+        outside its training range, and with any regressor outside [fractions in 0..1].
+    """
+    m = fitted_model(model)
+    if ranges is None:
+        ranges = (getattr(m, "training_", None) or {}).get(RANGES_KEY)
+        if ranges is None:
+            raise PiezoValueError("ranges: expected the training ranges (the model holds none), got None")
+    names = m.spec.feature_names()
+    lo, hi = _check_ranges(ranges, names)
+    X, _, _ = build_regressors(m.spec, u, prediction, exog)
+    outside = (X < lo) | (X > hi)
+    return {"per_feature": {n: float(f) for n, f in zip(names, outside.mean(axis=0))},
+            "overall": float(outside.any(axis=1).mean()), "n_samples": int(X.shape[0])}
 
 
 @shared_params

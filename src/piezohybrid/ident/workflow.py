@@ -19,7 +19,7 @@ from .selection import choose_rcond, split_record
 from .semilinear import SemiLinearANN
 from .refine import refine_output_error
 from .sugeno import check_rcond
-from .validation import validate
+from .validation import RANGES_KEY, regressor_ranges, validate
 
 MODELS = ("arx", "semilinear", "anfis", "fuzzy")
 EXTREMA = ("none", "u", "both")
@@ -99,8 +99,9 @@ def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOption
     on the fit part (:func:`~piezohybrid.ident.refine.refine_output_error`); the
     held-out metrics show whether that carries over.
 
-    Returns the fitted model and ``{"one_step": {...}, "free_run": {...}}``
-    metrics on the held-out part [output units].
+    Returns the fitted model and the :func:`~piezohybrid.ident.validation.validate` metrics
+    on the held-out part [output units] (with the share of its free run outside the training
+    range of the regressors, which the model keeps in ``training_["regressor_ranges"]``).
     """
     opts.validate()
     u = np.asarray(u, dtype=float)
@@ -132,5 +133,40 @@ def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOption
                                       "free_run_rmse_after": res.free_run_rmse_after,
                                       "horizons": [h for h in res.horizons], "n_iter": list(res.n_iter)}
     model.training_["rcond"] = rcond
+    # the regressors' range on the fit data, kept in the model (file) for the extrapolation check of validate
+    model.training_[RANGES_KEY] = regressor_ranges(spec, u[:n_fit], y[:n_fit])
     metrics = validate(model, u[n_fit:], y[n_fit:])
     return model, metrics
+
+
+#: The map ``identify`` uses when none is given and the order estimate finds the data nonlinear (ch4.2's ANFIS).
+DEFAULT_NONLINEAR_MODEL = "anfis"
+
+
+def default_structure(u: np.ndarray, y: np.ndarray, holdout: float, *, model: str | None = None,
+                      input_lags: int | None = None, output_lags: int | None = None,
+                      delay: int | None = None) -> tuple[dict, str]:
+    """The structure ``identify`` uses for the options not given: lags and delay from a quick order estimate.
+
+    :func:`~piezohybrid.ident.orders.estimate_orders` on the fit part only (the first
+    ``1 - holdout`` of the record: the held-out part stays unseen), with the given values
+    held. The map, when not given: ARX if the estimate finds the record linear (a quadratic
+    map does not lower the free-run error by 10 %), else :data:`DEFAULT_NONLINEAR_MODEL`.
+
+    Returns ``({"model", "input_lags", "output_lags", "delay"}, reason)``: the settings and one
+    line saying which were picked and why.
+    """
+    from .orders import estimate_orders
+    n_fit = fit_length(np.asarray(u).size, holdout)
+    est = estimate_orders(np.asarray(u, dtype=float)[:n_fit], np.asarray(y, dtype=float)[:n_fit],
+                          input_lags=input_lags, output_lags=output_lags, delay=delay)
+    chosen = {"model": model or ("arx" if est.linear else DEFAULT_NONLINEAR_MODEL),
+              "input_lags": est.input_lags, "output_lags": est.output_lags, "delay": est.delay}
+    given = [name for name, v in (("model", model), ("input lags", input_lags), ("output lags", output_lags),
+                                  ("delay", delay)) if v is not None]
+    reason = f"structure from the data (first {1 - holdout:.0%} of the record): " + est.reason()
+    if model is None:
+        reason += f"; map {chosen['model']}" + (" (linear data)" if est.linear else " (nonlinear data)")
+    if given:
+        reason += f"; given: {', '.join(given)}"
+    return chosen, reason
