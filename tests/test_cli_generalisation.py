@@ -41,6 +41,9 @@ def files(tmp_path_factory):
     for name, amp, seed in (("a.csv", 0.8, 6), ("b.csv", 1.6, 7)):  # b.csv leaves the training range
         v = amp * np.random.default_rng(seed).uniform(-1.0, 1.0, 1500)
         _record(d / name, v, _arx(v) + 1e-3 * np.random.default_rng(seed + 10).standard_normal(v.size))
+    v = 0.8 * np.random.default_rng(8).uniform(-1.0, 1.0, 1500)
+    v[[100, 700]] = 1.5  # two inputs beyond the training range: a few regressors outside, still a warning
+    _record(d / "c.csv", v, _arx(v))
     return d
 
 
@@ -152,6 +155,10 @@ def test_validate_reports_every_record_and_their_extrapolation(files, capsys):
         assert f"RMSE {rec['free_run']['rmse']:.6g} um" in out
     assert "free-run RMSE over 2 records" in out
     assert [x.split("]")[0] for x in _split(err)[0]] == ["validate: [1/2", "validate: [2/2"]
+    code, out, err = _run(capsys, "validate", "--model", files / "m", "--data", files / "c.csv", "--json", "--quiet")
+    few = json.loads(out)["records"][0]["extrapolation"]
+    assert 0.0 < few["overall"] < 0.02 and few["per_feature"]["u[k-2]"] == pytest.approx(2 / 1497)
+    assert "warning: extrapolation: the free run leaves the training range" in err
     code, out, err = _run(capsys, "validate", "--model", files / "m", "--data", files / "a.csv", "--quiet")
     assert code == 0 and _split(err)[0] == [] and "free run outside the training range" in out
 
