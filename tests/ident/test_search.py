@@ -136,3 +136,35 @@ def test_a_search_where_no_candidate_fits_names_the_first_error():
     with pytest.raises(ValueError, match=r"search: expected at least one candidate to fit, got 2 failures; "
                                          r"first error: data: expected at least"):
         search(u, y, dt=DT, max_candidates=2, grid=grid)
+
+
+def test_candidates_report_their_extrapolation_and_are_ranked_with_its_penalty():
+    import re
+
+    from piezohybrid.ident.search import EXTRAPOLATION_PENALTY, table_lines
+    from piezohybrid.ident.validation import extrapolation
+    rng = np.random.default_rng(2)
+    u, _, clean = _arx22()
+    u[-450:] *= 1.8  # the validation part (last 30 % of the fit part) drives the models beyond their fit data
+    y = np.zeros(u.size)
+    for k in range(2, u.size):
+        y[k] = 1.2 * y[k - 1] - 0.5 * y[k - 2] + 0.4 * u[k - 1] + 0.2 * u[k - 2]
+    y = y + 0.05 * rng.standard_normal(u.size)
+    grid = dict(ARX_GRID, input_lags=(0, 1, 3, 7), output_lags=(1, 2, 4, 8))
+    lines = []
+    r = search(u, y, dt=DT, max_candidates=27, grid=grid, log=lines.append)
+    pat = re.compile(r"round (\d+): (.+): one-step RMSE \S+, free-run RMSE (\S+) \(.*\), outside the training "
+                     r"range (\S+)$")
+    fits = [pat.match(x).groups() for x in lines]
+    r0 = [(s, float(f), float(e)) for rnd, s, f, e in fits if rnd == "0"]
+    assert len(r0) == 27 and all(0.0 < e <= 1.0 for _, _, e in r0)
+    promoted = {s for rnd, s, f, e in fits if rnd == "1"}
+    by_score = {s for s, f, e in sorted(r0, key=lambda t: t[1] * (1.0 + EXTRAPOLATION_PENALTY * t[2]))[:9]}
+    assert promoted == by_score
+    assert by_score != {s for s, f, e in sorted(r0, key=lambda t: t[1])[:9]}  # the penalty changed the ranking
+    # the chosen model's row holds its own extrapolation share on the validation part
+    n_val = int(round(u.size * 0.3))
+    chosen = r.table[0]
+    ext = extrapolation(r.model, u[-n_val:], r.model.predict(u[-n_val:], y[-n_val:]))
+    assert chosen["extrapolation"] == pytest.approx(ext["overall"])
+    assert "outside" in table_lines(r.table)[0] and "extrapolation" in table_csv(r.table).splitlines()[0]

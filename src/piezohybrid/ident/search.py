@@ -168,7 +168,8 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
     seed : int
         Seed of the candidate order.
     log : callable, optional
-        Called with one line per finished fit: ``round R: <structure>: one-step RMSE x, free-run RMSE y (t s)``.
+        Called with one line per finished fit: ``round R: <structure>: one-step RMSE x, free-run RMSE y (t s),
+        outside the training range f`` (f: the extrapolation share, module docstring).
     """
     u_all = np.asarray(us, dtype=float)
     y_all = np.asarray(ys, dtype=float)
@@ -238,8 +239,10 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
         scores[i], models[i] = score, model
         if log is not None:
             os_, fr = rows[i]["one_step_rmse"], rows[i]["free_run_rmse"]
+            ext = rows[i]["extrapolation"]
             log(f"round {rnd}: {rows[i]['structure']}: one-step RMSE {'failed' if os_ is None else format(os_, '.6g')}"
-                f", free-run RMSE {'failed' if fr is None else format(fr, '.6g')} ({rows[i]['fit_s']:.2f} s)")
+                f", free-run RMSE {'failed' if fr is None else format(fr, '.6g')} ({rows[i]['fit_s']:.2f} s)"
+                + ("" if ext is None else f", outside the training range {ext:.6g}"))
 
     total = n_rounds(len(cands))
     alive = []
