@@ -145,7 +145,7 @@ def test_validate_reports_every_record_and_their_extrapolation(files, capsys):
     assert doc["training_ranges_recorded"] is True
     warned = [x for x in err.splitlines() if "warning: " in x and "extrapolation" in x]
     assert len(warned) == 1 and warned[0].startswith(f"piezohybrid: warning: {files / 'b.csv'}: extrapolation")
-    assert f"{b['extrapolation']['overall']:.3g} of the free run's 1497 samples" in warned[0]
+    assert f"{100 * b['extrapolation']['overall']:.3g} % of the free run's 1497 samples" in warned[0]
     # the text: both records' errors, the summary line; progress lines on stderr only
     code, out, err = _run(capsys, "validate", "--model", files / "m", "--data", files / "a.csv", files / "b.csv",
                           "--allow-poor")

@@ -561,10 +561,11 @@ EXTRAPOLATION_WARN = 0.0
 
 
 def _extrapolation_text(ext: dict, top: int = 4) -> str:
-    """'12.5 % of the free run's samples (y[k-1] 12.5 %, u[k-1] 3 %, ...)': the regressors most often outside."""
+    """'12.5 % of the free run's 900 samples (y[k-1] 12.5 %, u[k-1] 3 %, ...)': the regressors most often outside."""
     worst = sorted(((f, n) for n, f in ext["per_feature"].items() if f > 0), reverse=True)
-    parts = ", ".join(f"{n} {f:.3g}" for f, n in worst[:top]) + (", ..." if len(worst) > top else "")
-    return f"{ext['overall']:.3g} of the free run's {ext['n_samples']} samples" + (f" ({parts})" if parts else "")
+    parts = ", ".join(f"{n} {100 * f:.3g} %" for f, n in worst[:top]) + (", ..." if len(worst) > top else "")
+    return (f"{100 * ext['overall']:.3g} % of the free run's {ext['n_samples']} samples"
+            + (f" ({parts})" if parts else ""))
 
 
 def cmd_validate(args) -> int:
