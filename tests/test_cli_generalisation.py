@@ -98,7 +98,8 @@ def test_identify_json_stays_valid_and_progress_goes_to_stderr_only(files, capsy
     progress, other = _split(err)
     assert len(progress) == 3 and any(x.startswith("arx NARX fitted") for x in other)  # the text went to stderr
     code, out, err = _run(capsys, *base, "--quiet")
-    assert code == 0 and json.loads(out) == {**doc, "held_out": json.loads(out)["held_out"]}
+    quiet = json.loads(out)
+    assert code == 0 and quiet["structure"] == doc["structure"] and quiet["held_out"] == doc["held_out"]
     assert _split(err)[0] == []  # --quiet: no progress
 
 

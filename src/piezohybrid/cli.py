@@ -411,35 +411,35 @@ def cmd_identify(args) -> int:
     from .report.progress import Progress
     text = sys.stderr if args.json else sys.stdout  # the human-readable lines; stdout holds only JSON with --json
     mode = "quiet" if args.quiet else "auto"  # a bar on a terminal, a line per step otherwise (stderr)
-    bar = Progress(3, "identify", mode)
-    bar.start(f"reading {args.data}")
-    tr = _read_io_trace(read_trace, args.data, [args.input, args.output], args)
-    bar.step(f"read {tr.n_samples} samples")
-    from .ident.health import clean, fit_health, screen, training_ranges
     if args.rcond is not None and args.model is None:
         args.model = _FALLBACK_STRUCTURE["model"]  # a consequent cutoff is for the fuzzy maps only
     _identify_options(args, {k: (_FALLBACK_STRUCTURE[k] if getattr(args, k) is None else getattr(args, k))
                              for k in _FALLBACK_STRUCTURE}).validate()  # every option checked before any work
-    cols = {args.input: tr[args.input], args.output: tr[args.output]}
-    warnings = []
-    rep = screen(cols)
-    if args.clean:
-        cols, rep = clean(cols, rep)
-        for line in rep.lines():
-            kept = "kept (cannot be repaired)" if "saturated" in line else "interpolated"
-            print(f"piezohybrid: cleaned: {line}: {kept}", file=sys.stderr)
-        warnings += [f"data screen: {x}" for x in rep.lines() if "saturated" in x]
-    else:
-        warnings += [f"data screen: {x} (--clean interpolates outliers and non-finite samples)" for x in rep.lines()]
-    bar.start("choosing the structure")
-    structure = _structure_options(args, cols[args.input], cols[args.output])
-    bar.step(f"structure {structure['model']} u{structure['input_lags']} y{structure['output_lags']} "
-             f"d{structure['delay']}")
-    opts = _identify_options(args, structure)
-    opts.validate()
-    bar.start(f"fitting {opts.model}" + (" and refining" if args.refine else ""))
-    found = None
-    try:
+    with Progress(3, "identify", mode) as bar:  # closed (a bar removed from the terminal) on any error too
+        bar.start(f"reading {args.data}")
+        tr = _read_io_trace(read_trace, args.data, [args.input, args.output], args)
+        bar.step(f"read {tr.n_samples} samples")
+        from .ident.health import clean, fit_health, screen, training_ranges
+        cols = {args.input: tr[args.input], args.output: tr[args.output]}
+        warnings = []
+        rep = screen(cols)
+        if args.clean:
+            cols, rep = clean(cols, rep)
+            for line in rep.lines():
+                kept = "kept (cannot be repaired)" if "saturated" in line else "interpolated"
+                print(f"piezohybrid: cleaned: {line}: {kept}", file=sys.stderr)
+            warnings += [f"data screen: {x}" for x in rep.lines() if "saturated" in x]
+        else:
+            warnings += [f"data screen: {x} (--clean interpolates outliers and non-finite samples)"
+                         for x in rep.lines()]
+        bar.start("choosing the structure")
+        structure = _structure_options(args, cols[args.input], cols[args.output])
+        bar.step(f"structure {structure['model']} u{structure['input_lags']} y{structure['output_lags']} "
+                 f"d{structure['delay']}")
+        opts = _identify_options(args, structure)
+        opts.validate()
+        bar.start(f"fitting {opts.model}" + (" and refining" if args.refine else ""))
+        found = None
         # the search reports each candidate itself; its fits' epochs would drown that
         with fit_progress("quiet" if args.auto else mode):
             if args.auto:
@@ -448,8 +448,6 @@ def cmd_identify(args) -> int:
             else:
                 model, met = identify_trace(cols[args.input], cols[args.output], tr.dt, opts)
         bar.step(f"fitted {opts.model}" + (", refined" if opts.refine else "") + ", validated")
-    finally:
-        bar.close()
     model.set_signals(args.input, tr.unit(args.input), args.output, tr.unit(args.output))
     model.training_["source"] = str(args.data)
     unit = tr.unit(args.output) or "output units"

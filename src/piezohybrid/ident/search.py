@@ -50,7 +50,8 @@ __all__ = ["search", "SearchResult", "default_grid", "table_csv", "write_table",
 
 #: Columns of the search table (errors in output units, fit time in seconds).
 TABLE_COLUMNS = ("structure", "model", "input_lags", "output_lags", "delay", "extrema", "hidden", "radius",
-                 "refine", "one_step_rmse", "free_run_rmse", "free_run_nrmse", "extrapolation", "fit_s", "round", "error")
+                 "refine", "one_step_rmse", "free_run_rmse", "free_run_nrmse", "extrapolation", "fit_s", "round",
+                 "error")
 #: Weight of the extrapolation fraction in a candidate's score (module docstring).
 EXTRAPOLATION_PENALTY = 1.0
 #: Default number of candidates of a search without a budget.
@@ -112,7 +113,8 @@ def _row(o: IdentifyOptions) -> dict:
     return {"structure": _structure(o), "model": o.model, "input_lags": o.input_lags, "output_lags": o.output_lags,
             "delay": o.delay, "extrema": o.extrema, "hidden": o.hidden if o.model == "semilinear" else None,
             "radius": o.radius if sized else None, "refine": o.refine, "one_step_rmse": None,
-            "free_run_rmse": None, "free_run_nrmse": None, "extrapolation": None, "fit_s": 0.0, "round": 0, "error": None}
+            "free_run_rmse": None, "free_run_nrmse": None, "extrapolation": None, "fit_s": 0.0, "round": 0,
+            "error": None}
 
 
 def _finite_or_none(x):
