@@ -245,3 +245,28 @@ def test_bad_data():
         subclust(np.zeros((2, 2, 2)), 0.5)
     with pytest.raises(PiezoValueError, match="data"):
         subclust(np.zeros((0, 2)), 0.5)
+
+
+def test_potentials_in_blocks_equal_one_pass_and_report_each_block(monkeypatch, capsys):
+    from piezohybrid.ident import subclust as sc
+    from piezohybrid.ident.fitprogress import fit_progress
+    rng = np.random.default_rng(6)
+    X = rng.normal(size=(401, 3))
+    r = np.array([0.3, 0.5, 0.7])
+    Z = (X - X.min(0)) / (X.max(0) - X.min(0)) / r
+    d2 = ((Z[:, None, :] - Z[None, :, :]) ** 2).sum(-1)
+    reference = np.exp(-4 * d2).sum(1)
+    whole = potentials(X, r)
+    assert capsys.readouterr().err == ""  # a library call is silent
+    monkeypatch.setattr(sc, "PAIRS_PER_STEP", 100 * 401 * 3)  # blocks of 100 rows: 5 blocks, the last of 1 row
+    with fit_progress("lines"):
+        blocks = potentials(X, r)
+    np.testing.assert_array_equal(blocks, whole)
+    np.testing.assert_allclose(blocks, reference, rtol=1e-12)
+    lines = capsys.readouterr().err.splitlines()
+    assert [x.split(" (")[0] for x in lines] == [
+        f"subtractive clustering: [{i + 1}/5] potentials of points {100 * i}..{min(400, 100 * i + 99)} of 401"
+        for i in range(5)]
+    with fit_progress("quiet"):
+        potentials(X, r)
+    assert capsys.readouterr().err == ""

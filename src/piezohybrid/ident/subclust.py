@@ -44,11 +44,10 @@ _EXP_UNDERFLOW = 745.2  # exp(-x) == 0.0 in float64 for x above this
 
 
 @njit(cache=True, parallel=True)
-def _potentials_kernel(Z):
-    """P_i = sum_j exp(-4 ||z_i - z_j||^2) for radius-scaled points Z (n, m)."""
+def _potentials_kernel(Z, start, stop, P):
+    """P_i = sum_j exp(-4 ||z_i - z_j||^2) for the rows i = start..stop-1 of radius-scaled points Z (n, m)."""
     n, m = Z.shape
-    P = np.empty(n)
-    for i in prange(n):
+    for i in prange(start, stop):
         s = 0.0
         for j in range(n):
             d2 = 0.0
@@ -59,6 +58,24 @@ def _potentials_kernel(Z):
             if a < _EXP_UNDERFLOW:
                 s += math.exp(-a)
         P[i] = s
+
+
+#: Point-pair evaluations of the potentials per progress step (about a second of the kernel on one core).
+PAIRS_PER_STEP = 200_000_000
+
+
+def _potentials(Z: np.ndarray) -> np.ndarray:
+    """The potentials of all rows of ``Z`` (eq 10), in blocks of rows that report progress (ident.fitprogress)."""
+    from .fitprogress import fit_bar
+    n = Z.shape[0]
+    P = np.empty(n)
+    rows = max(1, min(n, PAIRS_PER_STEP // max(n * max(Z.shape[1], 1), 1)))
+    blocks = -(-n // rows) if n else 0
+    with fit_bar(blocks, "subtractive clustering") as bar:  # silent unless the command line asked for progress
+        for b in range(blocks):
+            start, stop = b * rows, min(n, (b + 1) * rows)
+            _potentials_kernel(Z, start, stop, P)
+            bar.step(f"potentials of points {start}..{stop - 1} of {n}")
     return P
 
 
@@ -201,7 +218,7 @@ def potentials(data, radii, x_bounds=None) -> np.ndarray:
     r = _as_radii(radii, X.shape[1])
     lo, hi = unit_hyperbox(X, x_bounds)
     Xn = np.clip((X - lo) / (hi - lo), 0.0, 1.0)
-    return _potentials_kernel(np.ascontiguousarray(Xn / r))
+    return _potentials(np.ascontiguousarray(Xn / r))
 
 
 def subclust(data, radii, x_bounds=None, squash: float = 1.25, accept: float = 0.5,
@@ -250,7 +267,7 @@ def subclust(data, radii, x_bounds=None, squash: float = 1.25, accept: float = 0
     lo, hi = unit_hyperbox(X, x_bounds)
     span = hi - lo
     Xn = np.ascontiguousarray(np.clip((X - lo) / span, 0.0, 1.0))
-    P = _potentials_kernel(np.ascontiguousarray(Xn / r))
+    P = _potentials(np.ascontiguousarray(Xn / r))
     idx = _select_kernel(Xn, P, 1.0 / r, 1.0 / (sq * r), acc, rej)
     centres = Xn[idx] * span + lo
     sigmas = r * span / math.sqrt(8.0)
