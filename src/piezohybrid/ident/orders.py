@@ -60,11 +60,11 @@ class OrderEstimate:
     """Result of :func:`estimate_orders`.
 
     ``input_lags`` r_u, ``output_lags`` r_y and ``delay`` d [samples] as :class:`NarxSpec`
-    counts them; ``rmse`` the quadratic map's one-step validation RMSE at them and
-    ``best_rmse`` the lowest of any candidate [fractions of the output's std];
-    ``linear_rmse`` the linear map's at the chosen orders; ``linear`` whether the quadratic
-    terms lower it by less than :data:`LINEAR_GAIN`; ``table`` one ``(d, r_u, r_y, rmse,
-    linear_rmse)`` per candidate.
+    counts them; ``rmse`` the quadratic map's free-run validation RMSE at them (inf if it
+    diverged), ``linear_rmse`` the linear map's, ``best_rmse`` the lowest of any candidate
+    [fractions of the output's std]; ``linear`` whether the quadratic terms lower the error by
+    less than :data:`LINEAR_GAIN`; ``n_rows`` the samples of the scoring free run; ``table``
+    one ``(d, r_u, r_y, rmse, linear_rmse)`` per candidate; ``tolerance`` the slack used.
     """
 
     input_lags: int
@@ -76,14 +76,16 @@ class OrderEstimate:
     linear: bool
     n_rows: int
     table: list = field(default_factory=list)
+    tolerance: float = TOLERANCE
 
     def reason(self) -> str:
         """One line: what was picked and why."""
         gain = 1.0 - self.rmse / self.linear_rmse if self.linear_rmse > 0 else 0.0
+        err = min(self.rmse, self.linear_rmse)
         return (f"input lags {self.input_lags}, output lags {self.output_lags}, delay {self.delay}: the fewest "
-                f"regressors whose free-run validation RMSE ({min(self.rmse, self.linear_rmse):.3g} of the output's "
-                f"std) is within {TOLERANCE:.0%} of the best of {len(self.table)} structures ({self.best_rmse:.3g}); "
-                f"a quadratic map lowers the linear one's error there by {max(gain, 0.0):.0%}, so the data look "
+                f"regressors whose free-run validation RMSE ({err:.3g} of the output's std) is within "
+                f"{self.tolerance:.0%} of the best of {len(self.table)} structures ({self.best_rmse:.3g}); a quadratic "
+                f"map lowers the linear one's error there by {max(gain, 0.0):.0%}, so the data look "
                 + ("linear" if self.linear else "nonlinear"))
 
 
@@ -208,4 +210,4 @@ def estimate_orders(u, y, *, max_input_lags: int = 7, max_output_lags: int = 8, 
     d, ru, ry, e_q, e_l = min(ok, key=lambda r: (r[1] + 1 + r[2], min(r[3], r[4]), r[0]))
     linear = not e_q < (1.0 - LINEAR_GAIN) * e_l - FLOOR
     return OrderEstimate(input_lags=ru, output_lags=ry, delay=d, rmse=e_q, best_rmse=best, linear_rmse=e_l,
-                         linear=bool(linear), n_rows=int(stop - k_val), table=table)
+                         linear=bool(linear), n_rows=int(stop - k_val), table=table, tolerance=float(tolerance))
