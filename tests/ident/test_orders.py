@@ -59,3 +59,18 @@ def test_bad_records_are_refused_in_one_line():
         estimate_orders(np.arange(40.0), np.arange(40.0))
     with pytest.raises(PiezoValueError, match="finite"):
         estimate_orders(np.r_[np.nan, np.arange(499.0)], np.arange(500.0))
+
+
+def test_identify_default_structure_reads_only_the_fit_part():
+    from piezohybrid.ident.workflow import default_structure
+    rng = np.random.default_rng(5)
+    u = rng.uniform(-1.0, 1.0, 3000)
+    y = _narx(u)
+    chosen, reason = default_structure(u, y, 0.3)
+    assert chosen == {"model": "anfis", "input_lags": 1, "output_lags": 3, "delay": 1}
+    assert "nonlinear" in reason and "map anfis" in reason
+    y_bad = y.copy()
+    y_bad[2100:] = rng.standard_normal(900) * 100.0  # the held-out last 30 %: garbage, never read
+    assert default_structure(u, y_bad, 0.3) == (chosen, reason)
+    chosen, reason = default_structure(u, y, 0.3, model="semilinear", delay=1)
+    assert chosen["model"] == "semilinear" and "given: model, delay" in reason
