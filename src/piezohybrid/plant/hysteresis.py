@@ -37,7 +37,7 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
-from piezohybrid.plant.stages import play, slip_element
+from piezohybrid.plant.stages import play, relay, slip_element
 from piezohybrid.errors import (
     PiezoTypeError,
     PiezoValueError,
@@ -307,10 +307,7 @@ def preisach_step(u, alpha, beta, weights, relay_state):
     """
     y = 0.0
     for i in range(alpha.shape[0]):
-        if u >= alpha[i]:
-            relay_state[i] = 1.0
-        elif u <= beta[i]:
-            relay_state[i] = -1.0
+        relay_state[i] = relay(u, alpha[i], beta[i], relay_state[i])
         y += weights[i] * relay_state[i]
     return y
 

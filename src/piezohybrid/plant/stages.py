@@ -115,9 +115,31 @@ def current_limit(avg, i_peak, i_avg):
 
 
 @njit(**_OPTS)
+def envelope_play(u_up, u_down, r, z):
+    """The generalised play of threshold ``r`` [input unit]: new output from output ``z`` (Al Janaideh,
+    Rakheja and Su's form, z = max(g_l(u) - r, min(g_r(u) + r, z)), with the bounds applied in the
+    classical play's order).
+
+    ``u_up`` = g_l(u) is the loading (ascending) envelope function at the input, ``u_down`` = g_r(u) the
+    unloading one; with both equal to ``u`` this is :func:`play`. Where the envelopes part by more than
+    ``2 r`` the unloading bound wins.
+    """
+    return min(max(z, u_up - r), u_down + r)
+
+
+@njit(**_OPTS)
 def play(u, r, z):
     """The play (backlash) operator of threshold ``r``: its new output for input ``u`` from output ``z``."""
-    return min(max(z, u - r), u + r)
+    return envelope_play(u, u, r, z)
+
+
+@njit(**_OPTS)
+def relay(u, alpha, beta, s):
+    """A Preisach relay (ch2 eq 2.8): +1 when ``u >= alpha``, -1 when ``u <= beta``, else its value ``s``.
+
+    ``alpha >= beta`` [input unit]; the +1 test is made first.
+    """
+    return 1.0 if u >= alpha else (-1.0 if u <= beta else s)
 
 
 @njit(**_OPTS)
