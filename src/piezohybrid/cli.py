@@ -372,7 +372,8 @@ def cmd_identify(args) -> int:
     opts = IdentifyOptions(model=args.model, input_lags=args.input_lags, output_lags=args.output_lags,
                            delay=args.delay, extrema=args.extrema, threshold=args.threshold, holdout=args.holdout,
                            radius=args.radius, accept=args.accept, reject=args.reject, epochs=args.epochs,
-                           hidden=args.hidden, seed=args.seed, rcond=_rcond_arg(args.rcond), refine=args.refine)
+                           hidden=args.hidden, seed=args.seed, rcond=_rcond_arg(args.rcond), refine=args.refine,
+                           operator=args.operator, operator_size=args.operator_size)
     from .ident.health import clean, fit_health, screen, training_ranges
     opts.validate()
     cols = {args.input: tr[args.input], args.output: tr[args.output]}
@@ -472,6 +473,9 @@ def _print_info(model, path) -> None:
     sig = inner.signals
     print(f"{inner.kind_} NARX model {path}: input lags {spec.input_lags}, output lags {spec.output_lags}, "
           f"delay {spec.delay}, extrema {ext}, dt " + (f"{inner.dt:g} s" if inner.dt is not None else "not recorded"))
+    op = getattr(inner, "operator_", None)
+    if op is not None:
+        print(f"  hysteresis operator {op.kind} of {op.n_basis} elements, form {inner.form_}")
     print(f"  input {sig.get('input_name')} [{sig.get('input_unit') or ''}] -> output {sig.get('output_name')} "
           f"[{sig.get('output_unit') or ''}]")
     found = inner.training_.get("search")
@@ -705,7 +709,13 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--input", required=True, help="input column")
     i.add_argument("--output", required=True, help="output column")
     _add_time_options(i)
-    i.add_argument("--model", choices=("anfis", "fuzzy", "semilinear", "arx"), default="anfis")
+    i.add_argument("--model", choices=("anfis", "fuzzy", "semilinear", "arx", "pi", "gpi", "preisach", "boucwen",
+                                       "hammerstein"), default="anfis",
+                   help="NARX map, a hysteresis operator alone (pi, gpi: generalised Prandtl-Ishlinskii, preisach, "
+                        "boucwen), or hammerstein: --operator through an ARX linear block")
+    i.add_argument("--operator", choices=("none", "pi", "gpi", "preisach", "boucwen"), default="none",
+                   help="hysteresis operator of --model hammerstein, or an extra regressor of a NARX map")
+    i.add_argument("--operator-size", type=int, help="plays (pi, gpi) or Preisach levels (default 20 and 12)")
     i.add_argument("--input-lags", type=int, default=2, help="r_u: u(k-d) ... u(k-d-r_u)")
     i.add_argument("--output-lags", type=int, default=3, help="r_y: y(k-1) ... y(k-r_y)")
     i.add_argument("--delay", type=int, default=1, help="d [samples]")

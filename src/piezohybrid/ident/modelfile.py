@@ -25,6 +25,9 @@ JSON (UTF-8, strict: no NaN or inf)::
       "estimator": the estimator's own to_dict() without its arrays,
       "training": training metadata (JSON-safe; non-finite numbers as null),
       "hybrid": null or {"n": N, "velocity_gain": K/Rs [output unit / (V_s unit s)], "dt": [s]},
+      "operator": null or {"kind": "pi" | "gpi" | "preisach" | "boucwen", "n_basis": m,
+                   "form": "alone" | "hammerstein" | "regressor"} (an ident.operators.OperatorModel; its
+                   flat parameters are the array "operator.params"; absent in older files),
       "npz": "<name>.<tag>.npz" (the array file beside the JSON; absent in older files: <name>.npz),
       "arrays": {name: {"shape": [...], "dtype": "float64", "sha256": hex digest}}
     }
@@ -60,6 +63,7 @@ from piezohybrid.errors import PiezoTypeError, PiezoValueError
 from piezohybrid.ident.arx import ARX
 from piezohybrid.ident.hybrid import HybridVelocity
 from piezohybrid.ident.narx import KIND_CODES, NarxModel, SugenoEstimator, fitted_model
+from piezohybrid.ident.operators import Operator, OperatorModel
 from piezohybrid.ident.regressors import NarxSpec, Normaliser
 from piezohybrid.ident.semilinear import SemiLinearANN
 from piezohybrid.io.atomic import atomic_write_bytes, atomic_write_text, resolve_output
@@ -207,7 +211,11 @@ def _split(model: NarxModel) -> tuple[dict, dict]:
         "estimator": _json_safe(est),
         "training": _json_safe(getattr(model, "training_", {})),
         "hybrid": None,
+        "operator": None,
     }
+    if isinstance(model, OperatorModel):
+        doc["operator"] = {**model.operator_.to_dict(), "form": model.form_}
+        arrays["operator.params"] = np.asarray(model.operator_.params, dtype=np.float64)
     return doc, arrays
 
 
@@ -428,6 +436,15 @@ def load_model(path):
     flat = model.estimator_.to_flat()
     if flat.shape != arrays["kernel_params"].shape or not np.array_equal(flat, arrays["kernel_params"]):
         raise ModelFileError(f"{npath}: array 'kernel_params' disagrees with the parameters rebuilt from the files")
+    opdoc = doc.get("operator")
+    if opdoc is not None:
+        if not isinstance(opdoc, dict) or "operator.params" not in arrays:
+            raise ModelFileError(f"{jpath}: 'operator': expected an object and the array 'operator.params', "
+                                 f"got {opdoc!r}")
+        try:
+            model = OperatorModel.wrap(model, Operator.from_dict(opdoc, arrays["operator.params"]), opdoc.get("form"))
+        except (PiezoValueError, PiezoTypeError) as exc:
+            raise ModelFileError(f"{jpath}: 'operator': {exc}") from None
     hyb = doc.get("hybrid")
     if hyb is None:
         return model

@@ -36,6 +36,7 @@ import numpy as np
 
 from ..errors import PiezoValueError, require_in_range, require_int, require_positive, require_signal
 from .narx import NarxModel
+from .operators import OPERATORS, OperatorModel, validate_operator_model
 from .validation import validate
 from .workflow import IdentifyOptions, identify_trace
 
@@ -43,7 +44,7 @@ __all__ = ["search", "SearchResult", "default_grid", "table_csv", "write_table",
 
 #: Columns of the search table (errors in output units, fit time in seconds).
 TABLE_COLUMNS = ("structure", "model", "input_lags", "output_lags", "delay", "extrema", "hidden", "radius",
-                 "refine", "one_step_rmse", "free_run_rmse", "free_run_nrmse", "fit_s", "round", "error")
+                 "refine", "one_step_rmse", "free_run_rmse", "free_run_nrmse", "fit_s", "round", "error", "operator")
 #: Default number of candidates of a search without a budget.
 DEFAULT_CANDIDATES = 27
 #: Fraction of the training part fitted in the first round is at least this (the rest of the halving schedule
@@ -62,7 +63,11 @@ def default_grid() -> dict:
         "extrema": ("none", "u"),
         "maps": (("arx", {}), ("semilinear", {"hidden": 5}), ("semilinear", {"hidden": 10}),
                  ("semilinear", {"hidden": 20}), ("fuzzy", {"radius": 0.3}), ("fuzzy", {"radius": 0.6}),
-                 ("anfis", {"radius": 0.5})),
+                 ("anfis", {"radius": 0.5}),
+                 # hysteresis operators (ident.operators): alone, through an ARX block, as a NARX regressor
+                 ("gpi", {}), ("preisach", {}), ("boucwen", {}), ("hammerstein", {"operator": "gpi"}),
+                 ("hammerstein", {"operator": "boucwen"}), ("arx", {"operator": "gpi"}),
+                 ("semilinear", {"hidden": 5, "operator": "gpi"})),
         "refine": (False, True),
     }
 
@@ -77,6 +82,8 @@ def _candidates(grid: dict, base: IdentifyOptions, seed: int) -> list[IdentifyOp
     for model, extra in grid["maps"]:
         combos = list(product(grid["input_lags"], grid["output_lags"], grid["delay"], grid["extrema"],
                               grid["refine"]))
+        if model in OPERATORS:  # an operator alone has no lags, delay, extrema or refinement: one candidate
+            combos = combos[:1]
         order = rng.permutation(len(combos))
         opts = []
         for i in order:
@@ -93,8 +100,12 @@ def _candidates(grid: dict, base: IdentifyOptions, seed: int) -> list[IdentifyOp
 
 
 def _structure(o: IdentifyOptions) -> str:
-    size = {"semilinear": f"(h={o.hidden})", "fuzzy": f"(r={o.radius:g})", "anfis": f"(r={o.radius:g})"}
-    return (f"{o.model}{size.get(o.model, '')} u{o.input_lags} y{o.output_lags} d{o.delay} ext={o.extrema}"
+    if o.model in OPERATORS:
+        return f"{o.model} operator alone"
+    size = {"semilinear": f"(h={o.hidden})", "fuzzy": f"(r={o.radius:g})", "anfis": f"(r={o.radius:g})",
+            "hammerstein": f"({o.operator})"}
+    op = f" +{o.operator}" if o.operator != "none" and o.model != "hammerstein" else ""
+    return (f"{o.model}{size.get(o.model, '')}{op} u{o.input_lags} y{o.output_lags} d{o.delay} ext={o.extrema}"
             + (" refine" if o.refine else ""))
 
 
@@ -103,7 +114,8 @@ def _row(o: IdentifyOptions) -> dict:
     return {"structure": _structure(o), "model": o.model, "input_lags": o.input_lags, "output_lags": o.output_lags,
             "delay": o.delay, "extrema": o.extrema, "hidden": o.hidden if o.model == "semilinear" else None,
             "radius": o.radius if sized else None, "refine": o.refine, "one_step_rmse": None,
-            "free_run_rmse": None, "free_run_nrmse": None, "fit_s": 0.0, "round": 0, "error": None}
+            "free_run_rmse": None, "free_run_nrmse": None, "fit_s": 0.0, "round": 0, "error": None,
+            "operator": o.model if o.model in OPERATORS else (None if o.operator == "none" else o.operator)}
 
 
 def _finite_or_none(x):
@@ -270,7 +282,11 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
     if n_fit < u_all.size:
         ut, yt = u_all[n_fit:], y_all[n_fit:]
         if np.isfinite(ut).all() and np.isfinite(yt).all() and ut.size > model.first_index:
-            test_metrics = validate(model, u_all[n_fit - model.first_index:], y_all[n_fit - model.first_index:])
+            k = n_fit - model.first_index
+            if isinstance(model, OperatorModel):  # its state at the test part follows from the inputs before it
+                test_metrics = validate_operator_model(model, u_all[k:], y_all[k:], u_before=u_all[:k])
+            else:
+                test_metrics = validate(model, u_all[k:], y_all[k:])
     model.training_["search"] = {
         "chosen": rows[best]["structure"], "table": table, "rounds": rnd + 1, "seed": seed,
         "budget_s": budget_s, "max_candidates": max_candidates, "validation": validation, "test": test,

@@ -21,7 +21,12 @@ from .refine import refine_output_error
 from .sugeno import check_rcond
 from .validation import validate
 
-MODELS = ("arx", "semilinear", "anfis", "fuzzy")
+from .operators import OPERATORS, fit_operator_model, validate_operator_model
+
+#: NARX maps.
+MAPS = ("arx", "semilinear", "anfis", "fuzzy")
+#: Every ``model`` choice: the NARX maps, each operator alone, and "hammerstein" (an operator through an ARX block).
+MODELS = MAPS + OPERATORS + ("hammerstein",)
 EXTREMA = ("none", "u", "both")
 #: Folds of the fit data for ``rcond="auto"``.
 AUTO_RCOND_FOLDS = 3
@@ -51,6 +56,8 @@ class IdentifyOptions:
     rcond: float | str | None = None  # consequent cutoff of the fuzzy models: None, a number in (0, 1), or "auto"
     refine: bool = False  # output-error refinement of the fitted map on the fit data (refine.refine_output_error)
     refine_iter: int = 30  # Levenberg-Marquardt iterations of each refinement stage (ident.search shortens them)
+    operator: str = "none"  # hysteresis operator: the "hammerstein" model's, or an extra regressor of a NARX map
+    operator_size: int | None = None  # plays (pi, gpi) or Preisach levels (ident.operators.DEFAULT_SIZE)
 
     def validate(self) -> None:
         require_choice("model", self.model, MODELS)
@@ -65,6 +72,17 @@ class IdentifyOptions:
         require_positive("radius", self.radius)
         if not isinstance(self.refine, bool):
             raise PiezoValueError(f"refine: expected True or False, got {self.refine!r}")
+        require_choice("operator", self.operator, ("none",) + OPERATORS)
+        if self.model in OPERATORS and self.operator not in ("none", self.model):
+            raise PiezoValueError(f"operator: expected 'none' or {self.model!r} for the model {self.model!r}, "
+                                  f"got {self.operator!r}")
+        if self.model == "hammerstein" and self.operator == "none":
+            raise PiezoValueError(f"operator: expected one of {OPERATORS} for the hammerstein model, got 'none'")
+        if self.operator_size is not None:
+            require_int("operator_size", self.operator_size, minimum=1)
+        if self.rcond is not None and self.operator != "none":
+            raise PiezoValueError(f"rcond: applies to the anfis and fuzzy models without an operator, "
+                                  f"got operator {self.operator!r}")
         if self.rcond is not None:
             if self.model not in ("anfis", "fuzzy"):
                 raise PiezoValueError(f"rcond: applies to the anfis and fuzzy models, got model {self.model!r}")
@@ -116,6 +134,15 @@ def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOption
     if n_fit < need or u.size - n_fit < need:
         raise PiezoValueError(f"data: expected at least {need} samples in both the fit and the held-out part "
                               f"(holdout {opts.holdout}), got {n_fit} and {u.size - n_fit}")
+    if opts.model in OPERATORS or opts.operator != "none":
+        kind = opts.model if opts.model in OPERATORS else opts.operator
+        form = "alone" if opts.model in OPERATORS else ("hammerstein" if opts.model == "hammerstein" else "regressor")
+        est = None if form != "regressor" else make_estimator(opts)
+        model = fit_operator_model(u[:n_fit], y[:n_fit], operator=kind, form=form, spec=spec, estimator=est, dt=dt,
+                                   size=opts.operator_size, refine=opts.refine, refine_iter=opts.refine_iter)
+        # the operator's state at the held-out part follows from the inputs before it
+        metrics = validate_operator_model(model, u[n_fit:], y[n_fit:], u_before=u[:n_fit])
+        return model, metrics
     rcond = opts.rcond
     if rcond == "auto":
         # three contiguous parts of the fit data, each left out in turn (the held-out part stays unseen)
