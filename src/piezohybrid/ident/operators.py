@@ -337,7 +337,7 @@ def fit_operator(kind: str, u, y, size: int | None = None, *, mask=None, max_nfe
     y = require_signal("y", y, min_length=4)
     if y.size != u.size:
         raise PiezoValueError(f"y: expected {u.size} samples (the length of u), got {y.size}")
-    size = DEFAULT_SIZE[kind] if size is None else require_int("operator_size", size, minimum=1)
+    size = DEFAULT_SIZE[kind] if size is None or kind == "boucwen" else require_int("operator_size", size, minimum=1)
     if size > MAX_SIZE[kind]:
         raise PiezoValueError(f"operator_size: expected at most {MAX_SIZE[kind]} for {kind!r}, got {size}")
     max_nfev = require_int("max_nfev", max_nfev, minimum=1)
@@ -494,7 +494,7 @@ def _identity_arx():
 
 def fit_operator_model(u, y, *, operator: str, form: str = "alone", spec=None, estimator=None,
                        dt: float | None = None, size: int | None = None, refine: bool = False,
-                       refine_iter: int = 30, joint_iter: int = 2) -> OperatorModel:
+                       refine_iter: int = 30, joint_iter: int = 1) -> OperatorModel:
     """Fit an operator model (module docstring) to one record that starts at rest.
 
     Parameters
@@ -555,21 +555,80 @@ def fit_operator_model(u, y, *, operator: str, form: str = "alone", spec=None, e
             narx = refine_output_error(narx, u, y, ex, max_iter=refine_iter).model
         return narx
 
-    narx = fit_block(op)
     if form == "hammerstein":
         first = spec2.first_index
+        op, narx = _joint_block(op, u, y, spec2, dt)
         for _ in range(joint_iter):
-            block = narx
+            narx = refine_output_error(narx, u, y, {H_NAME: op.run(u)}, max_iter=refine_iter).model
 
-            def linear(hh, block=block):
+            def linear(hh, block=narx):
                 return block.predict(u, y[:first], exog={H_NAME: hh})
 
             mask = np.zeros(u.size, dtype=bool)
             mask[first:] = True
             op = weights_through(op, u, y, linear, mask=mask)
-            narx = fit_block(op)
+    else:
+        narx = fit_block(op)
     narx.training_.update(training)
     return OperatorModel.wrap(narx, op, form)
+
+
+def _pole_filter(poles, d, x):
+    """``x`` through ``A(1) q^-d / A(q)``, ``A(q) = prod (1 - p q^-1)``, started at rest at ``x[0]`` (columns)."""
+    from scipy.signal import lfilter, lfilter_zi
+    a = np.array([1.0])
+    for p in poles:
+        a = np.convolve(a, [1.0, -p])
+    b = np.zeros(d + 1)
+    b[d] = a.sum()
+    zi = lfilter_zi(b, a)
+    return lfilter(b, a, x, axis=0, zi=zi[:, None] * x[:1])[0]
+
+
+def _joint_block(op: Operator, u, y, spec, dt):
+    """The Hammerstein form's joint fit: real poles of the block ``A(1) q^-d / A(q)`` (output error,
+    ``scipy.optimize.least_squares``) around the operator's weights for the filtered basis (inner least
+    squares, non-negative for PI, GPI and Preisach). Returns the operator and the block as an ARX NARX model
+    (weights on the spec's y lags and the first h lag, zero elsewhere)."""
+    from scipy.optimize import least_squares
+
+    from piezohybrid.ident.arx import ARX
+
+    r_y, d = spec.output_lags, spec.delay
+    cols = np.column_stack((op.columns(u), np.ones(u.size)))
+    nonneg = op.kind != "boucwen"
+
+    def solve(theta):
+        poles = np.tanh(theta)
+        A = _pole_filter(poles, d, cols)
+        Am, ym = A[:, :-1], y
+        w, c, res = _solve_weights(Am, ym, nonneg)
+        return w, c, res
+
+    def resid(theta):
+        r = solve(theta)[2]
+        return r if np.all(np.isfinite(r)) else np.full(r.size, 1e6)
+
+    if r_y == 0:
+        w, c, _ = _solve_weights(cols[:, :-1], y, nonneg)
+        poles = np.zeros(0)
+    else:
+        starts = [np.arctanh(np.full(r_y, p)) for p in (0.3, 0.9, 0.99)]
+        best = min(starts, key=lambda t: float(resid(t) @ resid(t)))
+        sol = least_squares(resid, best, max_nfev=40 * r_y, x_scale=1.0, diff_step=1e-6)
+        w, c, _ = solve(sol.x)
+        poles = np.tanh(sol.x)
+    a = np.array([1.0])
+    for p in poles:
+        a = np.convolve(a, [1.0, -p])
+    names = spec.feature_names()
+    coef = np.zeros(len(names))
+    for i in range(1, r_y + 1):
+        coef[names.index(f"y[k-{i}]")] = -a[i]
+    coef[names.index(f"{H_NAME}[k]" if d == 0 else f"{H_NAME}[k-{d}]")] = a.sum()
+    est = ARX.from_dict({"model": "ARX", "format_version": 1, "hyperparameters": {"ridge": 0.0, "fit_intercept": True},
+                         "n_features_in": len(names), "coef": coef.tolist(), "intercept": 0.0, "train_rmse": 0.0})
+    return op.with_weights(w, c), NarxModel.from_fitted(spec, est, dt=dt, normalise=None, training={})
 
 
 def validate_operator_model(model: OperatorModel, u, y, u_before=None) -> dict:
