@@ -24,6 +24,7 @@ def _input(n=3000, seed=0):
 
 
 def _op(kind, u, size, weights, offset, nl=None):
+    """An ident operator with the given weights (and nonlinear parameters) on the fit's default grid."""
     op = O.Operator(kind, O._skeleton(kind, u, size)).with_weights(weights, offset)
     if nl is not None:
         p = op.params.copy()
@@ -37,25 +38,65 @@ def _pi_weights(m):
     return 0.3 / (1.0 + np.arange(m)) ** 1.2
 
 
+def _thresholds(u, m):
+    """r_i = i R / m, R the input's half range (the fit's documented grid)."""
+    return 0.5 * (u.max() - u.min()) * np.arange(m) / m
+
+
+def _plant_pi(u, m, w, offset):
+    """The plant's Prandtl-Ishlinskii kernel on the documented grid, plays relaxed at u[0]."""
+    out = np.empty(u.size)
+    pi_run(u, _thresholds(u, m), w, np.full(m, u[0]), out)
+    return out + offset
+
+
+def _gpi_loop(u, m, w, offset, nl):
+    """The generalised PI written out in Python (Al Janaideh's play with cubic envelopes)."""
+    c, s = 0.5 * (u.max() + u.min()), 0.5 * (u.max() - u.min())
+    r = _thresholds(u, m)
+    z = np.full(m, u[0])
+    out = np.empty(u.size)
+    for k, uk in enumerate(u):
+        x = (uk - c) / s
+        up = uk + s * (nl[0] * x ** 2 + nl[1] * x ** 3)
+        down = uk + s * (nl[2] * x ** 2 + nl[3] * x ** 3)
+        z = np.minimum(np.maximum(z, up - r), down + r)
+        out[k] = w @ z + offset
+    return out
+
+
+def _bouc_wen_loop(u, a, b, offset, beta, gamma):
+    """dh = dx - beta |dx| h - gamma dx |h| on x = (u - centre) / span, y = a x + b h + offset, in Python."""
+    c, s = 0.5 * (u.max() + u.min()), 0.5 * (u.max() - u.min())
+    x = (u - c) / s
+    h = 0.0
+    out = np.empty(u.size)
+    for k in range(u.size):
+        dx = x[k] - x[k - 1] if k else 0.0
+        h = h + dx - beta * abs(dx) * h - gamma * dx * abs(h)
+        out[k] = a * x[k] + b * h + offset
+    return out
+
+
 def test_the_pi_operator_equals_the_plants_prandtl_ishlinskii_bit_for_bit():
     u = _input()
     m = 12
     w = _pi_weights(m)
     op = _op("pi", u, m, w, 0.7)
-    r = op.params[3 + m + 6:]
-    state = np.full(m, u[0])
-    ref = np.empty(u.size)
-    pi_run(u, r, w, state, ref)
-    assert np.array_equal(op.run(u), ref + 0.7)
+    ref = _plant_pi(u, m, w, 0.7)
+    assert np.array_equal(op.run(u), ref)
     # the generalised operator with identity envelopes is the same operator
-    assert np.array_equal(O.Operator("gpi", op.params).run(u), ref + 0.7)
+    assert np.array_equal(O.Operator("gpi", op.params).run(u), ref)
+    # and its envelopes are the loop's
+    nl = [0.1, -0.05, -0.08, 0.06]
+    np.testing.assert_allclose(_op("gpi", u, m, w, 0.7, nl).run(u), _gpi_loop(u, m, w, 0.7, nl), rtol=0, atol=1e-12)
 
 
 def test_a_pi_model_with_known_weights_is_recovered():
     u = _input()
     m = 15
     w = _pi_weights(m)
-    y = _op("pi", u, m, w, -1.5).run(u)
+    y = _plant_pi(u, m, w, -1.5)
     fit = O.fit_operator("pi", u, y, m)
     assert np.all(fit.weights >= 0)
     np.testing.assert_allclose(fit.weights, w, rtol=1e-6, atol=1e-9)
@@ -67,7 +108,7 @@ def test_a_generalised_pi_model_with_asymmetric_envelopes_is_recovered():
     m = 10
     w = _pi_weights(m)
     nl = np.array([0.12, -0.05, -0.08, 0.06])  # loading c2, c3; unloading c2, c3
-    y = _op("gpi", u, m, w, 0.4, nl).run(u)
+    y = _gpi_loop(u, m, w, 0.4, nl)
     fit = O.fit_operator("gpi", u, y, m, max_nfev=200)
     got = fit.params[3 + m + 2:3 + m + 6]
     np.testing.assert_allclose(got, nl, atol=2e-3)
@@ -93,7 +134,7 @@ def test_preisach_weights_are_non_negative_and_reproduce_the_generating_model():
 def test_bouc_wen_parameters_are_recovered_from_noise_free_data():
     u = _input()
     true = np.array([1.6, 0.35])
-    y = _op("boucwen", u, 2, np.array([2.0, -1.2]), 0.5, true).run(u)
+    y = _bouc_wen_loop(u, 2.0, -1.2, 0.5, *true)
     fit = O.fit_operator("boucwen", u, y, max_nfev=200)
     p = fit.params
     np.testing.assert_allclose(p[3 + 2 + 2:], true, rtol=1e-4)
@@ -102,7 +143,7 @@ def test_bouc_wen_parameters_are_recovered_from_noise_free_data():
 
 def _pi_first_order(n=4000, a=0.97, noise=0.0, seed=0):
     u = _input(n)
-    h = _op("pi", u, 10, _pi_weights(10), 0.0).run(u)
+    h = _plant_pi(u, 10, _pi_weights(10), 0.0)
     y = np.empty(n)
     y[0] = h[0]
     for k in range(1, n):
@@ -159,11 +200,13 @@ def test_the_default_search_grid_has_the_operator_candidates_and_a_search_picks_
                   ("arx", {"operator": "gpi"})):
         assert entry in maps
     u, y = _pi_first_order(n=3000, a=0.0, noise=1e-3)  # a = 0: the PI operator one sample late
-    grid = {"input_lags": (1,), "output_lags": (1,), "delay": (1,), "extrema": ("none",), "refine": (False,),
+    grid = {"input_lags": (1, 2), "output_lags": (1,), "delay": (1,), "extrema": ("none",), "refine": (False,),
             "maps": (("arx", {}), ("pi", {"operator_size": 10}), ("hammerstein", {"operator": "pi", "operator_size": 10}))}
     found = search(u, y, dt=1e-3, grid=grid, test=0.2)
     assert found.options.model == "hammerstein"
-    assert [r["operator"] for r in found.table].count("pi") == 2
+    # the operator alone has no lags: one candidate of it, two of the Hammerstein chain
+    assert [r["structure"] for r in found.table].count("pi operator alone") == 1
+    assert [r["operator"] for r in found.table].count("pi") == 3
     # noise 1e-3; the thresholds follow the fit part's input range, not the generating one
     assert found.test["free_run"]["rmse"] < 5e-3
 
