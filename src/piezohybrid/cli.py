@@ -715,7 +715,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "boucwen), or hammerstein: --operator through an ARX linear block")
     i.add_argument("--operator", choices=("none", "pi", "gpi", "preisach", "boucwen"), default="none",
                    help="hysteresis operator of --model hammerstein, or an extra regressor of a NARX map")
-    i.add_argument("--operator-size", type=int, help="plays (pi, gpi) or Preisach levels (default 20 and 12)")
+    i.add_argument("--operator-size", type=int, help="plays (pi, gpi) or Preisach levels (default 20 each)")
     i.add_argument("--input-lags", type=int, default=2, help="r_u: u(k-d) ... u(k-d-r_u)")
     i.add_argument("--output-lags", type=int, default=3, help="r_y: y(k-1) ... y(k-r_y)")
     i.add_argument("--delay", type=int, default=1, help="d [samples]")

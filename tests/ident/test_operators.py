@@ -119,13 +119,13 @@ def test_preisach_weights_are_non_negative_and_reproduce_the_generating_model():
     u = _input()
     n = 8
     sk = O._skeleton("preisach", u, n)
-    m = n * (n + 1) // 2
-    alpha, beta = sk[3 + m:3 + 2 * m], sk[3 + 2 * m:]
+    m = n * (n + 1) // 2  # relays; the basis has the linear term besides
+    alpha, beta = sk[3 + m + 1:3 + 2 * m + 1], sk[3 + 2 * m + 1:]
     rng = np.random.default_rng(3)
     mu = rng.uniform(0.0, 0.2, m) * (rng.uniform(size=m) > 0.3)
     gen = Preisach(alpha, beta, mu, offset=2.0)
     gen.reset("demagnetised", center=float(u[0]))
-    y = gen.apply(u)
+    y = gen.apply(u) + 0.05 * u
     fit = O.fit_operator("preisach", u, y, n)
     assert np.all(fit.weights >= 0)
     assert O.rmse(fit.run(u) - y) < 1e-9 * np.ptp(y)

@@ -18,8 +18,10 @@ elementary operators) plus an offset, ``h[k] = offset + sum_i w_i phi_i[k]``:
   projection).
 * **discrete Preisach** (``"preisach"``, ch2 eq 2.8): relays on the triangular grid
   of :func:`~piezohybrid.plant.hysteresis.preisach_grid` over the input range
-  (``m = n (n + 1) / 2`` relays of ``n`` levels), each the plant's
-  :func:`~piezohybrid.plant.stages.relay`; weights ``>= 0`` by non-negative least squares.
+  (``n (n + 1) / 2`` relays of ``n`` levels), each the plant's
+  :func:`~piezohybrid.plant.stages.relay`, and a reversible (linear) term, the input
+  itself (the last basis element; it carries the loop's mean slope, so the relays'
+  staircase only resolves the hysteretic part); weights ``>= 0`` by non-negative least squares.
 * **Bouc-Wen** (``"boucwen"``, exponent 1): ``h`` follows the input increments of
   the normalised input, ``dh = dx - beta |dx| h - gamma dx |h|`` (explicit in the
   increment, so rate independent), and the basis is ``(x, h)``: the output is
@@ -38,7 +40,7 @@ Flat parameters (``Operator.params``, float64), read by :func:`operator_basis`::
     [0] code (1 GPI/PI, 2 Preisach, 3 Bouc-Wen)   [1] m, basis size   [2] offset
     [3 : 3+m] weights w_i
     GPI/PI:   [3+m :] centre, span, l2, l3, r2, r3, thresholds r_0..r_{m-1}
-    Preisach: [3+m :] alpha_0..alpha_{m-1}, beta_0..beta_{m-1}
+    Preisach: [3+m :] alpha_0..alpha_{m-2}, beta_0..beta_{m-2}   (m - 1 relays, then the linear term)
     Bouc-Wen: [3+m :] centre, span, beta, gamma          (m = 2)
 
 State (float64, :func:`state_size`): play outputs (GPI/PI), relay values
@@ -68,7 +70,7 @@ __all__ = ["OPERATORS", "OP_CODES", "Operator", "fit_operator", "operator_basis"
 OP_CODES = {"pi": 1.0, "gpi": 1.0, "preisach": 2.0, "boucwen": 3.0}
 OPERATORS = tuple(OP_CODES)
 #: Default basis size: plays of PI/GPI, levels of the Preisach grid (n (n+1)/2 relays).
-DEFAULT_SIZE = {"pi": 20, "gpi": 20, "preisach": 12, "boucwen": 2}
+DEFAULT_SIZE = {"pi": 20, "gpi": 20, "preisach": 20, "boucwen": 2}
 MAX_SIZE = {"pi": 500, "gpi": 500, "preisach": 60, "boucwen": 2}
 _H = 3  # header: code, m, offset
 
@@ -109,10 +111,12 @@ def operator_basis(p, state, u, phi):
             state[i] = z
             phi[i] = z
     elif code == 2.0:
-        for i in range(m):
-            s = relay(u, p[b + i], p[b + m + i], state[i])
+        nr = m - 1
+        for i in range(nr):
+            s = relay(u, p[b + i], p[b + nr + i], state[i])
             state[i] = s
             phi[i] = s
+        phi[nr] = u
     else:
         x = (u - p[b]) / p[b + 1]
         h = bouc_wen_increment(state[1], x - state[0], p[b + 2], p[b + 3])
@@ -142,8 +146,9 @@ def operator_init(p, state, u0):
         for i in range(m):
             state[i] = u0
     elif code == 2.0:
-        for i in range(m):
-            state[i] = 1.0 if p[b + i] - u0 < u0 - p[b + m + i] else -1.0
+        for i in range(m - 1):
+            state[i] = 1.0 if p[b + i] - u0 < u0 - p[b + m - 1 + i] else -1.0
+        state[m - 1] = u0
     else:
         state[0] = (u0 - p[b]) / p[b + 1]
         state[1] = 0.0
@@ -187,8 +192,8 @@ class Operator:
             raise PiezoValueError(f"operator.params: expected finite flat parameters of a {kind!r} operator "
                                   f"(code {OP_CODES[kind]}), got {p.size} values starting {p[:2].tolist()}")
         m = int(p[1])
-        need = _H + m + {"pi": 6 + m, "gpi": 6 + m, "preisach": 2 * m, "boucwen": 4}[kind]
-        if m < 1 or p.size != need:
+        need = _H + m + {"pi": 6 + m, "gpi": 6 + m, "preisach": 2 * (m - 1), "boucwen": 4}[kind]
+        if m < 1 + (kind == "preisach") or p.size != need:
             raise PiezoValueError(f"operator.params: expected {need} values for a {kind!r} operator of {m} "
                                   f"elements, got {p.size}")
         self.kind = kind
@@ -297,7 +302,7 @@ def _skeleton(kind: str, u: np.ndarray, size: int) -> np.ndarray:
     elif kind == "preisach":
         pad = 1e-9 * span  # the extremes switch their relays
         alpha, beta = preisach_grid(lo - pad, hi + pad, size)
-        m = alpha.size
+        m = alpha.size + 1
         block = np.concatenate((alpha, beta))
     else:
         m = 2
