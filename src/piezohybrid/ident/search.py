@@ -99,6 +99,13 @@ def _candidates(grid: dict, base: IdentifyOptions, seed: int) -> list[IdentifyOp
     return out
 
 
+def _whole_cycles(o: IdentifyOptions) -> bool:
+    """True for the operator candidates fitted on the whole training part in every round: an operator alone or
+    through an ARX block (cheap fits; a hysteresis loop is learnt from whole input cycles, and a ninth of a slow
+    record holds less than one: the twin's 1 Hz sine fitted on 470 samples scored 0.40 um against 0.027 um)."""
+    return o.model in OPERATORS or o.model == "hammerstein" or (o.model == "arx" and o.operator != "none")
+
+
 def _structure(o: IdentifyOptions) -> str:
     if o.model in OPERATORS:
         return f"{o.model} operator alone"
@@ -217,6 +224,8 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
     full = [False] * len(cands)  # fitted on the whole training part
 
     def fit(i, rnd, frac):
+        if _whole_cycles(cands[i]):
+            frac = 1.0
         full[i] = frac >= 1.0
         k0 = n_train - int(round(n_train * frac))
         o = cands[i]
