@@ -228,3 +228,16 @@ def test_bad_input_gets_one_line_errors_naming_the_field():
             fn()
         msg = str(exc.value)
         assert msg.startswith(field + ":") and "\n" not in msg and "got" in msg, msg
+
+
+def test_operator_candidates_of_the_search_are_fitted_on_whole_cycles_and_win_on_hysteresis_data():
+    t = np.arange(6000) * 1e-3  # six cycles of a slow loop
+    u = 20.0 * np.sin(2 * np.pi * t) * (0.8 + 0.2 * np.cos(2 * np.pi * 0.25 * t))
+    y = _plant_pi(u, 10, _pi_weights(10), 0.0) + 1e-3 * np.random.default_rng(1).standard_normal(u.size)
+    grid = {"input_lags": (1, 2, 4), "output_lags": (1, 2, 4), "delay": (1,), "extrema": ("none",),
+            "refine": (False,), "maps": (("arx", {}), ("pi", {"operator_size": 10}))}
+    found = search(u, y, dt=1e-3, grid=grid, test=0.2)
+    # round 0 fits the ARX candidates on a ninth of the training part (0.37 of a cycle); the operator
+    # on all of it, so it is scored on the loop it will run
+    assert found.options.model == "pi"
+    assert found.test["free_run"]["rmse"] < 1e-2  # noise 1e-3, range 9
