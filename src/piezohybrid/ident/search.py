@@ -61,12 +61,13 @@ def default_grid() -> dict:
         "output_lags": (1, 2, 4, 8),
         "delay": (1, 2),
         "extrema": ("none", "u"),
-        "maps": (("arx", {}), ("semilinear", {"hidden": 5}), ("semilinear", {"hidden": 10}),
-                 ("semilinear", {"hidden": 20}), ("fuzzy", {"radius": 0.3}), ("fuzzy", {"radius": 0.6}),
-                 ("anfis", {"radius": 0.5}),
-                 # hysteresis operators (ident.operators): alone, through an ARX block, as a NARX regressor
-                 ("gpi", {}), ("preisach", {}), ("boucwen", {}), ("hammerstein", {"operator": "gpi"}),
-                 ("hammerstein", {"operator": "boucwen"}), ("arx", {"operator": "gpi"}),
+        # hysteresis operators (ident.operators: alone, through an ARX block, as a NARX regressor) come early in
+        # the round robin: their fits take a second or two, so a time budget spent on the slower maps still
+        # tries them (with them after the Sugeno maps, a 120 s search of the twin's 1 Hz record never reached one)
+        "maps": (("arx", {}), ("hammerstein", {"operator": "gpi"}), ("gpi", {}), ("arx", {"operator": "gpi"}),
+                 ("semilinear", {"hidden": 5}), ("hammerstein", {"operator": "boucwen"}), ("preisach", {}),
+                 ("boucwen", {}), ("semilinear", {"hidden": 10}), ("semilinear", {"hidden": 20}),
+                 ("fuzzy", {"radius": 0.3}), ("fuzzy", {"radius": 0.6}), ("anfis", {"radius": 0.5}),
                  ("semilinear", {"hidden": 5, "operator": "gpi"})),
         "refine": (False, True),
     }
