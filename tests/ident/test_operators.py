@@ -6,6 +6,7 @@ import pytest
 from piezohybrid.errors import PiezoValueError
 from piezohybrid.ident import operators as O
 from piezohybrid.ident.arx import ARX
+from piezohybrid.ident.anfis import Anfis, SugenoEstimator
 from piezohybrid.ident.modelfile import load_model, save_model
 from piezohybrid.ident.narx import NarxModel
 from piezohybrid.ident.regressors import NarxSpec
@@ -166,10 +167,12 @@ def test_a_hammerstein_fit_on_a_pi_then_first_order_chain_beats_each_part_alone(
     assert err["ham"] * 5 < err["alone"] and err["ham"] * 5 < err["arx"]
 
 
-@pytest.mark.parametrize("form,kind", [("alone", "gpi"), ("hammerstein", "boucwen"), ("regressor", "preisach")])
-def test_save_load_gives_bit_identical_predictions(tmp_path, form, kind):
+@pytest.mark.parametrize("form,kind,est", [("alone", "gpi", None), ("hammerstein", "boucwen", None),
+                                            ("regressor", "preisach", "semilinear"), ("regressor", "pi", "anfis")])
+def test_save_load_gives_bit_identical_predictions(tmp_path, form, kind, est):
     u, y = _pi_first_order(n=1500)
-    est = SemiLinearANN(n_sigmoid=3, n_linear=1, seed=0) if form == "regressor" else None
+    est = {None: None, "semilinear": SemiLinearANN(n_sigmoid=3, n_linear=1, seed=0),
+           "anfis": SugenoEstimator(radii=0.6, anfis=Anfis(n_epochs=3))}[est]
     mod = O.fit_operator_model(u, y, operator=kind, form=form, spec=NarxSpec(1, 1, 1), estimator=est, dt=1e-3,
                                size=6, joint_iter=1)
     save_model(mod, tmp_path / "m")

@@ -600,15 +600,12 @@ def _joint_block(op: Operator, u, y, spec, dt):
     from piezohybrid.ident.arx import ARX
 
     r_y, d = spec.output_lags, spec.delay
-    cols = np.column_stack((op.columns(u), np.ones(u.size)))
+    cols = op.columns(u)
     nonneg = op.kind != "boucwen"
 
     def solve(theta):
-        poles = np.tanh(theta)
-        A = _pole_filter(poles, d, cols)
-        Am, ym = A[:, :-1], y
-        w, c, res = _solve_weights(Am, ym, nonneg)
-        return w, c, res
+        # the block has unit static gain and starts at rest, so the operator's offset passes it unchanged
+        return _solve_weights(_pole_filter(np.tanh(theta), d, cols), y, nonneg)
 
     def resid(theta):
         r = solve(theta)[2]
