@@ -113,6 +113,11 @@ def make_estimator(opts: IdentifyOptions, rcond: float | None = None):
 def identify_trace(u: np.ndarray, y: np.ndarray, dt: float, opts: IdentifyOptions) -> tuple[NarxModel, dict]:
     """Fit on the first (1 - holdout) of the record, validate on the rest.
 
+    ``opts.model`` an operator (``pi``, ``gpi``, ``preisach``, ``boucwen``), ``hammerstein``, or a NARX
+    map with ``opts.operator`` set fits an :class:`~piezohybrid.ident.operators.OperatorModel`
+    (:func:`~piezohybrid.ident.operators.fit_operator_model`); its held-out metrics run the operator from
+    the state the fit part's inputs leave (:func:`~piezohybrid.ident.operators.validate_operator_model`).
+
     With ``opts.refine`` the one-step fit is then refined for its free-run error
     on the fit part (:func:`~piezohybrid.ident.refine.refine_output_error`); the
     held-out metrics show whether that carries over.
