@@ -43,6 +43,7 @@ import numpy as np
 
 from ..errors import PiezoValueError, require_in_range, require_int, require_positive, require_signal
 from .narx import NarxModel
+from .operators import OPERATORS, OperatorModel, validate_operator_model
 from .validation import validate
 from .workflow import IdentifyOptions, identify_trace
 
@@ -51,7 +52,7 @@ __all__ = ["search", "SearchResult", "default_grid", "table_csv", "write_table",
 #: Columns of the search table (errors in output units, fit time in seconds).
 TABLE_COLUMNS = ("structure", "model", "input_lags", "output_lags", "delay", "extrema", "hidden", "radius",
                  "refine", "one_step_rmse", "free_run_rmse", "free_run_nrmse", "extrapolation", "fit_s", "round",
-                 "error")
+                 "error", "operator")
 #: Weight of the extrapolation fraction in a candidate's score (module docstring).
 EXTRAPOLATION_PENALTY = 1.0
 #: Default number of candidates of a search without a budget.
@@ -70,9 +71,14 @@ def default_grid() -> dict:
         "output_lags": (1, 2, 4, 8),
         "delay": (1, 2),
         "extrema": ("none", "u"),
-        "maps": (("arx", {}), ("semilinear", {"hidden": 5}), ("semilinear", {"hidden": 10}),
-                 ("semilinear", {"hidden": 20}), ("fuzzy", {"radius": 0.3}), ("fuzzy", {"radius": 0.6}),
-                 ("anfis", {"radius": 0.5})),
+        # hysteresis operators (ident.operators: alone, through an ARX block, as a NARX regressor) come early in
+        # the round robin: their fits take a second or two, so a time budget spent on the slower maps still
+        # tries them (with them after the Sugeno maps, a 120 s search of the twin's 1 Hz record never reached one)
+        "maps": (("arx", {}), ("hammerstein", {"operator": "gpi"}), ("gpi", {}), ("arx", {"operator": "gpi"}),
+                 ("semilinear", {"hidden": 5}), ("hammerstein", {"operator": "boucwen"}), ("preisach", {}),
+                 ("boucwen", {}), ("semilinear", {"hidden": 10}), ("semilinear", {"hidden": 20}),
+                 ("fuzzy", {"radius": 0.3}), ("fuzzy", {"radius": 0.6}), ("anfis", {"radius": 0.5}),
+                 ("semilinear", {"hidden": 5, "operator": "gpi"})),
         "refine": (False, True),
     }
 
@@ -87,6 +93,8 @@ def _candidates(grid: dict, base: IdentifyOptions, seed: int) -> list[IdentifyOp
     for model, extra in grid["maps"]:
         combos = list(product(grid["input_lags"], grid["output_lags"], grid["delay"], grid["extrema"],
                               grid["refine"]))
+        if model in OPERATORS:  # an operator alone has no lags, delay, extrema or refinement: one candidate
+            combos = combos[:1]
         order = rng.permutation(len(combos))
         opts = []
         for i in order:
@@ -102,9 +110,20 @@ def _candidates(grid: dict, base: IdentifyOptions, seed: int) -> list[IdentifyOp
     return out
 
 
+def _whole_cycles(o: IdentifyOptions) -> bool:
+    """True for the operator candidates fitted on the whole training part in every round: an operator alone or
+    through an ARX block (cheap fits; a hysteresis loop is learnt from whole input cycles, and a ninth of a slow
+    record holds less than one: the twin's 1 Hz sine fitted on 470 samples scored 0.40 um against 0.027 um)."""
+    return o.model in OPERATORS or o.model == "hammerstein" or (o.model == "arx" and o.operator != "none")
+
+
 def _structure(o: IdentifyOptions) -> str:
-    size = {"semilinear": f"(h={o.hidden})", "fuzzy": f"(r={o.radius:g})", "anfis": f"(r={o.radius:g})"}
-    return (f"{o.model}{size.get(o.model, '')} u{o.input_lags} y{o.output_lags} d{o.delay} ext={o.extrema}"
+    if o.model in OPERATORS:
+        return f"{o.model} operator alone"
+    size = {"semilinear": f"(h={o.hidden})", "fuzzy": f"(r={o.radius:g})", "anfis": f"(r={o.radius:g})",
+            "hammerstein": f"({o.operator})"}
+    op = f" +{o.operator}" if o.operator != "none" and o.model != "hammerstein" else ""
+    return (f"{o.model}{size.get(o.model, '')}{op} u{o.input_lags} y{o.output_lags} d{o.delay} ext={o.extrema}"
             + (" refine" if o.refine else ""))
 
 
@@ -114,7 +133,7 @@ def _row(o: IdentifyOptions) -> dict:
             "delay": o.delay, "extrema": o.extrema, "hidden": o.hidden if o.model == "semilinear" else None,
             "radius": o.radius if sized else None, "refine": o.refine, "one_step_rmse": None,
             "free_run_rmse": None, "free_run_nrmse": None, "extrapolation": None, "fit_s": 0.0, "round": 0,
-            "error": None}
+            "error": None, "operator": o.model if o.model in OPERATORS else (None if o.operator == "none" else o.operator)}
 
 
 def _finite_or_none(x):
@@ -217,6 +236,8 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
     full = [False] * len(cands)  # fitted on the whole training part
 
     def fit(i, rnd, frac):
+        if _whole_cycles(cands[i]):
+            frac = 1.0
         full[i] = frac >= 1.0
         k0 = n_train - int(round(n_train * frac))
         o = cands[i]
@@ -288,7 +309,11 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
     if n_fit < u_all.size:
         ut, yt = u_all[n_fit:], y_all[n_fit:]
         if np.isfinite(ut).all() and np.isfinite(yt).all() and ut.size > model.first_index:
-            test_metrics = validate(model, u_all[n_fit - model.first_index:], y_all[n_fit - model.first_index:])
+            k = n_fit - model.first_index
+            if isinstance(model, OperatorModel):  # its state at the test part follows from the inputs before it
+                test_metrics = validate_operator_model(model, u_all[k:], y_all[k:], u_before=u_all[:k])
+            else:
+                test_metrics = validate(model, u_all[k:], y_all[k:])
     model.training_["search"] = {
         "chosen": rows[best]["structure"], "table": table, "rounds": rnd + 1, "seed": seed,
         "budget_s": budget_s, "max_candidates": max_candidates, "validation": validation, "test": test,
