@@ -33,7 +33,7 @@ from numba import njit, prange
 from ..drive.base import Drive
 from ..errors import PiezoTypeError, PiezoValueError, require_choice, require_int, require_signal
 from ..plant import electronics as el
-from ..plant.compiled import PlantArrays, PlantState, member_arrays, member_state
+from ..plant.compiled import Hysteresis, PlantArrays, PlantState, member_arrays, member_state
 from ..plant.twin import CompiledPlant, Twin, compile_many
 from ..plant.kernels import EI_Q, EI_UVH
 from . import stack8
@@ -221,16 +221,14 @@ def _run_stack8(kernel, st, drive, seeds, cols, rows, stride):
     nb = Bp // W
     rec = np.empty((nb, rows, cols.size, W))  # the kernel writes every row
     evc = np.zeros((nb, el.N_EV, W), dtype=np.int64)
-    hfk = st["hfk"]
     iq = int(st["eidx"][0, 0, EI_Q])
+    hyst = Hysteresis(*(inner(st[k][:, 0]) for k in Hysteresis._fields))  # the one electrode's
     blocks = stack8.Block(inner(st["native"], read_only=True), inner(st["dstate"]), inner(st["dparams"]),
-                          np.ascontiguousarray(GamT[:, ivh, iq, :]), inner(st["hk"][:, 0]), inner(st["hf"][:, 0]),
-                          inner(hfk[:, 0]), inner(st["hs"][:, 0]), inner(st["hmax"][:, 0]), inner(st["htheta"][:, 0]),
-                          inner(st["shr"][:, 0]), inner(st["shw"][:, 0]), inner(st["shs"][:, 0]),
-                          inner(st["shfrac"][:, 0]), inner(st["elec"]), inner(st["phis"]), inner(st["gams"]),
+                          np.ascontiguousarray(GamT[:, ivh, iq, :]), inner(st["hs"][:, 0]),
+                          inner(st["shs"][:, 0]), inner(st["elec"]), inner(st["phis"]), inner(st["gams"]),
                           inner(st["xs"]), inner(st["z"]), inner(st["u"]), inner(seeds), rec, evc,
                           np.zeros((nb, W, 4), dtype=np.uint64), np.zeros((nb, W, 2)))
-    kernel(blocks, stack8.Terms(*terms), np.ascontiguousarray(st["eidx"][0]), cols, int(stride))
+    kernel(blocks, hyst, stack8.Terms(*terms), np.ascontiguousarray(st["eidx"][0]), cols, int(stride))
     rec = stack8.from_blocks(rec)[:B]
     evc = stack8.from_blocks(evc)[:B]
     over = np.flatnonzero(evc[:, el.EV_CURRENT_PEAK] > 0)

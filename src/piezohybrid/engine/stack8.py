@@ -32,8 +32,8 @@ compilation only (the 8-trip member loops are unrolled before the loop vectorise
 runs, so only the SLP vectoriser packs them).
 
 Layouts (one block of ``W`` members, member index last): ref (n, W); dstate
-(N_STATE, W); dp (N_PARAMS, W); gq (W,) Gamma[q, v_h]; hk, hf, hfk, hs (nh, W); hmax, htheta, shfrac (W,); shr, shw, shs
-(nsh, W); elec (N_EL, W); phis (4, W); gams (2, W); xs (3, W); z (nz, W); u (nu, W);
+(N_STATE, W); dp (N_PARAMS, W); gq (W,) Gamma[q, v_h]; beside the block, its ``plant.compiled.Hysteresis``
+(the one electrode's): hk, hf, hfk (nh, W), hmax, htheta, shfrac (W,), shr, shw (nsh, W); hs (nh, W); shs (nsh, W); elec (N_EL, W); phis (4, W); gams (2, W); xs (3, W); z (nz, W); u (nu, W);
 rec (rows, ncols, W); ev_count (N_EV, W); member-major: rng_s (W, 4), rng_c (W, 2).
 """
 from __future__ import annotations
@@ -57,6 +57,7 @@ from ..plant.electronics import (EL_ADC_BIAS, EL_ADC_DRIFT, EL_ADC_GAIN, EL_ADC_
                                  EL_NSUB, EL_RAIL_HI, EL_RAIL_LO, EL_RT, EL_SEN_NOISE, EL_SEN_RES, EL_TIMING, EL_TS,
                                  EV_ADC_CLIP, EV_AMP_INPUT, EV_CURRENT_PEAK, EV_DAC_CLIP, EV_NEAR_RAIL, EV_RAIL,
                                  N_EV, N_REC_BASE)
+from ..plant.compiled import Hysteresis, member_hysteresis
 from ..plant.kernels import EI_NHYST, EI_NSH, EI_Q, EI_UCMD, EI_UH2, EI_UVH, EI_VSRC_STATE, newton_finish
 from ..plant.rng import _ZX, _normal_slow, _rotl, rng_seed, zig_layer
 from ..plant.stages import (adc_input, adc_output, clip, current_average, current_limit, dac_output, flush, near_rail_band,
@@ -198,16 +199,8 @@ class Block(NamedTuple):
     dstate: np.ndarray
     dp: np.ndarray
     gq: np.ndarray
-    hk: np.ndarray
-    hf: np.ndarray
-    hfk: np.ndarray
     hs: np.ndarray
-    hmax: np.ndarray
-    htheta: np.ndarray
-    shr: np.ndarray
-    shw: np.ndarray
     shs: np.ndarray
-    shfrac: np.ndarray
     elec: np.ndarray
     phis: np.ndarray
     gams: np.ndarray
@@ -238,8 +231,11 @@ class Terms(NamedTuple):
     i0_cf: np.ndarray
 
 
-def _kernel(blk, terms, eidx, rec_src, stride):
+def _kernel(blk, h, terms, eidx, rec_src, stride):
     """8 members of the stack under the DCA for ``blk.ref.shape[0]`` samples (a :class:`Block`).
+
+    ``h`` is the block's :class:`~piezohybrid.plant.compiled.Hysteresis` (the one electrode's slip elements
+    and strain plays, member axis innermost).
 
     ``eidx`` (1, N_EI) is shared; ``seeds`` int64 (W,) (< 0: noise off for that member); ``rec`` row k
     holds sample k * ``stride``, column c signal ``rec_src[c]`` (a ``REC_*`` index); ``ev_count`` is
@@ -249,8 +245,8 @@ def _kernel(blk, terms, eidx, rec_src, stride):
     the new state); ``gq`` (W,) is Gamma[q, v_h] [C/V], the charge's sensitivity to v_h over a step.
     """
     ref, dstate, dp, gq = blk.ref, blk.dstate, blk.dp, blk.gq
-    hk, hf, hfk, hs, hmax, htheta = blk.hk, blk.hf, blk.hfk, blk.hs, blk.hmax, blk.htheta
-    shr, shw, shs, shfrac = blk.shr, blk.shw, blk.shs, blk.shfrac
+    hk, hf, hfk, hs, hmax, htheta = h.hk, h.hf, h.hfk, blk.hs, h.hmax, h.htheta
+    shr, shw, shs, shfrac = h.shr, h.shw, blk.shs, h.shfrac
     elec, phis, gams, xs, z, u = blk.elec, blk.phis, blk.gams, blk.xs, blk.z, blk.u
     seeds, rec, ev_count, rng_s, rng_c = blk.seeds, blk.rec, blk.ev_count, blk.rng_s, blk.rng_c
     net_ptr, net_ix, net_cf, net_rows = terms.net_ptr, terms.net_ix, terms.net_cf, terms.net_rows
@@ -563,8 +559,8 @@ stack8_kernel = njit(cache=True, **OPTS)(_kernel)
 @njit(inline="always", **OPTS)
 def _block(a, b):
     """Block ``b`` of the all-blocks :class:`Block` ``a`` (views)."""
-    return Block(a.ref[b], a.dstate[b], a.dp[b], a.gq[b], a.hk[b], a.hf[b], a.hfk[b], a.hs[b], a.hmax[b], a.htheta[b],
-                 a.shr[b], a.shw[b], a.shs[b], a.shfrac[b], a.elec[b], a.phis[b], a.gams[b], a.xs[b], a.z[b], a.u[b],
+    return Block(a.ref[b], a.dstate[b], a.dp[b], a.gq[b], a.hs[b], a.shs[b],
+                 a.elec[b], a.phis[b], a.gams[b], a.xs[b], a.z[b], a.u[b],
                  a.seeds[b], a.rec[b], a.ev_count[b], a.rng_s[b], a.rng_c[b])
 
 
@@ -576,15 +572,15 @@ def _block_terms(t, b):
 
 
 @njit(cache=True, parallel=True)
-def stack8_blocks(blocks, terms, eidx, rec_src, stride):
+def stack8_blocks(blocks, hyst, terms, eidx, rec_src, stride):
     """:func:`stack8_kernel` over every block of ``W`` members (the leading axis of ``blocks``), blocks across threads.
 
-    ``blocks`` is a :class:`Block` and ``terms`` a :class:`Terms` with a leading block axis on each
+    ``blocks`` is a :class:`Block`, ``hyst`` a ``Hysteresis`` and ``terms`` a :class:`Terms` with a leading block axis on each
     field, except the shared ``eidx``, the term lists' ``*_ptr``, ``*_ix``, ``*_rows`` (one sparsity
     pattern for the batch), ``rec_src`` and ``stride``.
     """
     for b in prange(blocks.ref.shape[0]):
-        stack8_kernel(_block(blocks, b), _block_terms(terms, b), eidx, rec_src, stride)
+        stack8_kernel(_block(blocks, b), member_hysteresis(hyst, b), _block_terms(terms, b), eidx, rec_src, stride)
 
 
 def _sig_blocks():
@@ -592,10 +588,11 @@ def _sig_blocks():
     f = [None] + [types.Array(types.float64, d, "C") for d in (1, 2, 3, 4, 5)]
     i = [None] + [types.Array(types.int64, d, "C") for d in (1, 2, 3)]
     u8 = types.Array(types.uint64, 3, "C")
-    blk = types.NamedTuple((f[3], f[3], f[3], f[2], f[3], f[3], f[3], f[3], f[2], f[2], f[3], f[3], f[3], f[2], f[3],
-                            f[3], f[3], f[3], f[3], f[3], i[2], f[4], i[3], u8, f[3]), Block)
+    hyst = types.NamedTuple((f[3], f[3], f[3], f[2], f[2], f[3], f[3], f[2]), Hysteresis)
+    blk = types.NamedTuple((f[3], f[3], f[3], f[2], f[3], f[3], f[3], f[3], f[3], f[3], f[3], f[3], i[2], f[4], i[3],
+                            u8, f[3]), Block)
     terms = types.NamedTuple((i[1], i[1], f[4], i[2], i[1], i[1], f[4], i[2], i[1], f[3], i[1], f[3]), Terms)
-    return types.void(blk, terms, i[2], i[1], types.int64)
+    return types.void(blk, hyst, terms, i[2], i[1], types.int64)
 
 
 @functools.lru_cache(maxsize=None)

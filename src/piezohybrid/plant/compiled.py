@@ -18,29 +18,16 @@ import numpy as np
 from numba import njit
 
 
-class PlantArrays(NamedTuple):
-    """What the loop reads of a compiled plant (``E`` electrodes, ``nz`` states, ``nu`` inputs, ``ny`` outputs).
+class Hysteresis(NamedTuple):
+    """The hysteresis parameters of each electrode: the core's Maxwell-slip elements and the strain's plays.
 
-    PhiT (nz, nz), GamT (nu, nz): the transposed exact-ZOH step of one sub-step; CrT (nz, ny),
-    DrT (nu, ny): transposed outputs (the current of each electrode, then terminal voltage,
-    source voltage and delivered charge of the sensing electrode, then each mode's displacement);
-    CiT, DiT: their first E columns (currents), contiguous; eidx (E, N_EI) int64: index table
-    (``kernels.EI_*``); signs (E,): amplifier sign per electrode; hk, hf, hfk (E, nh): slip
-    elastances [V/C], break-away voltages [V] and their ratio f/k [C]; hmax (E,): sum of hf [V];
-    htheta (E,): theta of the slip step; shr, shw (E, nsh): strain-play thresholds [C] and
-    weights; shfrac (E,): strain-hysteresis fraction; isens (E,): current per command volt
-    [A/V] (the current-limit re-solve); elec (N_EL,): the electronics (``electronics.EL_*``);
-    phis (4,), gams (2,): the sensor low-pass's ZOH step.
+    hk, hf, hfk (E, nh): slip elastances [V/C], break-away voltages [V] and their ratio f/k [C];
+    hmax (E,): sum of hf [V]; htheta (E,): theta of the slip step; shr, shw (E, nsh): strain-play
+    thresholds [C] and weights; shfrac (E,): strain-hysteresis fraction. They are fields of
+    :class:`PlantArrays`; an ``engine.stack8`` block takes them as this structure, for one electrode
+    with the member axis innermost.
     """
 
-    PhiT: np.ndarray
-    GamT: np.ndarray
-    CrT: np.ndarray
-    DrT: np.ndarray
-    CiT: np.ndarray
-    DiT: np.ndarray
-    eidx: np.ndarray
-    signs: np.ndarray
     hk: np.ndarray
     hf: np.ndarray
     hfk: np.ndarray
@@ -49,10 +36,26 @@ class PlantArrays(NamedTuple):
     shr: np.ndarray
     shw: np.ndarray
     shfrac: np.ndarray
-    isens: np.ndarray
-    elec: np.ndarray
-    phis: np.ndarray
-    gams: np.ndarray
+
+
+#: The network's fields of PlantArrays (before the Hysteresis fields) and the electronics' (after them).
+_NETWORK_FIELDS = ("PhiT", "GamT", "CrT", "DrT", "CiT", "DiT", "eidx", "signs")
+_ELECTRONICS_FIELDS = ("isens", "elec", "phis", "gams")
+
+PlantArrays = NamedTuple("PlantArrays", [(f, np.ndarray) for f in
+                                         _NETWORK_FIELDS + Hysteresis._fields + _ELECTRONICS_FIELDS])
+PlantArrays.__module__ = __name__
+PlantArrays.__doc__ = """What the loop reads of a compiled plant (``E`` electrodes, ``nz`` states, ``nu`` inputs, ``ny`` outputs).
+
+    PhiT (nz, nz), GamT (nu, nz): the transposed exact-ZOH step of one sub-step; CrT (nz, ny),
+    DrT (nu, ny): transposed outputs (the current of each electrode, then terminal voltage,
+    source voltage and delivered charge of the sensing electrode, then each mode's displacement);
+    CiT, DiT: their first E columns (currents), contiguous; eidx (E, N_EI) int64: index table
+    (``kernels.EI_*``); signs (E,): amplifier sign per electrode; then the :class:`Hysteresis`
+    fields hk, hf, hfk, hmax, htheta, shr, shw, shfrac; isens (E,): current per command volt
+    [A/V] (the current-limit re-solve); elec (N_EL,): the electronics (``electronics.EL_*``);
+    phis (4,), gams (2,): the sensor low-pass's ZOH step.
+    """
 
 
 class PlantState(NamedTuple):
@@ -88,7 +91,8 @@ def member_state(st, b):
     return PlantState(st.z[b], st.u[b], st.hs[b], st.shs[b], st.xs[b])
 
 
-def stack_members(items: list) -> tuple:
-    """The same named structure with a leading member axis: each field stacked over ``items`` (C order)."""
-    cls = type(items[0])
-    return cls(*(np.ascontiguousarray(np.array([getattr(it, f) for it in items])) for f in cls._fields))
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def member_hysteresis(h, b):
+    """Member (or block) ``b`` of a Hysteresis with a leading member axis: a view, no copy."""
+    return Hysteresis(h.hk[b], h.hf[b], h.hfk[b], h.hmax[b], h.htheta[b], h.shr[b], h.shw[b], h.shfrac[b])
+
