@@ -31,11 +31,20 @@ accepted; it is what neural-network training calls an epoch. The solver stops wh
 * ``mu`` would exceed ``mu_max``: no step lowers the cost any more (not converged);
 * ``max_iter`` iterations were run (not converged);
 * ``callback(k, p, cost)`` returned True (not converged; used for early stopping).
+
+:func:`levenberg_marquardt` takes the residuals and the Jacobian;
+:func:`levenberg_marquardt_normal` runs the same iteration on ``A`` and ``g`` that the caller
+forms itself (blockwise in compiled code, so a fit on 100,000 samples never holds the m x n
+Jacobian): the damped solve only needs the n x n system. Both report each iteration through
+an optional ``progress`` callable (:class:`LMProgress`: iteration, cost, elapsed and remaining
+time), and print nothing themselves.
 """
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -49,11 +58,22 @@ from piezohybrid.errors import (
     require_positive,
 )
 
-__all__ = ["LMResult", "levenberg_marquardt", "DAMPING_MODES"]
+__all__ = ["LMResult", "LMProgress", "levenberg_marquardt", "levenberg_marquardt_normal", "lm_progress",
+           "DAMPING_MODES"]
 
 DAMPING_MODES = ("marquardt", "levenberg")
 
 _DIAG_FLOOR = 1e-12
+
+
+class LMProgress(NamedTuple):
+    """What a Levenberg-Marquardt run reports after each iteration (``progress`` argument)."""
+
+    iteration: int  #: iterations done [1]
+    max_iter: int  #: iteration budget [1]
+    cost: float  #: 0.5 * sum(r**2) after this iteration [unit of r squared]
+    elapsed_s: float  #: time since the start [s]
+    remaining_s: float  #: time left if every remaining iteration costs the mean so far [s] (an upper bound)
 
 
 @dataclass(frozen=True)
@@ -92,6 +112,33 @@ class LMResult:
     mu: float
     n_fev: int
     n_jev: int
+
+
+PROGRESS_MODES = ("auto", "bar", "lines", "quiet")
+
+
+def lm_progress(progress, what: str, total: int):
+    """``(report, close)`` for a ``progress`` argument of a fit: None, a callable or a mode name.
+
+    None: no report. A callable is called with each :class:`LMProgress` as it is. A mode of
+    :class:`~piezohybrid.report.progress.Progress` ("auto": a tqdm bar on a terminal, a line
+    per iteration otherwise; "bar"; "lines"; "quiet") reports on stderr, never on stdout, one
+    step per iteration with the cost and the time left (an upper bound: early stopping may end
+    the fit before ``total`` iterations [1]). Call ``close()`` when the fit ends.
+    """
+    if progress is None:
+        return None, lambda: None
+    if callable(progress):
+        return progress, lambda: None
+    mode = require_choice("progress", progress, PROGRESS_MODES)
+    from piezohybrid.report.progress import Progress
+
+    bar = Progress(max(int(total), 1), what, mode)
+
+    def report(info: LMProgress) -> None:
+        bar.step(f"iteration {info.iteration}: cost {info.cost:.4g}, at most {info.remaining_s:.0f} s left")
+
+    return report, bar.close
 
 
 def _as_params(p0) -> np.ndarray:
@@ -188,6 +235,7 @@ def levenberg_marquardt(
     *,
     mu_max: float = 1e10,
     damping: str = "marquardt",
+    progress: Callable[[LMProgress], None] | None = None,
 ) -> LMResult:
     """Minimise ``0.5 * sum(residual_fn(p)**2)`` by Levenberg-Marquardt.
 
@@ -219,6 +267,69 @@ def levenberg_marquardt(
         Largest damping tried before giving up [1].
     damping : {"marquardt", "levenberg"}
         Damping matrix ``diag(J^T J)`` or the identity.
+    progress : callable, optional
+        ``progress(LMProgress)`` after each iteration (iteration, cost, elapsed and
+        estimated remaining time); None reports nothing.
+
+    Returns
+    -------
+    LMResult
+    """
+    state = {"r": None, "m": None}
+
+    def cost_fn(p):
+        r = _eval_residual(residual_fn, p, state["m"])
+        if state["m"] is None:
+            bad = ~np.isfinite(r)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise PiezoValueError(
+                    f"residual_fn: expected finite residuals at p0, got {float(r[i])!r} at index {i}")
+            state["m"] = r.size
+        state["r"] = r
+        return 0.5 * float(r @ r) if np.all(np.isfinite(r)) else np.inf
+
+    def normal_fn(p):
+        # called right after cost_fn(p) at an accepted point: state["r"] is r(p)
+        J = _eval_jacobian(jacobian_fn, p, state["m"])
+        return J.T @ J, J.T @ state["r"]
+
+    return levenberg_marquardt_normal(cost_fn, normal_fn, p0, max_iter, mu0, mu_increase, mu_decrease, tol,
+                                      callback, mu_max=mu_max, damping=damping, progress=progress)
+
+
+def levenberg_marquardt_normal(
+    cost_fn: Callable[[np.ndarray], float],
+    normal_fn: Callable[[np.ndarray], tuple],
+    p0,
+    max_iter: int = 200,
+    mu0: float = 1e-3,
+    mu_increase: float = 10.0,
+    mu_decrease: float = 0.1,
+    tol: float = 1e-10,
+    callback: Callable[[int, np.ndarray, float], bool | None] | None = None,
+    *,
+    mu_max: float = 1e10,
+    damping: str = "marquardt",
+    progress: Callable[[LMProgress], None] | None = None,
+) -> LMResult:
+    """Levenberg-Marquardt on the normal equations a caller forms itself (e.g. blockwise, compiled).
+
+    The same iteration as :func:`levenberg_marquardt` (module docstring), for problems whose
+    m x n Jacobian is too large to hold: the caller returns ``A = J^T J`` and ``g = J^T r``
+    at a point, never J.
+
+    Parameters
+    ----------
+    cost_fn : callable
+        ``cost_fn(p) -> 0.5 * sum(r(p)**2)`` [unit of r squared]; inf (or NaN) for a point
+        where the residuals are not finite (the step is rejected). Must be finite at p0.
+    normal_fn : callable
+        ``normal_fn(p) -> (A, g)``, the (n, n) matrix ``J^T J`` and the (n,) vector
+        ``J^T r`` at p [unit of r squared / units of p squared, unit of r squared / unit of p].
+        Always called at a point where ``cost_fn`` was just called (the last accepted one).
+    p0, max_iter, mu0, mu_increase, mu_decrease, tol, callback, mu_max, damping, progress
+        As :func:`levenberg_marquardt`.
 
     Returns
     -------
@@ -227,14 +338,14 @@ def levenberg_marquardt(
     max_iter, mu0, mu_increase, mu_decrease, tol, mu_max, damping = _validate_options(
         max_iter, mu0, mu_increase, mu_decrease, tol, callback, mu_max, damping
     )
+    if progress is not None and not callable(progress):
+        raise PiezoTypeError(f"progress: expected a callable or None, got {progress!r}")
     p = _as_params(p0)
-    r = _eval_residual(residual_fn, p, None)
-    bad = ~np.isfinite(r)
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise PiezoValueError(f"residual_fn: expected finite residuals at p0, got {float(r[i])!r} at index {i}")
-    m = r.size
-    cost = 0.5 * float(r @ r)
+    cost = float(cost_fn(p))
+    if not math.isfinite(cost):
+        raise PiezoValueError(f"cost_fn: expected a finite cost at p0, got {cost!r}")
+    n = p.size
+    t0 = time.perf_counter()
     history = [cost]
     mu = mu0
     n_fev, n_jev = 1, 0
@@ -245,21 +356,27 @@ def levenberg_marquardt(
         if cost == 0.0:
             converged, message = True, "cost is zero"
             break
-        J = _eval_jacobian(jacobian_fn, p, m)
+        A, g = normal_fn(p)
+        A = np.asarray(A, dtype=np.float64)
+        g = np.asarray(g, dtype=np.float64)
+        if A.shape != (n, n) or g.shape != (n,):
+            raise PiezoValueError(f"normal_fn: expected A of shape ({n}, {n}) and g of shape ({n},), "
+                                  f"got {A.shape} and {g.shape}")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(g))):
+            raise PiezoValueError("normal_fn: expected finite J^T J and J^T r, got a non-finite entry")
         n_jev += 1
-        g = J.T @ r
         if float(np.max(np.abs(g))) <= tol:
             converged, message = True, f"gradient max|J^T r| <= tol = {tol!r}"
             break
-        A = J.T @ J
         d = _damping_diagonal(A, damping)
         accepted = False
         while mu <= mu_max:
             step = _solve_damped(A, g, mu, d)
             p_new = p + step
-            r_new = _eval_residual(residual_fn, p_new, m)
+            cost_new = float(cost_fn(p_new))
             n_fev += 1
-            cost_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
+            if not math.isfinite(cost_new):
+                cost_new = np.inf
             if cost_new < cost:
                 accepted = True
                 break
@@ -270,10 +387,13 @@ def levenberg_marquardt(
         reduction = cost - cost_new
         step_norm = float(np.linalg.norm(step))
         p_norm = float(np.linalg.norm(p))
-        p, r, cost = p_new, r_new, cost_new
+        p, cost = p_new, cost_new
         mu = max(mu * mu_decrease, np.finfo(float).tiny)
         n_iter = k
         history.append(cost)
+        if progress is not None:
+            elapsed = time.perf_counter() - t0
+            progress(LMProgress(k, max_iter, cost, elapsed, elapsed / k * (max_iter - k)))
         if callback is not None and callback(k, p.copy(), cost):
             message = f"stopped by callback at iteration {k}"
             break

@@ -68,6 +68,8 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,7 +83,7 @@ from piezohybrid.errors import (
     require_positive,
 )
 from piezohybrid.ident.arx import check_matrix, check_target
-from piezohybrid.ident.lm import levenberg_marquardt
+from piezohybrid.ident.lm import levenberg_marquardt_normal, lm_progress
 
 __all__ = [
     "SEMILINEAR_KIND",
@@ -93,6 +95,9 @@ __all__ = [
     "semilinear_eval_rows",
     "semilinear_forward",
     "semilinear_jacobian",
+    "semilinear_cost",
+    "semilinear_normal",
+    "unit_flat",
 ]
 
 #: Code in ``params_flat[0]`` that marks a semi-linear ANN flat parameter array.
@@ -151,6 +156,17 @@ def _layout_for(theta: np.ndarray, n_in: int, n_linear: int, n_sigmoid: int) -> 
             f"n_sigmoid={n_sigmoid}, got shape {theta.shape}"
         )
     return lay
+
+
+def unit_flat(theta: np.ndarray, n_in: int, n_linear: int, n_sigmoid: int) -> np.ndarray:
+    """The flat layout of the network on inputs and output already scaled to [-1, 1].
+
+    ``x_min = -1``, ``x_gain = 1``, ``y_min = -1``, ``y_half = 1`` make the flat
+    normalisation the identity, so :func:`semilinear_gradient` on it gives ``y_n`` and
+    ``d y_n / d theta`` of the training layout (the compiled fit reuses the one network kernel).
+    """
+    head = np.array([SEMILINEAR_KIND, n_in, n_linear, n_sigmoid], dtype=np.float64)
+    return np.concatenate([head, -np.ones(n_in), np.ones(n_in), [-1.0, 1.0], theta])
 
 
 # ----------------------------------------------------------------------------- functions
@@ -365,6 +381,51 @@ def semilinear_eval_rows(params_flat, X, out):
     return out
 
 
+#: Rows per block of :func:`semilinear_normal` (the block's Jacobian is NORMAL_BLOCK x n_theta).
+NORMAL_BLOCK = 512
+
+
+@njit(cache=True, nogil=True)
+def semilinear_cost(params_flat, X, t):
+    """``0.5 * sum((f(X_k) - t_k)^2)`` over the rows of X [unit of y squared]; inf if not finite."""
+    c = 0.0
+    for k in range(X.shape[0]):
+        r = semilinear_eval(params_flat, X[k]) - t[k]
+        c += r * r
+    if not math.isfinite(c):
+        return math.inf
+    return 0.5 * c
+
+
+@njit(cache=True, nogil=True)
+def semilinear_normal(params_flat, X, t, A, g, block):
+    """Normal equations of the one-step fit, blockwise: ``A = J^T J``, ``g = J^T r``; returns the cost.
+
+    ``r_k = f(X_k) - t_k`` and ``J_kc = d f(X_k) / d theta_c`` (theta the network weights,
+    :func:`semilinear_gradient`'s ``dfdq``) [unit of y per unit of theta]. The Jacobian is
+    formed ``block`` rows at a time and each block is added to ``A`` and ``g`` (BLAS), so the
+    full (n_samples, n_theta) matrix is never held.
+    """
+    nq = A.shape[0]
+    N = X.shape[0]
+    Jb = np.empty((block, nq))
+    rb = np.empty(block)
+    dfdphi = np.empty(X.shape[1])
+    A[:, :] = 0.0
+    g[:] = 0.0
+    cost = 0.0
+    for a in range(0, N, block):
+        m = min(block, N - a)
+        for i in range(m):
+            r = semilinear_gradient(params_flat, X[a + i], dfdphi, Jb[i]) - t[a + i]
+            rb[i] = r
+            cost += r * r
+        Jv = Jb[:m]
+        A += np.dot(Jv.T, Jv)
+        g += np.dot(Jv.T, rb[:m])
+    return 0.5 * cost
+
+
 # ----------------------------------------------------------------------------- early stopping
 
 class EarlyStopping:
@@ -393,6 +454,81 @@ class EarlyStopping:
         else:
             self.wait += 1
         return self.wait >= self.patience
+
+
+def _train(theta0, Xn, yn, Xn_val, yn_val, nl, ns, max_epochs, patience, mu0, y_half, progress):
+    """One Levenberg-Marquardt training run from theta0 on normalised rows (compiled normal equations).
+
+    Returns the kept parameters (best validation epoch, or the last one), the RMSE histories
+    [unit of y], the kept and the last epoch and the stop reason.
+    """
+    n = Xn.shape[1]
+    has_val = Xn_val is not None
+    nq = theta0.size
+    flat = unit_flat(theta0, n, nl, ns)
+    off = flat.size - nq
+    A = np.empty((nq, nq))
+    g = np.empty(nq)
+
+    def at(theta):
+        flat[off:] = theta
+        return flat
+
+    def cost_fn(theta):
+        return semilinear_cost(at(theta), Xn, yn)
+
+    def normal_fn(theta):
+        semilinear_normal(at(theta), Xn, yn, A, g, NORMAL_BLOCK)
+        return A, g
+
+    def val_rmse(theta):
+        c = semilinear_cost(at(theta), Xn_val, yn_val)
+        return y_half * math.sqrt(2.0 * c / Xn_val.shape[0]) if math.isfinite(c) else math.inf
+
+    n_train = Xn.shape[0]
+    train_err = [y_half * math.sqrt(2.0 * cost_fn(theta0) / n_train)]
+    val_err: list[float] = []
+    stopper = EarlyStopping(patience) if has_val else None
+    if has_val:
+        val_err.append(val_rmse(theta0))
+        stopper.update(0, val_err[0], theta0)
+    stopped = {"patience": False}
+
+    def callback(k, theta, cost):
+        train_err.append(y_half * math.sqrt(2.0 * cost / n_train))
+        if not has_val:
+            return False
+        val_err.append(val_rmse(theta))
+        if stopper.update(k, val_err[-1], theta):
+            stopped["patience"] = True
+            return True
+        return False
+
+    res = levenberg_marquardt_normal(cost_fn, normal_fn, theta0, max_iter=max_epochs, mu0=mu0,
+                                     callback=callback, damping="levenberg", progress=progress)
+    return {
+        "params": stopper.best_params if has_val else res.p,
+        "best_epoch": stopper.best_epoch if has_val else res.n_iter,
+        "n_epochs": res.n_iter,
+        "stop_reason": (f"patience: {patience} epochs without a better validation error" if stopped["patience"]
+                        else res.message),
+        "train_error": np.asarray(train_err),
+        "val_error": np.asarray(val_err),
+    }
+
+
+def _run_starts(train_one, starts: list) -> list:
+    """``train_one(i, theta0)`` for every start; several starts run in threads (the kernels release the GIL).
+
+    Each start depends on its own initial weights only, so the results do not depend on the
+    order the threads finish in.
+    """
+    if len(starts) == 1:
+        return [train_one(0, starts[0])]
+    workers = min(len(starts), os.cpu_count() or 1)
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(train_one, i, th) for i, th in enumerate(starts)]
+        return [f.result() for f in futures]
 
 
 # ----------------------------------------------------------------------------- estimator
@@ -429,6 +565,13 @@ class SemiLinearANN:
         Initial Levenberg-Marquardt damping [1].
     seed : int, numpy.random.Generator or None
         Randomness of the initial weights.
+    n_starts : int
+        Independent starts (initial weights drawn one after the other from ``seed``), run
+        in parallel threads; the one with the lowest validation error (training error
+        without validation data) is kept. Deterministic for a given integer seed [1].
+    validation_fraction : float
+        Without validation data, the last fraction of the rows is held out for early
+        stopping (0: train on every row, no early stopping) [1].
 
     Attributes
     ----------
@@ -452,16 +595,23 @@ class SemiLinearANN:
         Epochs run [1].
     stop_reason_ : str
         Why training stopped.
+    best_start_ : int
+        Index of the start kept [1].
+    start_scores_ : numpy.ndarray
+        Validation (or training) RMSE of each start's kept weights [unit of y].
     """
 
     def __init__(self, n_sigmoid: int = 5, n_linear: int = 1, max_epochs: int = 200,
-                 patience: int = 10, mu0: float = 1e-3, seed=None):
+                 patience: int = 10, mu0: float = 1e-3, seed=None, *, n_starts: int = 1,
+                 validation_fraction: float = 0.0):
         self.n_sigmoid = n_sigmoid
         self.n_linear = n_linear
         self.max_epochs = max_epochs
         self.patience = patience
         self.mu0 = mu0
         self.seed = seed
+        self.n_starts = n_starts
+        self.validation_fraction = validation_fraction
 
     # -- validation helpers
     def _check_hyper(self):
@@ -476,6 +626,10 @@ class SemiLinearANN:
         mu0 = require_positive("mu0", self.mu0)
         if not (self.seed is None or isinstance(self.seed, np.random.Generator)):
             require_int("seed", self.seed, minimum=0)
+        require_int("n_starts", self.n_starts, minimum=1)
+        vf = self.validation_fraction
+        if isinstance(vf, bool) or not isinstance(vf, (int, float, np.floating)) or not 0.0 <= float(vf) < 0.9:
+            raise PiezoValueError(f"validation_fraction: expected a number in [0, 0.9), got {vf!r}")
         return ns, nl, max_epochs, patience, mu0
 
     def _check_fitted(self):
@@ -488,7 +642,7 @@ class SemiLinearANN:
         return self.x_gain_ * (X - self.x_min_) - 1.0
 
     # -- fitting
-    def fit(self, X, y, X_val=None, y_val=None) -> "SemiLinearANN":
+    def fit(self, X, y, X_val=None, y_val=None, *, progress=None) -> "SemiLinearANN":
         """Train on regressors X (n_samples, n_features) and target y.
 
         Parameters
@@ -498,7 +652,13 @@ class SemiLinearANN:
         y : array_like
             Training target [unit of y].
         X_val, y_val : array_like, optional
-            Validation data for early stopping (both or neither) [same units].
+            Validation data for early stopping (both or neither) [same units]. Without them
+            and with ``validation_fraction > 0``, the last rows of X, y are held out instead.
+        progress : callable, str or None
+            Per-epoch report: a callable given a :class:`~piezohybrid.ident.lm.LMProgress`,
+            or a mode of :class:`~piezohybrid.report.progress.Progress` ("auto", "bar",
+            "lines", "quiet"; on stderr); None (default) reports nothing. With several
+            starts, the first start reports.
         """
         ns, nl, max_epochs, patience, mu0 = self._check_hyper()
         X = check_matrix("X", X)
@@ -517,64 +677,42 @@ class SemiLinearANN:
         self._fit_normalisation(X, y)
         self.n_features_in_ = n
         self.n_linear_, self.n_sigmoid_ = nl, ns
-
-        Xn = self._normalise(X)
-        yn = (y - self.y_min_) / self.y_half_ - 1.0
-        Xn_val = self._normalise(X_val) if has_val else None
-
-        theta0 = self._initial_theta(n, nl, ns, _make_rng(self.seed))
-        cache = {}
-
-        def residual(theta):
-            y_hat, z_L, h = semilinear_forward(theta, Xn, nl, ns)
-            cache["theta"], cache["z_L"], cache["h"] = theta.copy(), z_L, h
-            return y_hat - yn
-
-        def jacobian(theta):
-            if "theta" in cache and np.array_equal(cache["theta"], theta):
-                return semilinear_jacobian(theta, Xn, nl, ns, cache["z_L"], cache["h"])
-            return semilinear_jacobian(theta, Xn, nl, ns)
-
-        def val_rmse(theta):
-            y_hat = semilinear_forward(theta, Xn_val, nl, ns)[0]
-            e = (y_hat + 1.0) * self.y_half_ + self.y_min_ - y_val
-            return float(math.sqrt(float(e @ e) / e.size))
-
-        n_train = X.shape[0]
-        r0 = residual(theta0)
-        train_err = [self.y_half_ * math.sqrt(float(r0 @ r0) / n_train)]
-        val_err: list[float] = []
-        stopper = EarlyStopping(patience) if has_val else None
-        if has_val:
-            val_err.append(val_rmse(theta0))
-            stopper.update(0, val_err[0], theta0)
-        stopped = {"patience": False}
-
-        def callback(k, theta, cost):
-            train_err.append(self.y_half_ * math.sqrt(2.0 * cost / n_train))
-            if not has_val:
-                return False
-            val_err.append(val_rmse(theta))
-            if stopper.update(k, val_err[-1], theta):
-                stopped["patience"] = True
-                return True
-            return False
-
-        res = levenberg_marquardt(residual, jacobian, theta0, max_iter=max_epochs, mu0=mu0,
-                                  callback=callback, damping="levenberg")
-        self.n_epochs_ = res.n_iter
-        if has_val:
-            self.params_ = stopper.best_params
-            self.best_epoch_ = stopper.best_epoch
+        Xn = np.ascontiguousarray(self._normalise(X))
+        yn = np.ascontiguousarray((y - self.y_min_) / self.y_half_ - 1.0)
+        n_tail = int(round(float(self.validation_fraction) * X.shape[0])) if not has_val else 0
+        if n_tail > 0:
+            if X.shape[0] - n_tail < 2:
+                raise PiezoValueError(f"validation_fraction: expected at least 2 training rows left, got "
+                                      f"{X.shape[0] - n_tail} of {X.shape[0]}")
+            Xn_val, yn_val = Xn[-n_tail:], yn[-n_tail:]
+            Xn, yn = Xn[:-n_tail], yn[:-n_tail]
+            has_val = True
+        elif has_val:
+            Xn_val = np.ascontiguousarray(self._normalise(X_val))
+            yn_val = np.ascontiguousarray((y_val - self.y_min_) / self.y_half_ - 1.0)
         else:
-            self.params_ = res.p
-            self.best_epoch_ = res.n_iter
-        self.stop_reason_ = (
-            f"patience: {patience} epochs without a better validation error" if stopped["patience"]
-            else res.message
-        )
-        self.train_error_ = np.asarray(train_err)
-        self.val_error_ = np.asarray(val_err)
+            Xn_val = yn_val = None
+
+        rng = _make_rng(self.seed)
+        starts = [self._initial_theta(n, nl, ns, rng) for _ in range(self.n_starts)]
+        report, close = lm_progress(progress, "semilinear fit", max_epochs)
+        try:
+            runs = _run_starts(lambda i, th: _train(th, Xn, yn, Xn_val, yn_val, nl, ns, max_epochs, patience,
+                                                    mu0, self.y_half_, report if i == 0 else None), starts)
+        finally:
+            close()
+        # the start with the lowest validation error (training error without validation); ties: lowest index
+        scores = [r["val_error"][r["best_epoch"]] if has_val else r["train_error"][-1] for r in runs]
+        best = int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
+        run = runs[best]
+        self.params_ = run["params"]
+        self.best_epoch_ = run["best_epoch"]
+        self.n_epochs_ = run["n_epochs"]
+        self.stop_reason_ = run["stop_reason"]
+        self.train_error_ = run["train_error"]
+        self.val_error_ = run["val_error"]
+        self.best_start_ = best
+        self.start_scores_ = np.asarray(scores, dtype=np.float64)
         return self
 
     def _fit_normalisation(self, X: np.ndarray, y: np.ndarray) -> None:
@@ -646,6 +784,9 @@ class SemiLinearANN:
             "hyperparameters": {
                 "n_sigmoid": ns, "n_linear": nl, "max_epochs": max_epochs,
                 "patience": patience, "mu0": mu0, "seed": None if seed is None else int(seed),
+                # written only when not the default, so files of default fits stay readable by older versions
+                **({"n_starts": int(self.n_starts)} if self.n_starts != 1 else {}),
+                **({"validation_fraction": float(self.validation_fraction)} if self.validation_fraction else {}),
             },
             "activation": "tanh",
             "n_features_in": int(self.n_features_in_),
