@@ -19,8 +19,8 @@ for increasing damping ``mu`` until a step lowers the cost (Marquardt 1963):
 
 A step is accepted only when the cost falls; then ``mu *= mu_decrease``. A rejected step
 sets ``mu *= mu_increase`` and re-solves with the same ``A`` and ``g`` (no new Jacobian).
-The damped system is solved by a Cholesky factorisation; should that fail (a numerically
-indefinite matrix), by ``numpy.linalg.lstsq``.
+The damped system is solved by a compiled Cholesky factorisation (:func:`~piezohybrid.ident.normal.damped_solve`,
+single threaded); should that fail (a numerically indefinite matrix), by ``numpy.linalg.lstsq``.
 
 Iteration ``k`` (1-based) is one Jacobian evaluation plus the trial steps until one is
 accepted; it is what neural-network training calls an epoch. The solver stops when
@@ -47,8 +47,8 @@ from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
 import numpy as np
-import scipy.linalg
 
+from piezohybrid.ident.normal import damped_solve
 from piezohybrid.errors import (
     PiezoTypeError,
     PiezoValueError,
@@ -191,16 +191,15 @@ def _damping_diagonal(A: np.ndarray, damping: str) -> np.ndarray:
 
 
 def _solve_damped(A: np.ndarray, g: np.ndarray, mu: float, d: np.ndarray) -> np.ndarray:
-    """Solve ``(A + mu diag(d)) dp = -g`` (Cholesky, falling back to lstsq)."""
+    """Solve ``(A + mu diag(d)) dp = -g`` (compiled Cholesky, falling back to lstsq)."""
+    A = np.ascontiguousarray(A)
+    n = A.shape[0]
+    step = np.empty(n)
+    if damped_solve(A, np.ascontiguousarray(g), float(mu), np.ascontiguousarray(d), np.zeros((n, n)), step) \
+            and np.all(np.isfinite(step)):
+        return step
     M = A + np.diag(mu * d)
-    try:
-        c = scipy.linalg.cho_factor(M, lower=False, check_finite=False)
-        step = scipy.linalg.cho_solve(c, -g, check_finite=False)
-    except np.linalg.LinAlgError:
-        step = np.linalg.lstsq(M, -g, rcond=None)[0]
-    if not np.all(np.isfinite(step)):
-        step = np.linalg.lstsq(M, -g, rcond=None)[0]
-    return step
+    return np.linalg.lstsq(M, -g, rcond=None)[0]
 
 
 def _validate_options(max_iter, mu0, mu_increase, mu_decrease, tol, callback, mu_max, damping):

@@ -13,7 +13,7 @@ run), so a one-step fit whose free run diverges is a valid starting point
 (multiple shooting).
 
 The Jacobian comes from forward sensitivities carried along the prediction in
-one compiled pass (:func:`_sensitivity_jacobian_kernel`: the NARX step of
+one compiled pass (:func:`_sensitivity_pass`: the NARX step of
 :mod:`piezohybrid.ident.kernel` with the map's gradient,
 :func:`~piezohybrid.ident.kernel.map_gradient`, in place of the map), or by
 forward differences, one compiled simulation per parameter (parallel over
@@ -25,8 +25,9 @@ V, y in um); errors in output units.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 from numba import njit, prange
@@ -35,7 +36,8 @@ from piezohybrid.errors import PiezoValueError, require_choice, require_int, req
 from piezohybrid.ident.kernel import (PAR_BOX, PAR_FSPEC, PAR_MAP, PAR_SPEC, PAR_XNORM, PAR_YNORM, box_clip,
                                       map_gradient, measured_history, measured_push, narx_regressor, narx_run,
                                       pack_params)
-from piezohybrid.ident.lm import levenberg_marquardt
+from piezohybrid.ident.lm import LMProgress, levenberg_marquardt_normal, lm_progress
+from piezohybrid.ident.normal import normal_add_block, symmetrize
 from piezohybrid.ident.narx import NarxModel, fitted_model, record_lists
 from piezohybrid.ident.regressors import build_regressors, normaliser_apply, regressor_push_output, stack_exog
 
@@ -48,12 +50,14 @@ __all__ = [
 ]
 
 DEFAULT_HORIZONS = (5, 20, 100, 500, None)
+#: Rows of the Jacobian per block of the normal equations (:mod:`~piezohybrid.ident.normal`).
+NORMAL_BLOCK = 128
 
 
 # ---------------------------------------------------------------------------
 # Kernels
 # ---------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _residuals_kernel(params, U, Y, E, starts, first, horizon, scratch, res):
     """Simulation errors of all records of the packed model, concatenated: res = (prediction - y)[first:]."""
     j = 0
@@ -78,9 +82,16 @@ def _fd_jacobian_kernel(params, idx, steps, r0, U, Y, E, starts, first, horizon,
             J[m, c] = (col[m] - r0[m]) / steps[c]
 
 
-@njit(cache=True)
-def _sensitivity_jacobian_kernel(params, U, Y, E, starts, first, horizon, J):
+@njit(cache=True, nogil=True)
+def _sensitivity_pass(params, U, Y, E, starts, first, horizon, J, A, Jr, JT, rb):
     """d res / d theta of :func:`_residuals_kernel` by forward sensitivities, one pass (every map).
+
+    Where the rows go: with ``J`` of shape (n_res, n_theta) every row is stored there (the
+    dense Jacobian, for tests and small problems); otherwise (``J`` of shape (0, n_theta))
+    the rows are gathered ``JT.shape[1]`` at a time, transposed, in ``JT`` with their
+    residuals in ``rb`` and added to the normal equations ``A = J^T J``, ``Jr = J^T res``
+    (:func:`~piezohybrid.ident.normal.normal_add_block`), so the Jacobian is never held.
+    Returns the cost ``0.5 * sum(res^2)`` of the pass [output units squared].
 
     Along the prediction the sensitivity of every fed-back output is carried:
     d y^(k) / d theta = (d f / d theta + sum_i d f / d phi_i * scale_i * S_i) / a,
@@ -109,6 +120,13 @@ def _sensitivity_jacobian_kernel(params, U, Y, E, starts, first, horizon, J):
     off_ext = int(ispec[10])
     j_yex = n_u + ry + (1 if use_uex else 0)
     P = J.shape[1]
+    dense = J.shape[0] > 0
+    B = JT.shape[1]
+    if not dense:
+        A[:, :] = 0.0
+        Jr[:] = 0.0
+    nb = 0
+    cost = 0.0
     S = np.zeros((ly, P))  # sensitivities of the output buffer, newest first
     s_cand = np.zeros(P)
     s_yex = np.zeros(P)
@@ -145,9 +163,21 @@ def _sensitivity_jacobian_kernel(params, U, Y, E, starts, first, horizon, J):
             for i in range(ly - 1, 0, -1):
                 for c in range(P):
                     S[i, c] = S[i - 1, c]
+            r = y - Y[k]
+            cost += r * r
             for c in range(P):
                 S[0, c] = snew[c]
-                J[row, c] = snew[c]
+            if dense:
+                for c in range(P):
+                    J[row, c] = snew[c]
+            else:
+                for c in range(P):
+                    JT[c, nb] = snew[c]
+                rb[nb] = r
+                nb += 1
+                if nb == B:
+                    normal_add_block(JT, rb, nb, A, Jr)
+                    nb = 0
             row += 1
             ext = sim[off_ext:off_ext + 10]
             was_started = ext[0]
@@ -165,6 +195,11 @@ def _sensitivity_jacobian_kernel(params, U, Y, E, starts, first, horizon, J):
                     s_cand[:] = S[e - 1]
             if horizon > 0:
                 measured_push(params, true_state, U[k], Y[k], E[k])
+    if not dense:
+        if nb > 0:
+            normal_add_block(JT, rb, nb, A, Jr)
+        symmetrize(A)
+    return 0.5 * cost
 
 
 # ---------------------------------------------------------------------------
@@ -221,10 +256,19 @@ class _Problem:
         return res
 
     def sensitivity_jacobian(self, flat, horizon):
-        """d res / d theta by forward sensitivities (every map)."""
+        """d res / d theta by forward sensitivities (every map), the dense (n_res, n_theta) matrix."""
         J = np.zeros((self.n_res, self.n_theta))
-        _sensitivity_jacobian_kernel(flat, self.U, self.Y, self.E, self.starts, self.first, horizon, J)
+        e2, e1 = np.empty((0, 0)), np.empty(0)
+        _sensitivity_pass(flat, self.U, self.Y, self.E, self.starts, self.first, horizon, J, e2, e1, e2, e1)
         return J
+
+    def sensitivity_normal(self, flat, horizon, block=NORMAL_BLOCK):
+        """``(A, g, cost)``: J^T J, J^T res and 0.5 sum res^2 by forward sensitivities, formed blockwise."""
+        P = self.n_theta
+        A, g = np.empty((P, P)), np.empty(P)
+        cost = _sensitivity_pass(flat, self.U, self.Y, self.E, self.starts, self.first, horizon,
+                                 np.empty((0, P)), A, g, np.empty((P, block)), np.empty(block))
+        return A, g, cost
 
     def jacobian(self, flat, idx, r0, horizon, rel_step):
         steps = rel_step * np.maximum(np.abs(flat[idx]), 1.0)
@@ -287,6 +331,11 @@ class RefineResult:
     free_run_rmse_before, free_run_rmse_after : float
         Free-run RMSE on the training records before and after [output units]
         (inf or NaN when the simulation diverged).
+    val_rmse_before, val_rmse_after : float
+        Free-run RMSE on the held-out tails (``validation > 0``) at the start and of
+        the kept parameters [output units]; NaN without validation.
+    val_history : tuple of float
+        Validation free-run RMSE after each iteration of every stage, in order [output units].
     """
 
     model: NarxModel
@@ -297,6 +346,9 @@ class RefineResult:
     messages: tuple
     free_run_rmse_before: float
     free_run_rmse_after: float
+    val_rmse_before: float = math.nan
+    val_rmse_after: float = math.nan
+    val_history: tuple = ()
 
 
 def _rmse(r: np.ndarray) -> float:
@@ -306,9 +358,31 @@ def _rmse(r: np.ndarray) -> float:
         return float(math.sqrt(float(r @ r) / r.size))
 
 
+def _split_tails(model: NarxModel, u, y, exog, validation: float):
+    """Each record cut into a head (fit) and its last ``validation`` fraction (free-run validation)."""
+    us, ys, es = record_lists(u, y, exog)
+    need = model.spec.first_index + 10
+    heads, tails = ([], [], []), ([], [], [])
+    for i, (uu, yy, ee) in enumerate(zip(us, ys, es)):
+        n = len(uu)
+        cut = n - int(round(validation * n))
+        if cut < need or n - cut < need:
+            raise PiezoValueError(f"validation: expected at least {need} samples in the fit and the held-out part of "
+                                  f"record {i}, got {cut} and {n - cut} of {n}")
+        part = (lambda a, b: {k: np.asarray(v)[a:b] for k, v in ee.items()}) if isinstance(ee, Mapping) else None
+        for dst, (a_, b_) in ((heads, (0, cut)), (tails, (cut, n))):
+            dst[0].append(np.asarray(uu)[a_:b_])
+            dst[1].append(np.asarray(yy)[a_:b_])
+            dst[2].append(part(a_, b_) if part is not None else ee)
+    exog_h = None if exog is None else heads[2]
+    exog_t = None if exog is None else tails[2]
+    return (heads[0], heads[1], exog_h), (tails[0], tails[1], exog_t)
+
+
 def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence = DEFAULT_HORIZONS,
                         max_iter: int = 30, rel_step: float = 1e-6, tol: float = 1e-8, box=None,
-                        jacobian: str = "auto") -> RefineResult:
+                        jacobian: str = "auto", validation: float = 0.0, patience: int = 5,
+                        progress=None) -> RefineResult:
     """Refine a fitted NARX map by minimising its simulation error on training records.
 
     Stage s minimises ``0.5 * sum (yhat_h - y)^2`` over the records, where
@@ -319,6 +393,16 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
     RMSE not finite or above 1000 times the standard deviation of the
     measured outputs) is skipped, so a shorter horizon must come first; a
     stage that does not lower its cost leaves the parameters as they were.
+
+    The sensitivity Jacobian is never held: each iteration forms ``J^T J`` and
+    ``J^T r`` blockwise in the compiled sensitivity pass and solves the damped
+    n x n system (:func:`~piezohybrid.ident.lm.levenberg_marquardt_normal`).
+
+    Early stopping (``validation > 0``): the last ``validation`` fraction of each
+    record is held out; after every iteration the free-run RMSE on those tails is
+    measured, a stage ends after ``patience`` iterations without a new best, and
+    the parameters with the best validation free-run error over all stages
+    (the start included) are kept.
 
     Parameters
     ----------
@@ -342,9 +426,19 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
         :class:`~piezohybrid.ident.domain.DomainClampedNarx`.
     jacobian : {"auto", "sensitivity", "fd"}
         ``"sensitivity"``: exact derivatives by forward sensitivities in one
-        compiled pass (every map kind);
+        compiled pass (every map kind), normal equations formed blockwise;
         ``"fd"``: forward differences, one simulation per parameter (any map);
         ``"auto"``: sensitivities where they apply, else differences.
+    validation : float
+        Fraction of each record held out for early stopping on the free-run
+        error, in [0, 0.9) (0: none, every sample is fitted) [1].
+    patience : int
+        Iterations without a better validation error before a stage ends [1].
+    progress : callable, str or None
+        Per-iteration report (iteration over all stages, cost, time left):
+        a callable given a :class:`~piezohybrid.ident.lm.LMProgress`, or a mode of
+        :class:`~piezohybrid.report.progress.Progress` ("auto", "bar", "lines",
+        "quiet"; on stderr); None (default) reports nothing.
 
     Returns
     -------
@@ -354,6 +448,10 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
     max_iter = require_int("max_iter", max_iter, minimum=1)
     rel_step = require_positive("rel_step", rel_step)
     tol = require_positive("tol", tol)
+    patience = require_int("patience", patience, minimum=1)
+    if isinstance(validation, bool) or not isinstance(validation, (int, float, np.floating)) \
+            or not 0.0 <= float(validation) < 0.9:
+        raise PiezoValueError(f"validation: expected a number in [0, 0.9), got {validation!r}")
     hs = list(horizons) if isinstance(horizons, (list, tuple)) else None
     if not hs:
         raise PiezoValueError(f"horizons: expected a non-empty sequence of ints >= 1 or None, got {horizons!r}")
@@ -366,44 +464,95 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
         if lo.shape != (nf,) or hi.shape != (nf,) or np.any(lo > hi) or not np.all(np.isfinite(lo + hi)):
             raise PiezoValueError(f"box: expected (lo, hi) of {nf} finite values each with lo <= hi")
     require_choice("jacobian", jacobian, ("auto", "sensitivity", "fd"))
+    val = None
+    if validation > 0.0:
+        (u, y, exog), (uv, yv, ev) = _split_tails(model, u, y, exog, float(validation))
+        val = _Problem(model, uv, yv, ev, lo, hi)
     prob = _Problem(model, u, y, exog, lo, hi)
     use_sens = jacobian != "fd"
     flat = prob.params0.copy()
     idx = int(flat[PAR_MAP]) + model.estimator_.refinable_indices()  # the map block of the boxed pack
     diverged = 1e3 * max(float(np.std(prob.Y)), np.finfo(float).tiny)
     before = _rmse(prob.residuals(flat, 0))
+
+    def val_rmse(full):
+        r = _rmse(val.residuals(full, 0))
+        return r if math.isfinite(r) else math.inf
+
+    best = {"v": val_rmse(flat) if val is not None else math.nan, "p": flat[idx].copy()}
+    val_before = best["v"]
+    val_hist: list[float] = []
+    total = max_iter * len(hs)
+    report, close = lm_progress(progress, "refinement", total)
+    done = {"iters": 0, "t0": time.perf_counter()}
     r_start, r_end, iters, msgs = [], [], [], []
-    for h in hs:
-        horizon = 0 if h is None else h
-        r0 = prob.residuals(flat, horizon)
-        c0 = _rmse(r0)
-        if not math.isfinite(c0) or c0 > diverged:
-            r_start.append(c0 if math.isfinite(c0) else math.nan)
-            r_end.append(math.nan)
-            iters.append(0)
-            msgs.append("skipped: simulation not finite at the stage start")
-            continue
+    try:
+        for h in hs:
+            horizon = 0 if h is None else h
+            r0 = prob.residuals(flat, horizon)
+            c0 = _rmse(r0)
+            if not math.isfinite(c0) or c0 > diverged:
+                r_start.append(c0 if math.isfinite(c0) else math.nan)
+                r_end.append(math.nan)
+                iters.append(0)
+                msgs.append("skipped: simulation not finite at the stage start")
+                continue
 
-        def residual(p, horizon=horizon):
-            full = flat.copy()
-            full[idx] = p
-            r = prob.residuals(full, horizon)
-            return r if np.all(np.abs(r) < 1e150) else np.full(r.size, np.inf)
+            def cost_fn(p, horizon=horizon):
+                full = flat.copy()
+                full[idx] = p
+                r = prob.residuals(full, horizon)
+                if not np.all(np.abs(r) < 1e150):
+                    return math.inf
+                return 0.5 * float(r @ r)
 
-        def jac(p, horizon=horizon):
-            full = flat.copy()
-            full[idx] = p
-            if use_sens:
-                return prob.sensitivity_jacobian(full, horizon)
-            r = prob.residuals(full, horizon)
-            return prob.jacobian(full, idx, r, horizon, rel_step)
+            def normal_fn(p, horizon=horizon):
+                full = flat.copy()
+                full[idx] = p
+                if use_sens:
+                    A, g, _ = prob.sensitivity_normal(full, horizon)
+                    return A, g
+                r = prob.residuals(full, horizon)
+                J = prob.jacobian(full, idx, r, horizon, rel_step)
+                return J.T @ J, J.T @ r
 
-        res = levenberg_marquardt(residual, jac, flat[idx], max_iter=max_iter, tol=tol)
-        flat[idx] = res.p
-        r_start.append(c0)
-        r_end.append(_rmse(prob.residuals(flat, horizon)))
-        iters.append(int(res.n_iter))
-        msgs.append(res.message)
+            stage = {"wait": 0}
+
+            def callback(k, p, cost):
+                if val is None:
+                    return False
+                full = flat.copy()
+                full[idx] = p
+                v = val_rmse(full)
+                val_hist.append(v)
+                if v < best["v"]:
+                    best["v"], best["p"] = v, p.copy()
+                    stage["wait"] = 0
+                    return False
+                stage["wait"] += 1
+                return stage["wait"] >= patience
+
+            def stage_report(info: LMProgress, offset=done["iters"]):
+                if report is None:
+                    return
+                k = offset + info.iteration
+                el = time.perf_counter() - done["t0"]
+                report(LMProgress(k, total, info.cost, el, el / k * (total - k)))
+
+            res = levenberg_marquardt_normal(cost_fn, normal_fn, flat[idx], max_iter=max_iter, tol=tol,
+                                             callback=callback, progress=stage_report)
+            done["iters"] += int(res.n_iter)
+            flat[idx] = res.p
+            r_start.append(c0)
+            r_end.append(_rmse(prob.residuals(flat, horizon)))
+            iters.append(int(res.n_iter))
+            msgs.append(f"validation: {patience} iterations without a better free-run error" if
+                        res.message.startswith("stopped by callback") else res.message)
+    finally:
+        close()
+    if val is not None:
+        flat[idx] = best["p"]
     refined = _with_flat(model, flat)
     after = _rmse(prob.residuals(flat, 0))
-    return RefineResult(refined, tuple(hs), tuple(r_start), tuple(r_end), tuple(iters), tuple(msgs), before, after)
+    return RefineResult(refined, tuple(hs), tuple(r_start), tuple(r_end), tuple(iters), tuple(msgs), before, after,
+                        val_before, best["v"] if val is not None else math.nan, tuple(val_hist))

@@ -84,6 +84,7 @@ from piezohybrid.errors import (
 )
 from piezohybrid.ident.arx import check_matrix, check_target
 from piezohybrid.ident.lm import levenberg_marquardt_normal, lm_progress
+from piezohybrid.ident.normal import normal_add_block, symmetrize
 
 __all__ = [
     "SEMILINEAR_KIND",
@@ -382,7 +383,7 @@ def semilinear_eval_rows(params_flat, X, out):
 
 
 #: Rows per block of :func:`semilinear_normal` (the block's Jacobian is NORMAL_BLOCK x n_theta).
-NORMAL_BLOCK = 512
+NORMAL_BLOCK = 128
 
 
 @njit(cache=True, nogil=True)
@@ -403,13 +404,15 @@ def semilinear_normal(params_flat, X, t, A, g, block):
 
     ``r_k = f(X_k) - t_k`` and ``J_kc = d f(X_k) / d theta_c`` (theta the network weights,
     :func:`semilinear_gradient`'s ``dfdq``) [unit of y per unit of theta]. The Jacobian is
-    formed ``block`` rows at a time and each block is added to ``A`` and ``g`` (BLAS), so the
-    full (n_samples, n_theta) matrix is never held.
+    formed ``block`` rows at a time and each block is added to ``A`` and ``g``
+    (:func:`~piezohybrid.ident.normal.normal_add_block`), so the full (n_samples, n_theta)
+    matrix is never held.
     """
     nq = A.shape[0]
     N = X.shape[0]
-    Jb = np.empty((block, nq))
+    JT = np.empty((nq, block))
     rb = np.empty(block)
+    dfdq = np.empty(nq)
     dfdphi = np.empty(X.shape[1])
     A[:, :] = 0.0
     g[:] = 0.0
@@ -417,12 +420,13 @@ def semilinear_normal(params_flat, X, t, A, g, block):
     for a in range(0, N, block):
         m = min(block, N - a)
         for i in range(m):
-            r = semilinear_gradient(params_flat, X[a + i], dfdphi, Jb[i]) - t[a + i]
+            r = semilinear_gradient(params_flat, X[a + i], dfdphi, dfdq) - t[a + i]
             rb[i] = r
             cost += r * r
-        Jv = Jb[:m]
-        A += np.dot(Jv.T, Jv)
-        g += np.dot(Jv.T, rb[:m])
+            for c in range(nq):
+                JT[c, i] = dfdq[c]
+        normal_add_block(JT, rb, m, A, g)
+    symmetrize(A)
     return 0.5 * cost
 
 
