@@ -127,7 +127,8 @@ def _sensitivity_pass(params, U, Y, E, starts, first, horizon, J, A, Jr, JT, rb)
         Jr[:] = 0.0
     nb = 0
     cost = 0.0
-    S = np.zeros((ly, P))  # sensitivities of the output buffer, newest first
+    S = np.zeros((ly, P))  # sensitivities of the output buffer: lag i (0 newest) in row (head + i) % ly
+    head = 0
     s_cand = np.zeros(P)
     s_yex = np.zeros(P)
     snew = np.empty(P)
@@ -155,18 +156,21 @@ def _sensitivity_pass(params, U, Y, E, starts, first, horizon, J, A, Jr, JT, rb)
             y = (f - ynorm[2]) / ynorm[1]
             g_yex = dfdphi[j_yex] * xnorm[1 + j_yex] * inside[j_yex] if use_yex else 0.0
             for c in range(P):
-                g = dfdq[c] + g_yex * s_yex[c]
-                for i in range(ry):
-                    jp = n_u + i
-                    g += dfdphi[jp] * xnorm[1 + jp] * inside[jp] * S[i, c]
-                snew[c] = g / ynorm[1]
-            for i in range(ly - 1, 0, -1):
+                snew[c] = dfdq[c] + g_yex * s_yex[c]
+            for i in range(ry):
+                jp = n_u + i
+                w = dfdphi[jp] * xnorm[1 + jp] * inside[jp]
+                Si = S[(head + i) % ly]
                 for c in range(P):
-                    S[i, c] = S[i - 1, c]
+                    snew[c] += w * Si[c]
+            for c in range(P):
+                snew[c] /= ynorm[1]
+            # the output buffer is a ring: the new output becomes lag 0, the oldest row is reused
+            head = (head + ly - 1) % ly
             r = y - Y[k]
             cost += r * r
             for c in range(P):
-                S[0, c] = snew[c]
+                S[head, c] = snew[c]
             if dense:
                 for c in range(P):
                     J[row, c] = snew[c]
@@ -189,10 +193,10 @@ def _sensitivity_pass(params, U, Y, E, starts, first, horizon, J, A, Jr, JT, rb)
                 if ext[8] != n_conf:
                     s_yex[:] = s_cand
                 if was_started == 0.0:
-                    s_yex[:] = S[e - 1]
-                    s_cand[:] = S[e - 1]
+                    s_yex[:] = S[(head + e - 1) % ly]
+                    s_cand[:] = S[(head + e - 1) % ly]
                 elif ext[4] != cand_at:
-                    s_cand[:] = S[e - 1]
+                    s_cand[:] = S[(head + e - 1) % ly]
             if horizon > 0:
                 measured_push(params, true_state, U[k], Y[k], E[k])
     if not dense:
