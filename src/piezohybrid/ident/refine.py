@@ -47,6 +47,7 @@ __all__ = [
     "refinable_indices",
     "refine_output_error",
     "simulation_residuals",
+    "split_tails",
 ]
 
 DEFAULT_HORIZONS = (5, 20, 100, 500, None)
@@ -362,10 +363,14 @@ def _rmse(r: np.ndarray) -> float:
         return float(math.sqrt(float(r @ r) / r.size))
 
 
-def _split_tails(model: NarxModel, u, y, exog, validation: float):
-    """Each record cut into a head (fit) and its last ``validation`` fraction (free-run validation)."""
+def split_tails(first_index: int, u, y, exog, validation: float):
+    """Each record cut into a head (fit) and its last ``validation`` fraction (free-run validation).
+
+    Returns ``(us, ys, exogs), (us_val, ys_val, exogs_val)``, lists of records (exogs None
+    when ``exog`` is None). Each part needs ``first_index + 10`` samples [samples].
+    """
     us, ys, es = record_lists(u, y, exog)
-    need = model.spec.first_index + 10
+    need = int(first_index) + 10
     heads, tails = ([], [], []), ([], [], [])
     for i, (uu, yy, ee) in enumerate(zip(us, ys, es)):
         n = len(uu)
@@ -386,7 +391,7 @@ def _split_tails(model: NarxModel, u, y, exog, validation: float):
 def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence = DEFAULT_HORIZONS,
                         max_iter: int = 30, rel_step: float = 1e-6, tol: float = 1e-8, box=None,
                         jacobian: str = "auto", validation: float = 0.0, patience: int = 5,
-                        progress=None) -> RefineResult:
+                        progress=None, u_val=None, y_val=None, exog_val=None) -> RefineResult:
     """Refine a fitted NARX map by minimising its simulation error on training records.
 
     Stage s minimises ``0.5 * sum (yhat_h - y)^2`` over the records, where
@@ -443,6 +448,9 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
         a callable given a :class:`~piezohybrid.ident.lm.LMProgress`, or a mode of
         :class:`~piezohybrid.report.progress.Progress` ("auto", "bar", "lines",
         "quiet"; on stderr); None (default) reports nothing.
+    u_val, y_val, exog_val : array_like or list, optional
+        Validation records given explicitly (both u_val and y_val, with
+        ``validation = 0``) in place of the held-out tails [as u, y, exog].
 
     Returns
     -------
@@ -469,8 +477,14 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
             raise PiezoValueError(f"box: expected (lo, hi) of {nf} finite values each with lo <= hi")
     require_choice("jacobian", jacobian, ("auto", "sensitivity", "fd"))
     val = None
-    if validation > 0.0:
-        (u, y, exog), (uv, yv, ev) = _split_tails(model, u, y, exog, float(validation))
+    if (u_val is None) != (y_val is None):
+        raise PiezoValueError("u_val, y_val: expected both or neither")
+    if u_val is not None:
+        if validation > 0.0:
+            raise PiezoValueError(f"validation: expected 0 with explicit u_val, y_val, got {validation!r}")
+        val = _Problem(model, u_val, y_val, exog_val, lo, hi)
+    elif validation > 0.0:
+        (u, y, exog), (uv, yv, ev) = split_tails(model.spec.first_index, u, y, exog, float(validation))
         val = _Problem(model, uv, yv, ev, lo, hi)
     prob = _Problem(model, u, y, exog, lo, hi)
     use_sens = jacobian != "fd"

@@ -460,14 +460,15 @@ class EarlyStopping:
         return self.wait >= self.patience
 
 
-def _train(theta0, Xn, yn, Xn_val, yn_val, nl, ns, max_epochs, patience, mu0, y_half, progress):
+def _train(theta0, Xn, yn, val_fn, nl, ns, max_epochs, patience, mu0, y_half, progress):
     """One Levenberg-Marquardt training run from theta0 on normalised rows (compiled normal equations).
 
+    ``val_fn(theta)``: the validation error of theta [unit of y] for early stopping, or None.
     Returns the kept parameters (best validation epoch, or the last one), the RMSE histories
     [unit of y], the kept and the last epoch and the stop reason.
     """
     n = Xn.shape[1]
-    has_val = Xn_val is not None
+    has_val = val_fn is not None
     nq = theta0.size
     flat = unit_flat(theta0, n, nl, ns)
     off = flat.size - nq
@@ -486,8 +487,8 @@ def _train(theta0, Xn, yn, Xn_val, yn_val, nl, ns, max_epochs, patience, mu0, y_
         return A, g
 
     def val_rmse(theta):
-        c = semilinear_cost(at(theta), Xn_val, yn_val)
-        return y_half * math.sqrt(2.0 * c / Xn_val.shape[0]) if math.isfinite(c) else math.inf
+        v = float(val_fn(theta))
+        return v if math.isfinite(v) else math.inf
 
     n_train = Xn.shape[0]
     train_err = [y_half * math.sqrt(2.0 * cost_fn(theta0) / n_train)]
@@ -646,7 +647,7 @@ class SemiLinearANN:
         return self.x_gain_ * (X - self.x_min_) - 1.0
 
     # -- fitting
-    def fit(self, X, y, X_val=None, y_val=None, *, progress=None) -> "SemiLinearANN":
+    def fit(self, X, y, X_val=None, y_val=None, *, progress=None, monitor=None) -> "SemiLinearANN":
         """Train on regressors X (n_samples, n_features) and target y.
 
         Parameters
@@ -663,6 +664,12 @@ class SemiLinearANN:
             or a mode of :class:`~piezohybrid.report.progress.Progress` ("auto", "bar",
             "lines", "quiet"; on stderr); None (default) reports nothing. With several
             starts, the first start reports.
+        monitor : callable, optional
+            ``monitor(flat) -> error`` [unit of y], the validation error of the network
+            whose flat parameters (:meth:`to_flat` layout) are ``flat``, for early
+            stopping in place of the one-step error on validation rows (e.g. the free-run
+            error of the NARX model on held-out records, :mod:`~piezohybrid.ident.fastfit`).
+            Called from several threads at once when ``n_starts > 1``.
         """
         ns, nl, max_epochs, patience, mu0 = self._check_hyper()
         X = check_matrix("X", X)
@@ -697,11 +704,24 @@ class SemiLinearANN:
         else:
             Xn_val = yn_val = None
 
+        if monitor is not None and not callable(monitor):
+            raise PiezoTypeError(f"monitor: expected a callable or None, got {monitor!r}")
+        head = np.concatenate([[SEMILINEAR_KIND, n, nl, ns], self.x_min_, self.x_gain_, [self.y_min_, self.y_half_]])
+        if monitor is not None:
+            def val_fn(theta):
+                return monitor(np.concatenate([head, theta]))
+        elif has_val:
+            def val_fn(theta):
+                c = semilinear_cost(unit_flat(theta, n, nl, ns), Xn_val, yn_val)
+                return self.y_half_ * math.sqrt(2.0 * c / Xn_val.shape[0]) if math.isfinite(c) else math.inf
+        else:
+            val_fn = None
+        has_val = val_fn is not None
         rng = _make_rng(self.seed)
         starts = [self._initial_theta(n, nl, ns, rng) for _ in range(self.n_starts)]
         report, close = lm_progress(progress, "semilinear fit", max_epochs)
         try:
-            runs = _run_starts(lambda i, th: _train(th, Xn, yn, Xn_val, yn_val, nl, ns, max_epochs, patience,
+            runs = _run_starts(lambda i, th: _train(th, Xn, yn, val_fn, nl, ns, max_epochs, patience,
                                                     mu0, self.y_half_, report if i == 0 else None), starts)
         finally:
             close()
