@@ -34,11 +34,17 @@ Normalisation (ch6 section 5.2, as MATLAB's ``mapminmax``), kept with the model:
 Initialisation: the sigmoid layer by Nguyen and Widrow (1990) (:func:`nguyen_widrow`); the
 linear-neuron weights and the output weights uniformly in [-0.5, 0.5]; output bias 0.
 
-Training: Levenberg-Marquardt batch training on the normalised mean-square error with an
-analytic Jacobian (:func:`semilinear_jacobian`), ``damping="levenberg"`` (``mu I``, as
-MATLAB's ``trainlm``). One LM iteration is one epoch. With validation data, training stops
-after ``patience`` epochs without a new best validation error and the best-validation
-weights are kept (early stopping).
+Training: Levenberg-Marquardt batch training on the normalised mean-square error with the
+exact Jacobian, ``damping="levenberg"`` (``mu I``, as MATLAB's ``trainlm``). One LM iteration
+is one epoch. The normal equations ``J^T J``, ``J^T r`` are formed in compiled code, 128 rows
+of the Jacobian at a time (:func:`semilinear_normal`: :func:`semilinear_gradient`, the one
+network kernel, on the unit flat layout of :func:`unit_flat`, then
+:func:`~piezohybrid.ident.normal.normal_add_block`), so the (n_samples, n_theta) Jacobian is
+never held (:func:`semilinear_jacobian` stays as the dense NumPy reference). With validation
+data (or a held-out tail, ``validation_fraction``, or a ``monitor`` such as the NARX model's
+free-run error on held-out records), training stops after ``patience`` epochs without a new
+best validation error and the best-validation weights are kept (early stopping). ``n_starts``
+seeded starts run in parallel threads (the compiled kernels release the GIL).
 
 Training parameter layout ``theta`` (``params_``), float64, with n = n_features, nL =
 n_linear, nS = n_sigmoid:
