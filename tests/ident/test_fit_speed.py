@@ -268,10 +268,16 @@ def test_progress_reports_each_iteration_and_never_on_stdout(capsys):
     assert all(p.max_iter == 6 for p in steps)
 
 
-def test_lm_progress_modes():
-    rep, close = lm_progress(None, "x", 3)
+def test_lm_progress_modes(capsys):
+    rep, close = lm_progress(None, "x", 3)  # a library call: silent
     assert rep is None
     close()
+    from piezohybrid.ident.fitprogress import fit_progress
+    X, t, *_ = _ann_case(N=200)
+    with fit_progress("lines"):  # what the command line sets around identify's fit
+        SemiLinearANN(n_sigmoid=2, max_epochs=2, seed=0).fit(X, t)
+    out = capsys.readouterr()
+    assert out.out == "" and "semilinear fit: [1/2]" in out.err
     with pytest.raises(PiezoValueError, match="progress"):
         lm_progress("loud", "x", 3)
 

@@ -48,6 +48,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from piezohybrid.ident.fitprogress import fit_bar
 from piezohybrid.ident.normal import damped_solve
 from piezohybrid.errors import (
     PiezoTypeError,
@@ -120,20 +121,24 @@ PROGRESS_MODES = ("auto", "bar", "lines", "quiet")
 def lm_progress(progress, what: str, total: int):
     """``(report, close)`` for a ``progress`` argument of a fit: None, a callable or a mode name.
 
-    None: no report. A callable is called with each :class:`LMProgress` as it is. A mode of
-    :class:`~piezohybrid.report.progress.Progress` ("auto": a tqdm bar on a terminal, a line
+    None: the mode the command line set around the fit
+    (:func:`~piezohybrid.ident.fitprogress.fit_progress`; quiet for a library call, so
+    nothing is reported). A callable is called with each :class:`LMProgress` as it is. A mode
+    of :class:`~piezohybrid.report.progress.Progress` ("auto": a tqdm bar on a terminal, a line
     per iteration otherwise; "bar"; "lines"; "quiet") reports on stderr, never on stdout, one
     step per iteration with the cost and the time left (an upper bound: early stopping may end
     the fit before ``total`` iterations [1]). Call ``close()`` when the fit ends.
     """
-    if progress is None:
-        return None, lambda: None
     if callable(progress):
         return progress, lambda: None
-    mode = require_choice("progress", progress, PROGRESS_MODES)
-    from piezohybrid.report.progress import Progress
+    if progress is None:
+        bar = fit_bar(max(int(total), 1), what)
+        if bar.mode == "quiet":
+            return None, bar.close
+    else:
+        from piezohybrid.report.progress import Progress
 
-    bar = Progress(max(int(total), 1), what, mode)
+        bar = Progress(max(int(total), 1), what, require_choice("progress", progress, PROGRESS_MODES))
 
     def report(info: LMProgress) -> None:
         bar.step(f"iteration {info.iteration}: cost {info.cost:.4g}, at most {info.remaining_s:.0f} s left")
