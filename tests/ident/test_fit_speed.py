@@ -211,8 +211,10 @@ def test_refinement_keeps_the_parameters_of_the_best_validation_free_run():
     uv, yv = _hyst(n=400, seed=9)
     res = refine_output_error(m, u, y, horizons=(5, None), max_iter=8, patience=2, u_val=uv, y_val=yv)
     hist = np.asarray(res.val_history)
-    assert hist.size >= 2
-    assert res.val_rmse_after == pytest.approx(min(res.val_rmse_before, hist.min()), rel=0, abs=0)
+    # the validation free run gets worse after its best here, so keeping the last iterate would be wrong
+    assert hist.size >= 2 and hist[-1] > hist.min()
+    assert res.val_rmse_after == min(res.val_rmse_before, hist.min())
+    assert any(msg.startswith("validation: 2 iterations without a better free-run error") for msg in res.messages)
     # the kept model's own free run on the validation record is that error (independent simulation)
     r = simulation_residuals(res.model, uv, yv)
     assert math.sqrt(float(r @ r) / r.size) == pytest.approx(res.val_rmse_after, rel=1e-12)
