@@ -13,7 +13,7 @@ run), so a one-step fit whose free run diverges is a valid starting point
 (multiple shooting).
 
 The Jacobian comes from forward sensitivities carried along the prediction in
-one compiled pass (:func:`_sensitivity_jacobian_kernel`: the NARX step of
+one compiled pass (:func:`_sensitivity_pass`: the NARX step of
 :mod:`piezohybrid.ident.kernel` with the map's gradient,
 :func:`~piezohybrid.ident.kernel.map_gradient`, in place of the map), or by
 forward differences, one compiled simulation per parameter (parallel over
@@ -25,8 +25,9 @@ V, y in um); errors in output units.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 from numba import njit, prange
@@ -35,7 +36,8 @@ from piezohybrid.errors import PiezoValueError, require_choice, require_int, req
 from piezohybrid.ident.kernel import (PAR_BOX, PAR_FSPEC, PAR_MAP, PAR_SPEC, PAR_XNORM, PAR_YNORM, box_clip,
                                       map_gradient, measured_history, measured_push, narx_regressor, narx_run,
                                       pack_params)
-from piezohybrid.ident.lm import levenberg_marquardt
+from piezohybrid.ident.lm import LMProgress, levenberg_marquardt_normal, lm_progress
+from piezohybrid.ident.normal import normal_add_block, symmetrize
 from piezohybrid.ident.narx import NarxModel, fitted_model, record_lists
 from piezohybrid.ident.regressors import build_regressors, normaliser_apply, regressor_push_output, stack_exog
 
@@ -45,15 +47,18 @@ __all__ = [
     "refinable_indices",
     "refine_output_error",
     "simulation_residuals",
+    "split_tails",
 ]
 
 DEFAULT_HORIZONS = (5, 20, 100, 500, None)
+#: Rows of the Jacobian per block of the normal equations (:mod:`~piezohybrid.ident.normal`).
+NORMAL_BLOCK = 128
 
 
 # ---------------------------------------------------------------------------
 # Kernels
 # ---------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _residuals_kernel(params, U, Y, E, starts, first, horizon, scratch, res):
     """Simulation errors of all records of the packed model, concatenated: res = (prediction - y)[first:]."""
     j = 0
@@ -78,9 +83,16 @@ def _fd_jacobian_kernel(params, idx, steps, r0, U, Y, E, starts, first, horizon,
             J[m, c] = (col[m] - r0[m]) / steps[c]
 
 
-@njit(cache=True)
-def _sensitivity_jacobian_kernel(params, U, Y, E, starts, first, horizon, J):
+@njit(cache=True, nogil=True)
+def _sensitivity_pass(params, U, Y, E, starts, first, horizon, J, A, Jr, JT, rb):
     """d res / d theta of :func:`_residuals_kernel` by forward sensitivities, one pass (every map).
+
+    Where the rows go: with ``J`` of shape (n_res, n_theta) every row is stored there (the
+    dense Jacobian, for tests and small problems); otherwise (``J`` of shape (0, n_theta))
+    the rows are gathered ``JT.shape[1]`` at a time, transposed, in ``JT`` with their
+    residuals in ``rb`` and added to the normal equations ``A = J^T J``, ``Jr = J^T res``
+    (:func:`~piezohybrid.ident.normal.normal_add_block`), so the Jacobian is never held.
+    Returns the cost ``0.5 * sum(res^2)`` of the pass [output units squared].
 
     Along the prediction the sensitivity of every fed-back output is carried:
     d y^(k) / d theta = (d f / d theta + sum_i d f / d phi_i * scale_i * S_i) / a,
@@ -109,7 +121,15 @@ def _sensitivity_jacobian_kernel(params, U, Y, E, starts, first, horizon, J):
     off_ext = int(ispec[10])
     j_yex = n_u + ry + (1 if use_uex else 0)
     P = J.shape[1]
-    S = np.zeros((ly, P))  # sensitivities of the output buffer, newest first
+    dense = J.shape[0] > 0
+    B = JT.shape[1]
+    if not dense:
+        A[:, :] = 0.0
+        Jr[:] = 0.0
+    nb = 0
+    cost = 0.0
+    S = np.zeros((ly, P))  # sensitivities of the output buffer: lag i (0 newest) in row (head + i) % ly
+    head = 0
     s_cand = np.zeros(P)
     s_yex = np.zeros(P)
     snew = np.empty(P)
@@ -137,17 +157,32 @@ def _sensitivity_jacobian_kernel(params, U, Y, E, starts, first, horizon, J):
             y = (f - ynorm[2]) / ynorm[1]
             g_yex = dfdphi[j_yex] * xnorm[1 + j_yex] * inside[j_yex] if use_yex else 0.0
             for c in range(P):
-                g = dfdq[c] + g_yex * s_yex[c]
-                for i in range(ry):
-                    jp = n_u + i
-                    g += dfdphi[jp] * xnorm[1 + jp] * inside[jp] * S[i, c]
-                snew[c] = g / ynorm[1]
-            for i in range(ly - 1, 0, -1):
+                snew[c] = dfdq[c] + g_yex * s_yex[c]
+            for i in range(ry):
+                jp = n_u + i
+                w = dfdphi[jp] * xnorm[1 + jp] * inside[jp]
+                Si = S[(head + i) % ly]
                 for c in range(P):
-                    S[i, c] = S[i - 1, c]
+                    snew[c] += w * Si[c]
             for c in range(P):
-                S[0, c] = snew[c]
-                J[row, c] = snew[c]
+                snew[c] /= ynorm[1]
+            # the output buffer is a ring: the new output becomes lag 0, the oldest row is reused
+            head = (head + ly - 1) % ly
+            r = y - Y[k]
+            cost += r * r
+            for c in range(P):
+                S[head, c] = snew[c]
+            if dense:
+                for c in range(P):
+                    J[row, c] = snew[c]
+            else:
+                for c in range(P):
+                    JT[c, nb] = snew[c]
+                rb[nb] = r
+                nb += 1
+                if nb == B:
+                    normal_add_block(JT, rb, nb, A, Jr)
+                    nb = 0
             row += 1
             ext = sim[off_ext:off_ext + 10]
             was_started = ext[0]
@@ -159,12 +194,17 @@ def _sensitivity_jacobian_kernel(params, U, Y, E, starts, first, horizon, J):
                 if ext[8] != n_conf:
                     s_yex[:] = s_cand
                 if was_started == 0.0:
-                    s_yex[:] = S[e - 1]
-                    s_cand[:] = S[e - 1]
+                    s_yex[:] = S[(head + e - 1) % ly]
+                    s_cand[:] = S[(head + e - 1) % ly]
                 elif ext[4] != cand_at:
-                    s_cand[:] = S[e - 1]
+                    s_cand[:] = S[(head + e - 1) % ly]
             if horizon > 0:
                 measured_push(params, true_state, U[k], Y[k], E[k])
+    if not dense:
+        if nb > 0:
+            normal_add_block(JT, rb, nb, A, Jr)
+        symmetrize(A)
+    return 0.5 * cost
 
 
 # ---------------------------------------------------------------------------
@@ -221,10 +261,19 @@ class _Problem:
         return res
 
     def sensitivity_jacobian(self, flat, horizon):
-        """d res / d theta by forward sensitivities (every map)."""
+        """d res / d theta by forward sensitivities (every map), the dense (n_res, n_theta) matrix."""
         J = np.zeros((self.n_res, self.n_theta))
-        _sensitivity_jacobian_kernel(flat, self.U, self.Y, self.E, self.starts, self.first, horizon, J)
+        e2, e1 = np.empty((0, 0)), np.empty(0)
+        _sensitivity_pass(flat, self.U, self.Y, self.E, self.starts, self.first, horizon, J, e2, e1, e2, e1)
         return J
+
+    def sensitivity_normal(self, flat, horizon, block=NORMAL_BLOCK):
+        """``(A, g, cost)``: J^T J, J^T res and 0.5 sum res^2 by forward sensitivities, formed blockwise."""
+        P = self.n_theta
+        A, g = np.empty((P, P)), np.empty(P)
+        cost = _sensitivity_pass(flat, self.U, self.Y, self.E, self.starts, self.first, horizon,
+                                 np.empty((0, P)), A, g, np.empty((P, block)), np.empty(block))
+        return A, g, cost
 
     def jacobian(self, flat, idx, r0, horizon, rel_step):
         steps = rel_step * np.maximum(np.abs(flat[idx]), 1.0)
@@ -287,6 +336,11 @@ class RefineResult:
     free_run_rmse_before, free_run_rmse_after : float
         Free-run RMSE on the training records before and after [output units]
         (inf or NaN when the simulation diverged).
+    val_rmse_before, val_rmse_after : float
+        Free-run RMSE on the held-out tails (``validation > 0``) at the start and of
+        the kept parameters [output units]; NaN without validation.
+    val_history : tuple of float
+        Validation free-run RMSE after each iteration of every stage, in order [output units].
     """
 
     model: NarxModel
@@ -297,6 +351,9 @@ class RefineResult:
     messages: tuple
     free_run_rmse_before: float
     free_run_rmse_after: float
+    val_rmse_before: float = math.nan
+    val_rmse_after: float = math.nan
+    val_history: tuple = ()
 
 
 def _rmse(r: np.ndarray) -> float:
@@ -306,9 +363,35 @@ def _rmse(r: np.ndarray) -> float:
         return float(math.sqrt(float(r @ r) / r.size))
 
 
+def split_tails(first_index: int, u, y, exog, validation: float):
+    """Each record cut into a head (fit) and its last ``validation`` fraction (free-run validation).
+
+    Returns ``(us, ys, exogs), (us_val, ys_val, exogs_val)``, lists of records (exogs None
+    when ``exog`` is None). Each part needs ``first_index + 10`` samples [samples].
+    """
+    us, ys, es = record_lists(u, y, exog)
+    need = int(first_index) + 10
+    heads, tails = ([], [], []), ([], [], [])
+    for i, (uu, yy, ee) in enumerate(zip(us, ys, es)):
+        n = len(uu)
+        cut = n - int(round(validation * n))
+        if cut < need or n - cut < need:
+            raise PiezoValueError(f"validation: expected at least {need} samples in the fit and the held-out part of "
+                                  f"record {i}, got {cut} and {n - cut} of {n}")
+        part = (lambda a, b: {k: np.asarray(v)[a:b] for k, v in ee.items()}) if isinstance(ee, Mapping) else None
+        for dst, (a_, b_) in ((heads, (0, cut)), (tails, (cut, n))):
+            dst[0].append(np.asarray(uu)[a_:b_])
+            dst[1].append(np.asarray(yy)[a_:b_])
+            dst[2].append(part(a_, b_) if part is not None else ee)
+    exog_h = None if exog is None else heads[2]
+    exog_t = None if exog is None else tails[2]
+    return (heads[0], heads[1], exog_h), (tails[0], tails[1], exog_t)
+
+
 def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence = DEFAULT_HORIZONS,
                         max_iter: int = 30, rel_step: float = 1e-6, tol: float = 1e-8, box=None,
-                        jacobian: str = "auto") -> RefineResult:
+                        jacobian: str = "auto", validation: float = 0.0, patience: int = 5,
+                        progress=None, u_val=None, y_val=None, exog_val=None) -> RefineResult:
     """Refine a fitted NARX map by minimising its simulation error on training records.
 
     Stage s minimises ``0.5 * sum (yhat_h - y)^2`` over the records, where
@@ -319,6 +402,16 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
     RMSE not finite or above 1000 times the standard deviation of the
     measured outputs) is skipped, so a shorter horizon must come first; a
     stage that does not lower its cost leaves the parameters as they were.
+
+    The sensitivity Jacobian is never held: each iteration forms ``J^T J`` and
+    ``J^T r`` blockwise in the compiled sensitivity pass and solves the damped
+    n x n system (:func:`~piezohybrid.ident.lm.levenberg_marquardt_normal`).
+
+    Early stopping (``validation > 0``): the last ``validation`` fraction of each
+    record is held out; after every iteration the free-run RMSE on those tails is
+    measured, a stage ends after ``patience`` iterations without a new best, and
+    the parameters with the best validation free-run error over all stages
+    (the start included) are kept.
 
     Parameters
     ----------
@@ -342,9 +435,22 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
         :class:`~piezohybrid.ident.domain.DomainClampedNarx`.
     jacobian : {"auto", "sensitivity", "fd"}
         ``"sensitivity"``: exact derivatives by forward sensitivities in one
-        compiled pass (every map kind);
+        compiled pass (every map kind), normal equations formed blockwise;
         ``"fd"``: forward differences, one simulation per parameter (any map);
         ``"auto"``: sensitivities where they apply, else differences.
+    validation : float
+        Fraction of each record held out for early stopping on the free-run
+        error, in [0, 0.9) (0: none, every sample is fitted) [1].
+    patience : int
+        Iterations without a better validation error before a stage ends [1].
+    progress : callable, str or None
+        Per-iteration report (iteration over all stages, cost, time left):
+        a callable given a :class:`~piezohybrid.ident.lm.LMProgress`, or a mode of
+        :class:`~piezohybrid.report.progress.Progress` ("auto", "bar", "lines",
+        "quiet"; on stderr); None (default) reports nothing.
+    u_val, y_val, exog_val : array_like or list, optional
+        Validation records given explicitly (both u_val and y_val, with
+        ``validation = 0``) in place of the held-out tails [as u, y, exog].
 
     Returns
     -------
@@ -354,6 +460,10 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
     max_iter = require_int("max_iter", max_iter, minimum=1)
     rel_step = require_positive("rel_step", rel_step)
     tol = require_positive("tol", tol)
+    patience = require_int("patience", patience, minimum=1)
+    if isinstance(validation, bool) or not isinstance(validation, (int, float, np.floating)) \
+            or not 0.0 <= float(validation) < 0.9:
+        raise PiezoValueError(f"validation: expected a number in [0, 0.9), got {validation!r}")
     hs = list(horizons) if isinstance(horizons, (list, tuple)) else None
     if not hs:
         raise PiezoValueError(f"horizons: expected a non-empty sequence of ints >= 1 or None, got {horizons!r}")
@@ -366,44 +476,101 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
         if lo.shape != (nf,) or hi.shape != (nf,) or np.any(lo > hi) or not np.all(np.isfinite(lo + hi)):
             raise PiezoValueError(f"box: expected (lo, hi) of {nf} finite values each with lo <= hi")
     require_choice("jacobian", jacobian, ("auto", "sensitivity", "fd"))
+    val = None
+    if (u_val is None) != (y_val is None):
+        raise PiezoValueError("u_val, y_val: expected both or neither")
+    if u_val is not None:
+        if validation > 0.0:
+            raise PiezoValueError(f"validation: expected 0 with explicit u_val, y_val, got {validation!r}")
+        val = _Problem(model, u_val, y_val, exog_val, lo, hi)
+    elif validation > 0.0:
+        (u, y, exog), (uv, yv, ev) = split_tails(model.spec.first_index, u, y, exog, float(validation))
+        val = _Problem(model, uv, yv, ev, lo, hi)
     prob = _Problem(model, u, y, exog, lo, hi)
     use_sens = jacobian != "fd"
     flat = prob.params0.copy()
     idx = int(flat[PAR_MAP]) + model.estimator_.refinable_indices()  # the map block of the boxed pack
     diverged = 1e3 * max(float(np.std(prob.Y)), np.finfo(float).tiny)
     before = _rmse(prob.residuals(flat, 0))
+
+    def val_rmse(full):
+        r = _rmse(val.residuals(full, 0))
+        return r if math.isfinite(r) else math.inf
+
+    best = {"v": val_rmse(flat) if val is not None else math.nan, "p": flat[idx].copy()}
+    val_before = best["v"]
+    val_hist: list[float] = []
+    total = max_iter * len(hs)
+    report, close = lm_progress(progress, "refinement", total)
+    done = {"iters": 0, "t0": time.perf_counter()}
     r_start, r_end, iters, msgs = [], [], [], []
-    for h in hs:
-        horizon = 0 if h is None else h
-        r0 = prob.residuals(flat, horizon)
-        c0 = _rmse(r0)
-        if not math.isfinite(c0) or c0 > diverged:
-            r_start.append(c0 if math.isfinite(c0) else math.nan)
-            r_end.append(math.nan)
-            iters.append(0)
-            msgs.append("skipped: simulation not finite at the stage start")
-            continue
+    try:
+        for h in hs:
+            horizon = 0 if h is None else h
+            r0 = prob.residuals(flat, horizon)
+            c0 = _rmse(r0)
+            if not math.isfinite(c0) or c0 > diverged:
+                r_start.append(c0 if math.isfinite(c0) else math.nan)
+                r_end.append(math.nan)
+                iters.append(0)
+                msgs.append("skipped: simulation not finite at the stage start")
+                continue
 
-        def residual(p, horizon=horizon):
-            full = flat.copy()
-            full[idx] = p
-            r = prob.residuals(full, horizon)
-            return r if np.all(np.abs(r) < 1e150) else np.full(r.size, np.inf)
+            def cost_fn(p, horizon=horizon):
+                full = flat.copy()
+                full[idx] = p
+                r = prob.residuals(full, horizon)
+                if not np.all(np.abs(r) < 1e150):
+                    return math.inf
+                return 0.5 * float(r @ r)
 
-        def jac(p, horizon=horizon):
-            full = flat.copy()
-            full[idx] = p
-            if use_sens:
-                return prob.sensitivity_jacobian(full, horizon)
-            r = prob.residuals(full, horizon)
-            return prob.jacobian(full, idx, r, horizon, rel_step)
+            def normal_fn(p, horizon=horizon):
+                full = flat.copy()
+                full[idx] = p
+                if use_sens:
+                    A, g, _ = prob.sensitivity_normal(full, horizon)
+                    return A, g
+                r = prob.residuals(full, horizon)
+                J = prob.jacobian(full, idx, r, horizon, rel_step)
+                return J.T @ J, J.T @ r
 
-        res = levenberg_marquardt(residual, jac, flat[idx], max_iter=max_iter, tol=tol)
-        flat[idx] = res.p
-        r_start.append(c0)
-        r_end.append(_rmse(prob.residuals(flat, horizon)))
-        iters.append(int(res.n_iter))
-        msgs.append(res.message)
+            stage = {"wait": 0}
+
+            def callback(k, p, cost):
+                if val is None:
+                    return False
+                full = flat.copy()
+                full[idx] = p
+                v = val_rmse(full)
+                val_hist.append(v)
+                if v < best["v"]:
+                    best["v"], best["p"] = v, p.copy()
+                    stage["wait"] = 0
+                    return False
+                stage["wait"] += 1
+                return stage["wait"] >= patience
+
+            def stage_report(info: LMProgress, offset=done["iters"]):
+                if report is None:
+                    return
+                k = offset + info.iteration
+                el = time.perf_counter() - done["t0"]
+                report(LMProgress(k, total, info.cost, el, el / k * (total - k)))
+
+            res = levenberg_marquardt_normal(cost_fn, normal_fn, flat[idx], max_iter=max_iter, tol=tol,
+                                             callback=callback, progress=stage_report)
+            done["iters"] += int(res.n_iter)
+            flat[idx] = res.p
+            r_start.append(c0)
+            r_end.append(_rmse(prob.residuals(flat, horizon)))
+            iters.append(int(res.n_iter))
+            msgs.append(f"validation: {patience} iterations without a better free-run error" if
+                        res.message.startswith("stopped by callback") else res.message)
+    finally:
+        close()
+    if val is not None:
+        flat[idx] = best["p"]
     refined = _with_flat(model, flat)
     after = _rmse(prob.residuals(flat, 0))
-    return RefineResult(refined, tuple(hs), tuple(r_start), tuple(r_end), tuple(iters), tuple(msgs), before, after)
+    return RefineResult(refined, tuple(hs), tuple(r_start), tuple(r_end), tuple(iters), tuple(msgs), before, after,
+                        val_before, best["v"] if val is not None else math.nan, tuple(val_hist))
