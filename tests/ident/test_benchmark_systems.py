@@ -122,11 +122,15 @@ def test_bad_generator_settings_name_the_field():
 
 
 def test_a_small_search_on_a_short_wh_record_beats_linear_arx():
-    rec = wiener_hammerstein(3000, seed=0, noise=0.003)
-    grid = {"input_lags": (2, 4), "output_lags": (2, 4), "delay": (1,), "extrema": ("none",),
-            "maps": (("arx", {}), ("semilinear", {"hidden": 5})), "refine": (False,)}
-    r = search(rec.u, rec.y, dt=rec.dt, max_candidates=8, test=0.3, grid=grid, seed=0)
-    arx = search(rec.u, rec.y, dt=rec.dt, max_candidates=4, test=0.3,
-                 grid={**grid, "maps": (("arx", {}),)}, seed=0)
-    assert r.options.model == "semilinear"
+    rec = wiener_hammerstein(2400, seed=0, noise=0.003)
+    # two candidates: both reach the whole training part (the last round keeps two), ranked by validation free run
+    grid = {"input_lags": (7,), "output_lags": (2,), "delay": (1,), "extrema": ("none",),
+            "maps": (("arx", {}), ("semilinear", {"hidden": 5})), "refine": (True,)}
+    r = search(rec.u, rec.y, dt=rec.dt, max_candidates=2, test=0.25, grid=grid, seed=0)
+    # the linear ARX of the same lags, least squares as ARX is fitted (no output-error refinement)
+    arx = search(rec.u, rec.y, dt=rec.dt, max_candidates=1, test=0.25,
+                 grid={**grid, "maps": (("arx", {}),), "refine": (False,)}, seed=0)
+    assert r.options.model == "semilinear" and r.options.refine
+    # the saturation is what a linear model misses: on the test part neither search saw, the refined
+    # semi-linear ANN's free run is clearly closer to the measured output
     assert r.test["free_run"]["rmse"] < 0.7 * arx.test["free_run"]["rmse"]

@@ -67,8 +67,8 @@ def test_a_budget_in_candidates_is_honoured_exactly_and_the_search_is_determinis
     assert len(r1.table) == 5
     assert len({row["structure"] for row in r1.table}) == 5
     assert [row["structure"] for row in r1.table] == [row["structure"] for row in r2.table]
-    # 5 candidates: round 0 all, round 1 the best 2, round 2 the best one
-    assert sorted(row["round"] for row in r1.table) == [0, 0, 0, 1, 2]
+    # 5 candidates: round 0 all, round 1 the best 2, round 2 (the whole training part) both of them
+    assert sorted(row["round"] for row in r1.table) == [0, 0, 0, 2, 2]
 
 
 def test_the_test_part_is_never_read_by_the_search():
@@ -136,3 +136,43 @@ def test_a_search_where_no_candidate_fits_names_the_first_error():
     with pytest.raises(ValueError, match=r"search: expected at least one candidate to fit, got 2 failures; "
                                          r"first error: data: expected at least"):
         search(u, y, dt=DT, max_candidates=2, grid=grid)
+
+
+
+def test_each_round_fits_three_times_the_data_of_the_one_before_up_to_the_whole_training_part(monkeypatch):
+    import piezohybrid.ident.search as sr
+    real = sr.identify_trace
+    sizes, rounds = [], []  # per fit, in order: the samples it was given and the round its log line names
+
+    def spy(u, y, dt, o):
+        sizes.append(np.asarray(u).size)
+        return real(u, y, dt, o)
+
+    monkeypatch.setattr(sr, "identify_trace", spy)
+    u, y, _ = _arx22(n=3000)
+    grid = dict(ARX_GRID, input_lags=(0, 1, 3, 7), output_lags=(1, 2, 4, 8))
+    search(u, y, dt=DT, max_candidates=27, test=0.3, grid=grid,
+           log=lambda line: rounds.append(int(line.split(":")[0].split()[1])))
+    # 27 candidates: the schedule 27 -> 9 -> 3 -> 1 floored rounds 0 and 1 at a ninth of the data each;
+    # the data grows by 3 per round instead, up to the whole training part in round 2 (the best third of 9)
+    per_round = {}
+    for n, rnd in zip(sizes, rounds, strict=True):
+        per_round.setdefault(rnd, set()).add(n)
+    assert sorted(per_round) == [0, 1, 2] and all(len(v) == 1 for v in per_round.values())
+    s0, s1, s2 = (min(per_round[i]) for i in (0, 1, 2))
+    n_fit = int(round(u.size * 0.7))
+    n_val = int(round(n_fit * 0.3))
+    assert s2 == n_fit  # the whole training part and the validation part after it
+    assert (s1 - n_val) == pytest.approx(3 * (s0 - n_val), abs=2)
+    assert rounds.count(0) == 27 and rounds.count(1) == 9 and rounds.count(2) == 3
+
+
+def test_the_round_robin_tries_the_cheapest_maps_first():
+    from piezohybrid.ident.search import _candidates, default_grid
+    from piezohybrid.ident.workflow import IdentifyOptions
+    first = [(o.model, o.hidden if o.model == "semilinear" else o.radius if o.model != "arx" else None)
+             for o in _candidates(default_grid(), IdentifyOptions(), seed=0)[:7]]
+    # ARX, fuzzy with the wider then the narrower clusters, ANFIS, then the ANNs by size: a time budget
+    # spent by the first 20-neuron fit has tried every cheaper map
+    assert first == [("arx", None), ("fuzzy", 0.6), ("fuzzy", 0.3), ("anfis", 0.5), ("semilinear", 5),
+                     ("semilinear", 10), ("semilinear", 20)]

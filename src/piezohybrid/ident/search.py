@@ -14,8 +14,10 @@ Strategy: successive halving over a coarse grid. Round 0 fits many candidates
 cheaply (on the last fraction 3^-(R-1) of the training part, with fewer ANFIS
 epochs and refinement iterations), the best third goes on to the next round
 with three times the data, until one candidate is fitted on the whole training
-part in round R-1. The candidates are the grid in a seeded order (round robin
-over the maps, so a small budget still tries each map), so a search with a
+part in round R-1 (each round fits three times the data of the round before,
+also after a time budget cut round 0 short; the round on the whole training
+part keeps the best two). The candidates are the grid in a seeded order (round robin
+over the maps, cheapest first, so a small budget still tries each map), so a search with a
 budget in candidates is deterministic for a seed; a budget in seconds stops
 launching fits when its share of the time is spent.
 
@@ -67,8 +69,17 @@ def default_grid() -> dict:
     }
 
 
+#: Cost rank of the maps for the round-robin order (fit time grows along it; semi-linear by its hidden size).
+MAP_COST = {"arx": 0, "fuzzy": 1, "anfis": 2, "semilinear": 3}
+
+
+def _map_cost(model: str, extra: dict) -> tuple:
+    return MAP_COST.get(model, len(MAP_COST)), int(extra.get("hidden", 0)), -float(extra.get("radius", 0.0))
+
+
 def _candidates(grid: dict, base: IdentifyOptions, seed: int) -> list[IdentifyOptions]:
-    """The grid's structures in a seeded order: shuffled within each map, then round robin over the maps."""
+    """The grid's structures in a seeded order: shuffled within each map, then round robin over the maps, the
+    cheapest map first (:data:`MAP_COST`)."""
     for key in ("input_lags", "output_lags", "delay", "extrema", "maps", "refine"):
         if key not in grid or len(grid[key]) == 0:
             raise PiezoValueError(f"grid: expected a non-empty entry {key!r}, got {grid.get(key)!r}")
@@ -85,7 +96,11 @@ def _candidates(grid: dict, base: IdentifyOptions, seed: int) -> list[IdentifyOp
                         refine=bool(ref), rcond=None, **extra)
             o.validate()
             opts.append(o)
-        per_map.append(opts)
+        per_map.append((_map_cost(model, extra), len(per_map), opts))
+    # round robin over the maps, cheapest first: a semi-linear ANN of 20 neurons costs 50-140 s even on round 0's
+    # ninth of a 2400-sample record (this shared 2-core machine), more than round 0's share of a 120 s budget, so
+    # in the grid's order (ARX, then the ANNs) the fuzzy and ANFIS maps were never tried
+    per_map = [opts for _, _, opts in sorted(per_map, key=lambda t: (t[0], t[1]))]
     out = []
     for i in range(max(len(p) for p in per_map)):
         out += [p[i] for p in per_map if i < len(p)]
@@ -229,20 +244,31 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
                 f", free-run RMSE {'failed' if fr is None else format(fr, '.6g')} ({rows[i]['fit_s']:.2f} s)")
 
     total = n_rounds(len(cands))
+    f0 = fraction(0, total)
+
+    def round_fraction(rnd):
+        """Round ``rnd``'s fraction: three times the data of the round before, whatever a time cut did to the
+        schedule (without the ETA**rnd term a floored or cut schedule refitted round 0's data in round 1)."""
+        return max(fraction(rnd, total), min(1.0, f0 * float(ETA) ** rnd))
+
     alive = []
     for i in range(len(cands)):  # round 0
         # each round costs about as much as round 0 (a third of the candidates on three times the data); a grid cut
         # by time has a few rounds, so round 0 gets a third of the budget at most
         if budget_s is not None and alive and time.perf_counter() - start > budget_s / min(total, 3):
             break
-        fit(i, 0, fraction(0, total))
+        fit(i, 0, f0)
         alive.append(i)
     if len(alive) < len(cands):  # a time budget cut the list: the table holds what was tried
         rows, cands, scores, models = rows[:len(alive)], cands[:len(alive)], scores[:len(alive)], models[:len(alive)]
         total = n_rounds(len(alive))
     rnd = 0
-    while len(alive) > 1 and rnd + 1 < total:
-        keep = sorted(alive, key=lambda i: (scores[i], i))[:-(-len(alive) // ETA)]
+    while len(alive) > 1 and rnd + 1 < total and round_fraction(rnd) < 1.0:
+        # the round on the whole training part keeps two: a ranking made on part of the data can turn over at the
+        # full length (a refined ARX of the WH benchmark: validation RMSE 0.06 on a third, 0.36 on all of it)
+        last = round_fraction(rnd + 1) >= 1.0 or rnd + 2 >= total
+        n_keep = max(-(-len(alive) // ETA), min(2, len(alive)) if last else 1)
+        keep = sorted(alive, key=lambda i: (scores[i], i))[:n_keep]
         if budget_s is not None and time.perf_counter() - start > budget_s:
             break
         rnd += 1
@@ -250,7 +276,7 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
         for i in keep:
             if budget_s is not None and done and time.perf_counter() - start > budget_s:
                 break
-            fit(i, rnd, fraction(rnd, total))
+            fit(i, rnd, round_fraction(rnd))
             done.append(i)
         alive = done
     best = min(alive, key=lambda i: (scores[i], i))
