@@ -334,7 +334,7 @@ def _signal(sg, kind, duration, ts, freq, amp, offset):
 
 def cmd_bench(args) -> int:
     from .bench import run_bench
-    report = run_bench(quick=args.quick)
+    report = run_bench(quick=args.quick, progress="quiet" if args.quiet else "auto")  # progress on stderr
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -755,6 +755,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="speed of the compiled loop against plain Python and python-control")
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true")
+    b.add_argument("--quiet", action="store_true", help="no progress on stderr")
     b.set_defaults(func=cmd_bench)
     return p
 

@@ -12,13 +12,44 @@ import pytest
 from piezohybrid.experiments import get, ids
 
 
+#: Hashes of the presets of every twin built while each experiment ran (see the ``results`` fixture).
+BUILT: dict = {}
+
+
+def _clear_experiment_caches():
+    """Empty the functools caches of the experiment modules, so each run builds every twin it uses."""
+    import functools
+    import sys
+    for name, mod in list(sys.modules.items()):
+        if name.startswith("piezohybrid.experiments"):
+            for obj in vars(mod).values():
+                if isinstance(obj, functools._lru_cache_wrapper):
+                    obj.cache_clear()
+
+
 @pytest.fixture(scope="module")
 def results():
+    """Each experiment's quick run (seed 0), run once; BUILT[eid] records the twins it built, by wrapping
+    Twin.__init__ here in the test (independent of the twins the experiment declares)."""
+    from piezohybrid.experiments.base import preset_hash
+    from piezohybrid.plant.twin import Twin
     cache = {}
 
     def run(eid):
         if eid not in cache:
-            cache[eid] = get(eid).run(quick=True, seed=0)
+            built = set()
+            original = Twin.__init__
+
+            def init(self, *args, **kwargs):
+                original(self, *args, **kwargs)
+                built.add(preset_hash(self.preset.values))
+            _clear_experiment_caches()
+            Twin.__init__ = init
+            try:
+                cache[eid] = get(eid).run(quick=True, seed=0)
+            finally:
+                Twin.__init__ = original
+            BUILT[eid] = built
         return cache[eid]
     return run
 
@@ -491,3 +522,14 @@ def test_quick_run_lands_in_every_declared_band(results, eid):
         lo = -math.inf if band.lo is None else band.lo
         hi = math.inf if band.hi is None else band.hi
         assert lo <= v <= hi, (eid, name, v, band.text(), band.reason)
+
+
+@pytest.mark.parametrize("eid", ids())
+def test_the_twins_an_experiment_declares_are_the_twins_it_built(results, eid):
+    """The presets the report hashes come from the twins a result declares (ExperimentResult.twins): they are
+    exactly the presets (as used, overrides included) of the twins built during the run."""
+    from piezohybrid.experiments.base import preset_hash, preset_hashes
+    r = results(eid)
+    declared = preset_hashes(r.twins)
+    assert declared, eid
+    assert set(declared.values()) == BUILT[eid] == {preset_hash(t.preset.values) for t in r.twins}, eid

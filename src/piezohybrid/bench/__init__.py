@@ -351,23 +351,54 @@ def bench_fused(duration: float, repeats: int = 3) -> dict[str, float]:
     return out
 
 
-def run_bench(quick: bool = False) -> dict:
-    """All measurements, their ratios, and whether each target is met."""
+#: Steps of :func:`run_bench` as its progress counts them: the first compiled run, four measurements in
+#: each of the ROUNDS rounds, then the user drive, the batch, the fused drive and the cold start.
+BENCH_STEPS = 1 + 4 * ROUNDS + 4
+
+
+def run_bench(quick: bool = False, progress=None) -> dict:
+    """All measurements, their ratios, and whether each target is met.
+
+    ``progress``: None (nothing), a mode of :class:`piezohybrid.report.progress.Progress` ("auto", "bar",
+    "lines", "quiet") or an object with ``step(label)``: one step per measurement (``BENCH_STEPS``), on
+    stderr, between the timed runs (never inside one).
+    """
     import numba
-    # the machine may be shared and its speed drifts over seconds: the compiled loop and its
-    # peers are measured in turns, three rounds, and each keeps its best
-    comp = bench_compiled(1.0 if quick else 10.0)
-    py = ctl = ctl_overhead = np.inf
-    for _ in range(ROUNDS):
-        again = bench_compiled(0.25 if quick else 1.0)
-        comp = {k: min(v, again[k]) if k != "simulated_s" else v for k, v in comp.items()}
-        py = min(py, bench_python(500 if quick else 2000))
-        ctl = min(ctl, bench_control_python(100 if quick else 500))
-        ctl_overhead = min(ctl_overhead, bench_control(200 if quick else 1000))
-    user = bench_user_drive(0.25 if quick else 1.0)
-    batch = bench_batch(64 if quick else 256, 400 if quick else 8000)
-    fused = bench_fused(0.5 if quick else 2.0)
-    cold = bench_cold_start()
+
+    from ..report.progress import Progress
+    own = isinstance(progress, str)
+    bar = Progress(BENCH_STEPS, "bench", progress) if own else progress
+
+    def done(label: str) -> None:
+        if bar is not None:
+            bar.step(label)
+    try:
+        # the machine may be shared and its speed drifts over seconds: the compiled loop and its
+        # peers are measured in turns, three rounds, and each keeps its best
+        comp = bench_compiled(1.0 if quick else 10.0)
+        done("compiled loop and hand-written loop")
+        py = ctl = ctl_overhead = np.inf
+        for r in range(1, ROUNDS + 1):
+            again = bench_compiled(0.25 if quick else 1.0)
+            comp = {k: min(v, again[k]) if k != "simulated_s" else v for k, v in comp.items()}
+            done(f"round {r}/{ROUNDS}: compiled loop")
+            py = min(py, bench_python(500 if quick else 2000))
+            done(f"round {r}/{ROUNDS}: plain Python")
+            ctl = min(ctl, bench_control_python(100 if quick else 500))
+            done(f"round {r}/{ROUNDS}: python-control, plain-Python update")
+            ctl_overhead = min(ctl_overhead, bench_control(200 if quick else 1000))
+            done(f"round {r}/{ROUNDS}: python-control, compiled update")
+        user = bench_user_drive(0.25 if quick else 1.0)
+        done("user-registered drive")
+        batch = bench_batch(64 if quick else 256, 400 if quick else 8000)
+        done("batch")
+        fused = bench_fused(0.5 if quick else 2.0)
+        done("fused drive")
+        cold = bench_cold_start()
+        done("cold start")
+    finally:
+        if own:
+            bar.close()
     k = comp["kernel_s_per_step"]
     e2e_step = comp["simulate_s_per_step"]
     # the ratios compare like with like: plain Python and python-control are timed end to end

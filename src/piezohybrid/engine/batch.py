@@ -56,7 +56,7 @@ def _batch_kernel(drive, ref, dstate, dparams, plant, st, scratch, record):
 
 def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference_kind: str = "native",
                    ts: float | None = None, seed: int | None = 0, record: Sequence[str] = ("x_sensor",),
-                   stride: int = 1, kernel: str = "auto") -> BatchResult:
+                   stride: int = 1, kernel: str = "auto", progress=None, chunk: int | None = None) -> BatchResult:
     """Run every (twin, drive) member on ``reference`` (1-D, or 2-D with one row per member).
 
     ``reference`` is one sample per controller period, in each drive's native unit or,
@@ -68,11 +68,17 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
     does not cover or on a numba that cannot build it is an error. The result's ``kernel``,
     ``kernel_note`` and ``rerun`` say which kernel ran, why a faster one did not, and
     which members stack8 handed to ``closed_loop``.
+
+    ``progress``: None (nothing), a mode of :class:`piezohybrid.report.progress.Progress` ("auto": a bar on
+    a terminal, a line per step otherwise; "bar", "lines", "quiet"), or an object with ``step(label)``.
+    With progress the members run in chunks of ``chunk`` (default: 32 per thread, whole blocks of 8), one
+    compiled call and one progress step per chunk, never per sample; each member's result is the same as
+    in one call, bit for bit (members are independent, each with its own seed).
     """
     require_choice("kernel", kernel, _KERNELS)
     prep = prepare_batch(members, reference, reference_kind=reference_kind, ts=ts, seed=seed, record=record,
                          stride=stride)
-    rec, evc, info = run_prepared(prep, kernel, with_info=True)
+    rec, evc, info = run_prepared(prep, kernel, with_info=True, progress=progress, chunk=chunk)
     # one recorded signal: rec[:, :, 0] is already contiguous and is kept without a copy
     return BatchResult(prep.time, {k: np.ascontiguousarray(rec[:, :, c]) for c, k in enumerate(prep.record)}, evc,
                        el.EVENT_KINDS, **info)
@@ -153,13 +159,26 @@ def prepare_batch(members: Sequence[tuple[Twin, Drive]], reference, *, reference
                          tuple(record))
 
 
-def run_prepared(prep: PreparedBatch, kernel: str = "auto", with_info: bool = False):
+def _chunk_size(chunk: int | None, n_members: int) -> int:
+    """Members per chunk of a batch run with progress: ``chunk``, or 32 per numba thread, whole blocks of 8."""
+    if chunk is None:
+        import numba
+        chunk = 4 * stack8.W * max(numba.get_num_threads(), 1)
+    chunk = require_int("chunk", chunk, minimum=1)
+    return min(chunk, n_members)
+
+
+def run_prepared(prep: PreparedBatch, kernel: str = "auto", with_info: bool = False, progress=None,
+                 chunk: int | None = None):
     """Run a prepared batch: (record (members, rows, signals), event counts (members, kinds)).
 
     With ``with_info`` a third item: {"kernel": the kernel that ran, "kernel_note": why auto did not
-    take a faster one, "rerun": members stack8 handed to closed_loop}.
+    take a faster one, "rerun": members stack8 handed to closed_loop}. ``progress`` and ``chunk``: as
+    :func:`simulate_batch` (members in chunks, one compiled call and one progress step per chunk).
     """
     require_choice("kernel", kernel, _KERNELS)
+    if progress is not None:
+        return _run_in_chunks(prep, kernel, with_info, progress, chunk)
     st = prep.arrays
     n = st["native"].shape[1]
     stride = require_int("prep.stride", prep.stride, minimum=1)
@@ -185,6 +204,45 @@ def run_prepared(prep: PreparedBatch, kernel: str = "auto", with_info: bool = Fa
     rec, evc = _run_members(st, prep.drive, prep.seeds, prep.cols, prep.rows, prep.stride)
     info = {"kernel": "members", "kernel_note": note if kernel == "auto" else "", "rerun": ()}
     return (rec, evc, info) if with_info else (rec, evc)
+
+
+def _run_in_chunks(prep: PreparedBatch, kernel: str, with_info: bool, progress, chunk: int | None):
+    """:func:`run_prepared` chunk by chunk of members, a progress step after each (same results, member by member)."""
+    from ..report.progress import Progress
+    B = prep.seeds.shape[0]
+    size = _chunk_size(chunk, B)
+    starts = list(range(0, B, size))
+    own = isinstance(progress, str)
+    bar = Progress(len(starts), "batch", progress) if own else progress
+    if not callable(getattr(bar, "step", None)):
+        raise PiezoTypeError(f"progress: expected None, a progress mode or an object with step(label), "
+                             f"got {type(progress).__name__}")
+    # the kernel auto takes is decided on the whole batch (and said as run_prepared says it), so every
+    # chunk runs the same one
+    note = ""
+    if kernel == "auto":
+        why = _uniform_structure(prep.arrays) or stack8_unsupported(prep.arrays, prep.drive, prep.cols)
+        err = None if why is not None else _stack8_build()[1]
+        note = f"stack8: {why}" if why is not None else ("" if err is None else f"stack8 could not be built ({err})")
+        kernel = "stack8" if why is None and err is None else "members"
+    recs, evcs, rerun, info = [], [], [], {}
+    try:
+        for a in starts:
+            b = min(a + size, B)
+            part = PreparedBatch({k: v[a:b] for k, v in prep.arrays.items()}, prep.drive, prep.seeds[a:b],
+                                 prep.cols, prep.rows, prep.stride, prep.time, prep.record)
+            rec, evc, info = run_prepared(part, kernel, with_info=True)
+            recs.append(rec)
+            evcs.append(evc)
+            rerun += [a + m for m in info["rerun"]]
+            bar.step(f"members {b}/{B} ({info['kernel']})")
+    finally:
+        if own:
+            bar.close()
+    rec, evc = np.concatenate(recs), np.concatenate(evcs)
+    if not with_info:
+        return rec, evc
+    return rec, evc, {"kernel": info["kernel"], "kernel_note": note, "rerun": tuple(rerun)}
 
 
 def stack8_unsupported(st: dict[str, np.ndarray], drive, cols: np.ndarray) -> str | None:

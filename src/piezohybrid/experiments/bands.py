@@ -187,6 +187,116 @@ def _rows() -> list[Band]:
         add(e, f"improvement_pct_f{f}", None, None, "model",
             "the cut of the total MAE is mostly the one-step error on the twin, which the method cannot "
             "remove; reported, not judged")
+
+    # ch4.2 Table 2: rules and the extrema's fuzzy sets from subtractive clustering
+    e = "ch4-fuzzy-rules"
+    table2 = {(0.05, 0.01): (31, 5, 8), (0.2, 0.05): (24, 4, 7), (0.5, 0.15): (20, 3, 5), (0.8, 0.3): (13, 3, 4),
+              (0.95, 0.5): (10, 3, 3)}
+    for (acc, rej), (rules, _u_ex, _y_ex) in table2.items():
+        tag = f"a{acc:g}_r{rej:g}".replace(".", "p")
+        add(e, f"rules_{tag}", *_rel(rules, 0.35), "model",
+            f"the same clustering (genfis2, radius 0.5, squash 1.25) of the same five excitations, but recorded on "
+            f"the twin: the regressor cloud is the model's, not the rig's, so the count follows the thesis's "
+            f"{rules} within 35 % rather than exactly", headline=(acc, rej) == (0.5, 0.15))
+        for ex in ("u_ex", "y_ex"):
+            add(e, f"sets_{ex}_{tag}", 1.0, 8.0, "model",
+                "the thesis's finding: the extrema get the fewest fuzzy sets, 3-8 across its table; an extremum "
+                "takes only the few values of the excitations' turning points (+/-20 V and the stair's levels), "
+                "so its sets cannot follow the rule count; the band is the thesis's range, its lower end opened to "
+                "1 (one set is the limit of the finding)", quick=False)
+
+    # ch5 section 4.3: the fusion weight from eqs 29-31
+    e = "ch5-fusion-weight"
+    add(e, "w_a_optimal_thesis_stats", 0.995, 0.997, "closed form",
+        "eqs 29-31 with the thesis's own statistics (mu1 = -0.41 mA, sigma1 = 80.23 uA, mu2 = 10 uC, sigma2 = "
+        "4 uC, Ts = 0.1 ms) give about 0.996 (REFERENCE.md); the printed 0.9460 does not follow from them",
+        headline=True)
+    add(e, "mse_optimal_thesis_stats_c2", 3.9e-14, 4.3e-14, "closed form",
+        "eqs 29-31 with the thesis's statistics give about 4.1e-14 C^2 (REFERENCE.md), not the printed 4.76e-13")
+    add(e, "w_a_optimal", None, None, "thesis",
+        "the printed w_a = 0.9460 does not follow from the thesis's own eqs 29-31 and statistics (eq 32's "
+        "constants are misprinted, REFERENCE.md), and the twin's statistics are its own; reported, not judged")
+    add(e, "mse_optimal_c2", None, None, "thesis",
+        "the printed 4.76e-13 C^2 comes from the misprinted eq 32; the twin's optimum is from its own "
+        "statistics; reported, not judged")
+    add(e, "mse_ratio_model_over_fused", 1.0, None, "closed form",
+        "eqs 29-31 at w_a = 0 are the model alone, and the optimum is searched over w_a in [0, 1): the optimal "
+        "MSE cannot exceed the model's, so the ratio is at least 1 (the thesis's 243 rests on its misprinted "
+        "eq 32)", headline=True)
+    add(e, "mse_eq19_recorded_vs_sim_max_rel_diff_below_0p999", None, 0.2, "closed form",
+        "eq 19 run on the plain DCA's recorded error sequences is the recursion the fused drive runs; below "
+        "w_a = 0.999 its MSE must follow the closed loop's within 20 % (the errors of the two runs differ only "
+        "by the feedback of the fused estimate)")
+    add(e, "mse_eq_vs_sim_max_rel_diff_below_0p999", None, 0.2, "model",
+        "eqs 29-31 treat both errors as white and independent; the twin's model error is periodic (it follows "
+        "the 10 Hz loop), so where the model's share 1 - w_a is large the formula misses the simulated MSE; "
+        "20 % is what the formula would have to meet to stand for the loop", quick=False)
+
+    # ch5 section 4.3, Fig 5: drift of the plain DCA and its removal (the thesis prints no numbers)
+    e = "ch5-drift"
+    add(e, "drift_pct_range_per_min_fused", None, 1.0, "model",
+        "the thesis: the model-based correction removes the drift completely; eq 19 leaks the integrated offset "
+        "with the time constant Ts / (1 - w_a), so the fused error is a bounded low-pass of the offset and "
+        "cannot grow; 1 % of the 10 um range per minute is the slope a least-squares fit finds in that bounded "
+        "error's noise over the run", headline=True)
+    for name in ("lpf", "leaky"):
+        add(e, f"drift_um_per_min_{name}", -0.1, 0.1, "model",
+            "the bias estimator and the leaky integrator remove every component below their 0.5 Hz corner, the "
+            "offset's integral included: no drift (a constant error instead, the lost 5 um mean); +/- 0.1 um/min "
+            "is 1 % of the range per minute, as for the fused drive")
+    add(e, "time_to_rail_s_dca", 0.0, 120.0, "closed form",
+        "the plain DCA integrates the preset's 0.5 mV ADC offset: 0.5 mV / R_T, about 9 uA, moves the charge "
+        "by about 9 uC/s, some 0.8 um/s at the stack's 12 uC/um, so the 5 um offset of the sine and the "
+        "amplifier's -20..120 V leave it seconds to a few minutes: it must reach a rail within the quick run's "
+        "120 s (ch5 Fig 5: the DCA drifts)", headline=True)
+
+    # ch6: the tube, GDCDE + ANN + complementary filter
+    e = "ch6-voltage-drop"
+    volts = {"gdcde": (0.4147, 0.8294, 1.6588, 4.1469), "capins": (82.5,) * 4, "chargeamp": (26.0, 14.9, 10.4, 8.83)}
+    pcts = {"gdcde": (0.69, 1.36, 2.69, 6.01), "capins": (57.0,) * 4, "chargeamp": (30.0, 19.0, 14.0, 12.8)}
+    for j, f in enumerate(("5", "10", "20", "50")):
+        add(e, f"drop_v_gdcde_f{f}", *_rel(volts["gdcde"][j], 0.35), "model",
+            f"the drop across R_s = 20 kOhm is R_s i = R_s 2 pi f q with the twin's electrode current (the "
+            f"thesis's values are exactly proportional to f); {volts['gdcde'][j]} V within 35 % (the rig's "
+            "current is not given)", headline=(f == "10"))
+        add(e, f"drop_pct_capins_f{f}", *_rel(pcts["capins"][j], 0.35), "model",
+            "capacitor insertion's divider C_p / (C_p + C) (ch2 eq 2.12) with the 10 nF capacitor: flat in "
+            "frequency, 46 % with the electrode's nominal 8.5 nF and more with its larger large-signal "
+            "capacitance; the thesis's 57 % within 35 %", headline=(f == "10"))
+        late = f in ("20", "50")
+        add(e, f"drop_v_chargeamp_f{f}", *_rel(volts["chargeamp"][j], 0.35), "model",
+            f"the charge amplifier's drop is q / C_s with C_s = 78 nF above its DC-feedback corner; "
+            f"{volts['chargeamp'][j]} V within 35 %" + ("" if late else
+            "; the thesis's drops rise below 20 Hz (26 V at 5 Hz), as with a DC path cornering near 14 Hz, "
+            "where the twin's 0.2 Hz corner keeps the drop flat: the twin misses here"), quick=late)
+
+    e = "ch6-loop-corner"
+    add(e, "corner_rad_s", *_rel(2352.0, 0.01), "closed form",
+        "eq 20 at Kc = 0 is 1 / (R_s C) with R_s = 50 kOhm and C = 8.5 nF: 2353 rad/s, the thesis's 2352 "
+        "(its text calls it a frequency)", headline=True)
+    add(e, "corner_hz", *_rel(374.5, 0.01), "closed form",
+        "the same corner in Hz, 2353 / 2 pi: the thesis's 374.5 Hz")
+    add(e, "twin_corner_error_pct", -5.0, 5.0, "closed form",
+        "the twin's GDCDE loop on the ideal 8.5 nF electrode against eq 20 with the twin's R_T, C and K: the "
+        "corner read from the step response's 63 % time within 5 %", headline=True)
+
+    e = "ch6-lowest-frequency"
+    add(e, "lowest_hz_fused", None, 0.04, "model",
+        "the thesis: linear down to 0.04 Hz, the complementary filter handing the low frequencies to the ANN "
+        "(no drift); the twin must reach at least that (the quick run's grid stops at 0.05 Hz)", headline=True,
+        quick=False)
+    add(e, "lowest_hz_chargeamp", 0.2, 2.0, "model",
+        "DC-feedback charge amplifiers are linear down to 0.8-2 Hz in the literature (Fleming & Moheimani "
+        "2004, 2005; Yi & Veillette; Ru et al.); no charge amplifier is linear below its DC path's corner "
+        "(0.2 Hz here)")
+
+    e = "ch6-tracking"
+    add(e, "mae_pct_fused_max", None, 2.0, "model",
+        "the thesis: the MAE stays between 0.5 % and 2 % of the range across its frequencies; the twin's "
+        "worst frequency must stay within the 2 %", headline=True)
+    add(e, "mae_pct_fused_min", None, 2.0, "model",
+        "every frequency within the thesis's 2 %; below its 0.5 % is allowed (the best case is set by the "
+        "sensor and the estimate's noise, which are the twin's own)")
     return out
 
 

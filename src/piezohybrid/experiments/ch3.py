@@ -52,7 +52,8 @@ def creep_step(quick: bool = False, seed: int = 0) -> ExperimentResult:
         return {"creep": creep_figure(t, x, xq)}
     return ExperimentResult("ch2-creep-step", "Creep after a 40 V step", metrics,
                             {"voltage_final_um": 11.5, "voltage_settle_1pct_s": 4.5}, notes,
-                            {"ts_s": ts, "duration_s": duration, "ramp_s": ramp}, figures)
+                            {"ts_s": ts, "duration_s": duration, "ramp_s": ramp}, figures,
+                            twins=[twin])
 
 
 def _loop_runs(twin: Twin, shape: np.ndarray, target: float, ts: float, seed: int, t_an: float):
@@ -91,7 +92,8 @@ def hysteresis_10hz(quick: bool = False, seed: int = 0) -> ExperimentResult:
         return {"loops": loops_figure([(rv["v_amp"][mv], rv["x_sensor"][mv], "voltage drive", "V"),
                                         (rq["reference"][mq], rq["x_sensor"][mq], "DCA", "m")])}
     return ExperimentResult("ch3-hysteresis-10hz", "Hysteresis at 10 Hz", out, published, notes,
-                            {"freq_hz": f, "range_um": rng * UM, "cycles": cycles, "ts_s": ts}, figures)
+                            {"freq_hz": f, "range_um": rng * UM, "cycles": cycles, "ts_s": ts}, figures,
+                            twins=[twin])
 
 
 @experiment("ch3-triangle-errors", "Maximum error for 5 Hz triangles of 4, 8, 20 um (ch3 Table 1)")
@@ -123,7 +125,7 @@ def triangle_errors(quick: bool = False, seed: int = 0) -> ExperimentResult:
         from ..report.figures import triangle_figure
         return {"triangles": triangle_figure(traces)}
     return ExperimentResult("ch3-triangle-errors", "Triangle tracking errors", out, published, notes,
-                            {"freq_hz": f, "cycles": cycles, "ts_s": ts}, figures)
+                            {"freq_hz": f, "cycles": cycles, "ts_s": ts}, figures, twins=[twin])
 
 
 @experiment("ch3-charge-displacement", "Displacement against charge at 1, 20, 100, 500 Hz under the DCA (ch3 Figs 6-7)")
@@ -151,7 +153,7 @@ def charge_displacement(quick: bool = False, seed: int = 0) -> ExperimentResult:
         from ..report.figures import xy_figure
         return {"loops": xy_figure(loops, "measured charge [C]", "displacement [m]")}
     return ExperimentResult("ch3-charge-displacement", "Charge-displacement phase", out, {}, notes,
-                            {"ts_s": ts}, figures)
+                            {"ts_s": ts}, figures, twins=[twin])
 
 
 @experiment("ch3-snr", "SNR of the sensing voltage for Rs = 10, 200, 400 Ohm (ch5 Table 1, ch3 Fig 8)")
@@ -159,8 +161,10 @@ def snr(quick: bool = False, seed: int = 0) -> ExperimentResult:
     base = Twin(STACK)
     ts = 1e-4
     out = {}
+    twins = []
     for rs in (10, 200, 400):
         twin = base.with_overrides({"sensing.sensing_resistor": float(rs)})
+        twins.append(twin)
         for f in (0.01, 0.1, 1.0, 10.0):
             cycles = 1 if (quick or f < 0.1) else 2
             settle = max(np.ceil(8.0 * f) / f, 1.0 / f)  # whole periods, at least 8 s for the creep branches
@@ -176,7 +180,8 @@ def snr(quick: bool = False, seed: int = 0) -> ExperimentResult:
                  "snr_db_rs400_f0p1": 19.97, "snr_db_rs400_f1": 39.81, "snr_db_rs400_f10": 41.29}
     notes = ["SNR: power of the fitted fundamental of the ADC's V_s over the power of the rest, harmonics 2-11 "
              "excluded, at Ts = 0.1 ms, +/-5 um voltage-drive sines starting at rest (0 um, zero slope), whole periods."]
-    return ExperimentResult("ch3-snr", "SNR of the sensing voltage", out, published, notes, {"ts_s": ts})
+    return ExperimentResult("ch3-snr", "SNR of the sensing voltage", out, published, notes, {"ts_s": ts},
+                            twins=[base, *twins])
 
 
 def drop_signal(r) -> np.ndarray:
@@ -236,7 +241,7 @@ def voltage_drop(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "amplitude of the amplifier output; the DC part (the offset a unipolar drive needs) is left out. "
              "+/-5 um sines about 5 um, from rest. DCA with Rs = 50 Ohm (ch3; ch5 prints 55 Ohm).",
              "Charge amplifier: ideal op-amp, Cs = 30 uF; capacitor insertion: 1 uF in series."]
-    return ExperimentResult("ch3-voltage-drop", "Voltage drop", out, published, notes, {})
+    return ExperimentResult("ch3-voltage-drop", "Voltage drop", out, published, notes, {}, twins=[base, dca_twin])
 
 
 @experiment("ch3-dca-bandwidth", "DCA closed loop of ch3 eq 10 at 3.4 uF, 100 Ohm, 40 kHz, and on the twin")
@@ -263,7 +268,7 @@ def dca_bandwidth(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "desired charge, twin reduced to an ideal 3.4 uF capacitor, ideal converters, ADC sampled just "
              "after the DAC update (the timing eqs 7-8 assume)."]
     return ExperimentResult("ch3-dca-bandwidth", "DCA bandwidth", out, {}, notes,
-                            {"c_f": c, "rs_ohm": r, "ts_s": ts, "sim_points": sim_pts})
+                            {"c_f": c, "rs_ohm": r, "ts_s": ts, "sim_points": sim_pts}, twins=[twin])
 
 
 def _sim_gain(twin, drive, ts, f) -> float:
@@ -307,4 +312,4 @@ def sensing_resistor(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "with the datasheet's small-signal charge per metre (3.4 uF x 150 V / 42 um).",
              "Lowest frequency at which a +/-5 um sine gives 30 dB on V_s against the preset's ADC noise."]
     return ExperimentResult("ch3-sensing-resistor", "Sensing resistor rule", out,
-                            {"rs_ohm": 50.0, "min_frequency_hz": 3.0}, notes, {})
+                            {"rs_ohm": 50.0, "min_frequency_hz": 3.0}, notes, {}, twins=[twin])

@@ -13,8 +13,9 @@ from ..ident.selection import RCOND_GRID
 from ..ident.selection import choose_rcond as select_rcond
 from ..ident.sugeno import sugeno_from_subclust
 from ..ident.validation import error_vs_horizon
-from .base import ExperimentResult, experiment
-from .ch4_data import training_records, triangle_record, validation_record
+from ..errors import PiezoValueError
+from .base import ExperimentResult, experiment, split_experiment
+from .ch4_data import ch4_twin, training_records, triangle_record, validation_record
 
 #: (accept, reject) pairs of ch4.2 Table 2 and the rule counts printed there.
 TABLE2 = (((0.05, 0.01), 31), ((0.2, 0.05), 24), ((0.5, 0.15), 20), ((0.8, 0.3), 13), ((0.95, 0.5), 10))
@@ -72,7 +73,8 @@ def fuzzy_rules(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "values, so their rules share sets).",
              "quick mode clusters every second training row."]
     return ExperimentResult("ch4-fuzzy-rules", "Rules and fuzzy sets per input", metrics, published, notes,
-                            {"rows": int(X.shape[0]), "inputs": names, "radius": 0.5, "squash": 1.25})
+                            {"rows": int(X.shape[0]), "inputs": names, "radius": 0.5, "squash": 1.25},
+                            twins=[ch4_twin()])
 
 
 # ---------------------------------------------------------------------------
@@ -125,10 +127,37 @@ def _rmse(p: np.ndarray, y: np.ndarray, first: int) -> float:
     return r if np.isfinite(r) else math.inf
 
 
-@experiment("ch4-fuzzy-orders", "Free-run and one-step errors by output order, with and without extrema "
-            "(ch4.2 Table 1)")
-def fuzzy_orders(quick: bool = False, seed: int = 0) -> ExperimentResult:
+def orders_parts(quick: bool = False) -> list[str]:
+    """The parts of ch4-fuzzy-orders: one per structure of Table 1, 'ry{r_y}_{extrema}', in table order."""
+    return [f"ry{ry}_{ext}" for ry, ext in TABLE1]
+
+
+def orders_part(key: str, quick: bool = False, seed: int = 0) -> dict:
+    """One structure of ch4.2 Table 1 (``key`` of :func:`orders_parts`): the cutoff chosen on the training
+    records, the fitted model's free-run and one-step RMSE on the validation record [um], its rule count,
+    the error-accumulation curve and the free run itself [um]."""
+    table = {f"ry{ry}_{ext}": (ry, ext) for ry, ext in TABLE1}
+    if key not in table:
+        raise PiezoValueError(f"part: expected one of {list(table)}, got {key!r}")
+    ry, ext = table[key]
     train = training_records(seed=seed)
+    val = validation_record(seed=seed + 100)
+    spec = orders_spec(ry, ext)
+    rc, scores = choose_rcond(spec, train)
+    m = _fit_fuzzy(spec, train, rc, epochs=5 if quick else ANFIS_EPOCHS, check=val)
+    f = m.first_index
+    free = m.predict(val.u, val.y, steps_ahead=None)
+    # the error-accumulation picture: predictions reset to the measurement every h samples
+    curve = error_vs_horizon(m, val.u, val.y, HORIZONS, mode="reset", metric="rmse")
+    return {"sim": _rmse(free, val.y, f), "onestep": _rmse(m.predict(val.u, val.y, steps_ahead=1), val.y, f),
+            "rcond": rc, "scores": scores, "rules": int(m.estimator_.model_.n_rules), "free": free,
+            "curve": [float(v) if np.isfinite(v) else None for v in curve]}
+
+
+@split_experiment("ch4-fuzzy-orders", "Free-run and one-step errors by output order, with and without extrema "
+                  "(ch4.2 Table 1)", orders_parts, orders_part)
+def fuzzy_orders(parts: dict, quick: bool = False, seed: int = 0) -> ExperimentResult:
+    """ch4.2 Table 1 from the nine structures of :func:`orders_part` (one part each)."""
     val = validation_record(seed=seed + 100)
     epochs = 5 if quick else ANFIS_EPOCHS
     metrics, published = {}, {}
@@ -136,23 +165,17 @@ def fuzzy_orders(quick: bool = False, seed: int = 0) -> ExperimentResult:
               "rmse_um_vs_horizon": {}}
     runs: dict[int, dict[str, np.ndarray]] = {}
     for (ry, ext), (sim_pub, one_pub) in TABLE1.items():
-        spec = orders_spec(ry, ext)
-        rc, scores = choose_rcond(spec, train)
-        m = _fit_fuzzy(spec, train, rc, epochs=epochs, check=val)
         tag = f"ry{ry}_{ext}"
-        f = m.first_index
-        free = m.predict(val.u, val.y, steps_ahead=None)
-        runs.setdefault(ry, {})[ext] = free
-        metrics[f"sim_error_um_{tag}"] = _rmse(free, val.y, f)
-        metrics[f"onestep_error_um_{tag}"] = _rmse(m.predict(val.u, val.y, steps_ahead=1), val.y, f)
+        part = parts[tag]
+        runs.setdefault(ry, {})[ext] = part["free"]
+        metrics[f"sim_error_um_{tag}"] = part["sim"]
+        metrics[f"onestep_error_um_{tag}"] = part["onestep"]
         published[f"sim_error_um_{tag}"] = sim_pub
         published[f"onestep_error_um_{tag}"] = one_pub
-        params["rcond"][tag] = rc
-        params["rcond_cv_rmse_um"][tag] = scores
-        params["rules"][tag] = int(m.estimator_.model_.n_rules)
-        # the error-accumulation picture: predictions reset to the measurement every h samples
-        curve = error_vs_horizon(m, val.u, val.y, HORIZONS, mode="reset", metric="rmse")
-        params["rmse_um_vs_horizon"][tag] = [float(v) if np.isfinite(v) else None for v in curve]
+        params["rcond"][tag] = part["rcond"]
+        params["rcond_cv_rmse_um"][tag] = part["scores"]
+        params["rules"][tag] = part["rules"]
+        params["rmse_um_vs_horizon"][tag] = part["curve"]
     for ry in (1, 2, 3):
         none = metrics[f"sim_error_um_ry{ry}_none"]
         for ext in ("uex", "both"):
@@ -183,7 +206,7 @@ def fuzzy_orders(quick: bool = False, seed: int = 0) -> ExperimentResult:
                 "error_vs_horizon": horizon_figure(HORIZONS, curves, "validation 20 sin(10 t) V: error "
                                                    "accumulation (reset every h samples)")}
     return ExperimentResult("ch4-fuzzy-orders", "Output orders and extrema (ch4.2 Table 1)", metrics, published,
-                            notes, params, figures)
+                            notes, params, figures, twins=[ch4_twin()])
 
 
 # ---------------------------------------------------------------------------
@@ -283,11 +306,28 @@ def _sweep_table(sweep: dict) -> dict:
     return table
 
 
-@experiment("ch4-hybrid-velocity", "The hybrid velocity method against the fuzzy model alone (ch4.3 Table 1)")
-def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
-    n_real = 1 if quick else HYBRID_REALISATIONS
+def hybrid_parts(quick: bool = False) -> list[str]:
+    """The parts of ch4-hybrid-velocity: one per noise realisation, 'r0', 'r1', ... (r0 carries the sweep)."""
+    return [f"r{i}" for i in range(1 if quick else HYBRID_REALISATIONS)]
+
+
+def hybrid_part(key: str, quick: bool = False, seed: int = 0) -> dict:
+    """Realisation i (``key`` 'r{i}' of :func:`hybrid_parts`): :func:`_hybrid_realisation` with the seed
+    seed + 1000 i, the cutoff sweep in the first."""
+    keys = hybrid_parts(quick)
+    if key not in keys:
+        raise PiezoValueError(f"part: expected one of {keys}, got {key!r}")
+    i = keys.index(key)
+    return _hybrid_realisation(seed + 1000 * i, 5 if quick else ANFIS_EPOCHS, sweep=(i == 0))
+
+
+@split_experiment("ch4-hybrid-velocity", "The hybrid velocity method against the fuzzy model alone (ch4.3 Table 1)",
+                  hybrid_parts, hybrid_part)
+def hybrid_velocity(parts: dict, quick: bool = False, seed: int = 0) -> ExperimentResult:
+    """ch4.3 Table 1: medians over the realisations of :func:`hybrid_part` (one part each)."""
+    n_real = len(parts)
     epochs = 5 if quick else ANFIS_EPOCHS
-    runs = [_hybrid_realisation(seed + 1000 * i, epochs, sweep=(i == 0)) for i in range(n_real)]
+    runs = list(parts.values())
     metrics, published = {}, {}
     cuts, shares, thesis_bounds = {}, {}, {}
     for f, pub in HYBRID_TABLE.items():
@@ -373,4 +413,4 @@ def hybrid_velocity(quick: bool = False, seed: int = 0) -> ExperimentResult:
         return {"mae_vs_n": hybrid_figure(HYBRID_N, twin, pub),
                 "cut_vs_accumulated_error": hybrid_sweep_figure(params["cutoff_sweep"], published_cuts)}
     return ExperimentResult("ch4-hybrid-velocity", "Hybrid velocity method (ch4.3 Table 1)", metrics, published,
-                            notes, params, figures)
+                            notes, params, figures, twins=[ch4_twin()])

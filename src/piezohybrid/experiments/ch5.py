@@ -375,7 +375,8 @@ def fusion_weight(quick: bool = False, seed: int = 0) -> ExperimentResult:
     def figures():
         from ..report.figures import fusion_mse_figure
         return {"fusion_mse": fusion_mse_figure(grid, mse_eq, mse_sim, w_opt)}
-    return ExperimentResult("ch5-fusion-weight", "Optimal fusion weight", metrics, published, notes, params, figures)
+    return ExperimentResult("ch5-fusion-weight", "Optimal fusion weight", metrics, published, notes, params, figures,
+                            twins=[tw])
 
 
 # ---------------------------------------------------------------------------
@@ -448,7 +449,9 @@ def drift(quick: bool = False, seed: int = 0, overrides: Mapping | None = None,
     def figures():
         from ..report.figures import drift_figure
         return {"drift": drift_figure(traces, x_range=RANGE)}
-    return ExperimentResult("ch5-drift", "Drift and its removal", metrics, {}, notes, params, figures)
+    # the charge model is trained on the twin as shipped (_fusion_setup), whatever the overrides
+    return ExperimentResult("ch5-drift", "Drift and its removal", metrics, {}, notes, params, figures,
+                            twins=[tw, twin()])
 
 
 # ---------------------------------------------------------------------------
@@ -513,7 +516,7 @@ def tracking(quick: bool = False, seed: int = 0) -> ExperimentResult:
         from ..report.figures import drift_tracking_figure
         return {"tracking": drift_tracking_figure(traces)}
     return ExperimentResult("ch5-tracking", "Tracking at 1, 10 and 100 Hz", metrics, {}, notes,
-                            {"ts_s": TS, "w_a": w_opt, "calibration": list(cal)}, figures)
+                            {"ts_s": TS, "w_a": w_opt, "calibration": list(cal)}, figures, twins=[tw, tw0])
 
 
 # ---------------------------------------------------------------------------
@@ -569,4 +572,4 @@ def decaying_triangle(quick: bool = False, seed: int = 0) -> ExperimentResult:
         return {"decaying_triangle": decaying_triangle_figure(runs, ref_m)}
     return ExperimentResult("ch5-decaying-triangle", "Decaying triangle", metrics, {}, notes,
                             {"ts_s": TS, "w_a": w_opt, "duration_s": duration, "decay_s": decay,
-                             "calibration": list(cal)}, figures)
+                             "calibration": list(cal)}, figures, twins=[tw])

@@ -148,7 +148,7 @@ def voltage_drop(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "The GDCDE's drop grows with frequency (i = C dV/dt): the tube's electrode capacitance sets it."]
     return ExperimentResult("ch6-voltage-drop", "Voltage drop on the sensing element", out, published, notes,
                             {"ts_s": TS, "cycles": cycles, "range_um": 2 * AMPLITUDE * UM, "c_sense_f": CA_CS,
-                             "c_series_f": CAPINS_C})
+                             "c_series_f": CAPINS_C}, twins=[twin])
 
 
 # ----------------------------------------------------------------------------- loop corner
@@ -182,7 +182,7 @@ def loop_corner(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "against eq 20 (1 + Kc K C) / (R_T C) with the twin's R_T, C and K."]
     return ExperimentResult("ch6-loop-corner", "GDCDE loop corner", out,
                             {"corner_rad_s": 2352.0, "corner_hz": 374.5}, notes,
-                            {"c_f": c, "rs_ohm": rs, "kc_v_per_m": kc, "ts_s": ts})
+                            {"c_f": c, "rs_ohm": rs, "kc_v_per_m": kc, "ts_s": ts}, twins=[twin])
 
 
 # ----------------------------------------------------------------------------- lowest frequency
@@ -228,7 +228,7 @@ def lowest_frequency(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "linear_dev_pct_<system>_f<f>: the deviation at each frequency run."]
     return ExperimentResult("ch6-lowest-frequency", "Lowest frequency of linear operation", out, published, notes,
                             {"grid_hz": list(grid), "cycles": cycles, "criterion_pct": LINEAR_PCT, "ts_s": TS,
-                             "literature_lowest_hz": literature})
+                             "literature_lowest_hz": literature}, twins=[twin])
 
 
 # ----------------------------------------------------------------------------- tracking
@@ -278,7 +278,7 @@ def tracking(quick: bool = False, seed: int = 0) -> ExperimentResult:
                             {"mae_pct_fused_min": 0.5, "mae_pct_fused_max": 2.0}, notes,
                             {"freqs_hz": list(FREQS), "shapes": list(shapes), "ts_s": TS, "kc_v_per_m": KC,
                              "ann_kc_v_per_m": ANN_KC_FRACTION * twin.volts_per_metre,
-                             "k_m_per_c": charge_gain(seed)}, figures)
+                             "k_m_per_c": charge_gain(seed)}, figures, twins=[twin])
 
 
 # ----------------------------------------------------------------------------- the ANN
@@ -304,4 +304,5 @@ def ann_errors(quick: bool = False, seed: int = 0) -> ExperimentResult:
              "this seed: 20, 40, 60 V triangles at 0.1 and 0.5 Hz, 10 s; 40 V at 0.5 Hz is the validation record.",
              "MAE over each record after the first_index samples; % is of each record's range, averaged over records."]
     return ExperimentResult("ch6-ann", "ANN training and validation errors", out, {}, notes,
-                            {"hidden": 5, "input_lags": 7, "output_lags": 7, "delay": 1, "dt_s": model.dt})
+                            {"hidden": 5, "input_lags": 7, "output_lags": 7, "delay": 1, "dt_s": model.dt},
+                            twins=[Twin(TUBE)])  # the records of ch6_ann.records are made on the tube as shipped

@@ -26,11 +26,15 @@ use squash as the multiplier of r_a.)
 
 The potentials cost O(n^2 m) time but O(n m) memory: a compiled kernel runs the
 double sum across cores without forming the n x n distance matrix, so 20,000
-points are fine. Terms with 4 ||dx/r_a||^2 > 745 are exactly 0 in float64 and
-are skipped.
+points are fine. Each pair's term is computed once and serves both points; terms
+with 4 ||dx/r_a||^2 > 745 are exactly 0 in float64 and are skipped. The
+potentials of the last few point sets are remembered, so fits of the same rows
+and radii (other ratios, other consequent cutoffs) do not repeat the double sum.
 """
 from __future__ import annotations
 
+import collections
+import hashlib
 import math
 
 import numpy as np
@@ -43,23 +47,93 @@ __all__ = ["subclust", "unit_hyperbox", "potentials"]
 _EXP_UNDERFLOW = 745.2  # exp(-x) == 0.0 in float64 for x above this
 
 
+#: Rows and columns per tile of the potentials' double sum (:func:`_potentials_kernel`).
+_TILE = 128
+
+
+@njit(cache=True, inline="always", _nrt=False, error_model="numpy")
+def _pair_term(Z, i, j):
+    """exp(-4 ||z_i - z_j||^2) of two radius-scaled points (0 where it underflows) [dimensionless].
+
+    The same number for (i, j) and (j, i), bit for bit: z_ik - z_jk is the exact negative of
+    z_jk - z_ik in floating point, so the squares, their sum over k and the exponential agree.
+    """
+    d2 = 0.0
+    for k in range(Z.shape[1]):
+        t = Z[i, k] - Z[j, k]
+        d2 += t * t
+    a = 4.0 * d2
+    return math.exp(-a) if a < _EXP_UNDERFLOW else 0.0
+
+
 @njit(cache=True, parallel=True)
 def _potentials_kernel(Z):
-    """P_i = sum_j exp(-4 ||z_i - z_j||^2) for radius-scaled points Z (n, m)."""
+    """P_i = sum_j exp(-4 ||z_i - z_j||^2) for radius-scaled points Z (n, m) (ch4.2 eq 10).
+
+    Each pair's term is computed once (:func:`_pair_term`) and added to both points' sums. The points
+    are cut into tiles of ``_TILE``; ``S[J, i]`` is the sum of row i's terms over the columns of tile J,
+    taken in ascending column order whether the tile is visited by row (J >= I) or by column (J > I, the
+    terms of tile (I, J) summed down its columns), and P_i adds the tiles' sums in ascending tile order.
+    So every row's sum is the same fixed sequence of operations: equal points get equal potentials, and
+    the result does not depend on the number of threads. Row tiles run across cores; each (I, J) pair
+    of tiles writes only its own entries of S.
+    """
     n, m = Z.shape
+    B = _TILE
+    nb = (n + B - 1) // B
+    S = np.zeros((nb, n))
+    for I in prange(nb):
+        i0 = I * B
+        i1 = min(i0 + B, n)
+        for i in range(i0, i1):  # the diagonal tile, both halves: a row's terms in ascending column order
+            s = 0.0
+            for j in range(i0, i1):
+                s += _pair_term(Z, i, j)
+            S[I, i] = s
+        for J in range(I + 1, nb):
+            j0 = J * B
+            j1 = min(j0 + B, n)
+            for i in range(i0, i1):
+                s = 0.0
+                for j in range(j0, j1):
+                    e = _pair_term(Z, i, j)
+                    s += e
+                    S[I, j] += e  # row j's sum over tile I, rows i in ascending order
+                S[J, i] = s
     P = np.empty(n)
-    for i in prange(n):
+    for i in range(n):
         s = 0.0
-        for j in range(n):
-            d2 = 0.0
-            for k in range(m):
-                t = Z[i, k] - Z[j, k]
-                d2 += t * t
-            a = 4.0 * d2
-            if a < _EXP_UNDERFLOW:
-                s += math.exp(-a)
+        for J in range(nb):
+            s += S[J, i]
         P[i] = s
     return P
+
+
+#: Potentials of the last few point sets, by a digest of their radius-scaled coordinates (:func:`_potentials`).
+_MEMO: "collections.OrderedDict[bytes, np.ndarray]" = collections.OrderedDict()
+_MEMO_SIZE = 4
+
+
+def _potentials(Z: np.ndarray) -> np.ndarray:
+    """:func:`_potentials_kernel` of ``Z`` (n, m), remembered for the last ``_MEMO_SIZE`` point sets.
+
+    Fits that cluster the same rows with the same radii (several accept/reject ratios, several consequent
+    cutoffs of one model) get the potentials computed once; the key is a digest of Z's shape and bytes,
+    so only bit-identical inputs share them. The caller receives its own copy (the selection lowers it).
+    """
+    Z = np.ascontiguousarray(Z, dtype=np.float64)
+    h = hashlib.blake2b(np.asarray(Z.shape, dtype=np.int64).tobytes(), digest_size=32)
+    h.update(Z.view(np.uint8))
+    key = h.digest()
+    P = _MEMO.get(key)
+    if P is None:
+        P = _potentials_kernel(Z)
+        _MEMO[key] = P
+        while len(_MEMO) > _MEMO_SIZE:
+            _MEMO.popitem(last=False)
+    else:
+        _MEMO.move_to_end(key)
+    return P.copy()
 
 
 @njit(cache=True)
@@ -201,7 +275,7 @@ def potentials(data, radii, x_bounds=None) -> np.ndarray:
     r = _as_radii(radii, X.shape[1])
     lo, hi = unit_hyperbox(X, x_bounds)
     Xn = np.clip((X - lo) / (hi - lo), 0.0, 1.0)
-    return _potentials_kernel(np.ascontiguousarray(Xn / r))
+    return _potentials(Xn / r)
 
 
 def subclust(data, radii, x_bounds=None, squash: float = 1.25, accept: float = 0.5,
@@ -250,7 +324,7 @@ def subclust(data, radii, x_bounds=None, squash: float = 1.25, accept: float = 0
     lo, hi = unit_hyperbox(X, x_bounds)
     span = hi - lo
     Xn = np.ascontiguousarray(np.clip((X - lo) / span, 0.0, 1.0))
-    P = _potentials_kernel(np.ascontiguousarray(Xn / r))
+    P = _potentials(Xn / r)
     idx = _select_kernel(Xn, P, 1.0 / r, 1.0 / (sq * r), acc, rej)
     centres = Xn[idx] * span + lo
     sigmas = r * span / math.sqrt(8.0)

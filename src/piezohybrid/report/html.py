@@ -54,9 +54,18 @@ def provenance(entries: Iterable[dict[str, Any]], jobs: int | None = None) -> di
 
     from .. import __version__
     entries = list(entries)
+    # one name per distinct preset as used over all experiments: an entry's 'name#2' is only its own second
+    # variant, so the variants are renumbered here in the order the entries first use them
     presets: dict[str, str] = {}
     for e in entries:
-        presets.update(e.get("presets") or {})
+        for name, h in (e.get("presets") or {}).items():
+            if h in presets.values():
+                continue
+            base, k = name.split("#")[0], 2
+            key = base
+            while key in presets:
+                key, k = f"{base}#{k}", k + 1
+            presets[key] = h
     return {"piezohybrid": __version__, "git_commit": _git_commit(),
             "date_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC"),
             "python": platform.python_version(), "numpy": numpy.__version__, "numba": numba.__version__,

@@ -1,0 +1,119 @@
+"""Experiments split into parts (experiments/base.py split_experiment, run_many): the parts run as tasks of their
+own in the workers, are combined in the order the experiment names them (not the order they finish), and the
+entries equal a serial run's apart from the wall times; a split experiment of the thesis (ch4-fuzzy-orders,
+nine structures) gives the same results.json with --jobs 2 as with --jobs 1."""
+import json
+import os
+import time
+
+import pytest
+
+from piezohybrid import cli
+from piezohybrid.errors import PiezoValueError
+from piezohybrid.experiments import REGISTRY, ExperimentResult, get, ids
+from piezohybrid.experiments.base import run_many, split_experiment
+
+TOY = "ch9-toy-parts"
+
+
+def _toy_parts(quick):
+    return ["a", "b", "c"] if quick else ["a", "b", "c", "d"]
+
+
+def _toy_part(key, quick, seed):
+    if key == "a":
+        time.sleep(0.3)  # the first part finishes last with two workers
+    return {"key": key, "value": seed * 10 + "abcd".index(key), "pid": os.getpid()}
+
+
+@pytest.fixture
+def toy(monkeypatch):
+    """A split experiment registered for the test (forked workers see it); its result lists the parts in the
+    order combine received them."""
+    ids()  # every module registered before the registry is saved
+    monkeypatch.delitem(REGISTRY, TOY, raising=False)
+    before = dict(REGISTRY)
+
+    @split_experiment(TOY, "toy split experiment", _toy_parts, _toy_part)
+    def toy_combine(parts, quick=False, seed=0):
+        order = list(parts)
+        metrics = {f"v_{k}": float(p["value"]) for k, p in parts.items()}
+        return ExperimentResult(TOY, "toy", metrics, params={"order": order,
+                                                             "pids": sorted({p["pid"] for p in parts.values()})})
+    yield toy_combine
+    REGISTRY.clear()
+    REGISTRY.update(before)
+
+
+def test_a_split_experiment_runs_its_parts_serially_in_order(toy):
+    exp = get(TOY)
+    assert exp.part_keys(True) == ["a", "b", "c"] and exp.part_keys(False) == ["a", "b", "c", "d"]
+    r = toy(quick=True, seed=2)  # the decorated name is the serial run
+    assert r.params["order"] == ["a", "b", "c"]
+    assert r.metrics == {"v_a": 20.0, "v_b": 21.0, "v_c": 22.0}
+    assert get(TOY).run(quick=False, seed=1).metrics == {"v_a": 10.0, "v_b": 11.0, "v_c": 12.0, "v_d": 13.0}
+
+
+def test_workers_run_the_parts_and_combine_them_in_their_order(toy):
+    seen = []
+    serial = run_many([TOY, "ch3-sensing-resistor"], quick=False, seed=3, figures=False, jobs=1)
+    parallel = run_many([TOY, "ch3-sensing-resistor"], quick=False, seed=3, figures=False, jobs=2,
+                        progress=lambda eid, e: seen.append(eid))
+    assert sorted(seen) == sorted([TOY, "ch3-sensing-resistor"])  # one progress call per experiment, not per part
+    assert [e["id"] for e in parallel] == [TOY, "ch3-sensing-resistor"]
+    for e in serial + parallel:
+        e.pop("wall_time_s")
+    pids = parallel[0]["params"].pop("pids")
+    serial[0]["params"].pop("pids")
+    assert len(pids) == 2 and os.getpid() not in pids  # the parts ran in both workers, not here
+    assert parallel[0]["params"]["order"] == ["a", "b", "c", "d"]  # "a" finished last, combined first
+    assert parallel == serial
+
+
+def test_a_failing_part_is_reported_as_the_experiments_error(monkeypatch):
+    ids()  # every module registered before the registry is saved
+    monkeypatch.delitem(REGISTRY, TOY, raising=False)
+    before = dict(REGISTRY)
+
+    def bad_part(key, quick, seed):
+        raise PiezoValueError(f"part {key}: expected to fail, got called")
+    try:
+        split_experiment(TOY, "toy", _toy_parts, bad_part)(lambda parts, quick=False, seed=0: None)
+        with pytest.raises(PiezoValueError, match="part a: expected to fail"):
+            run_many([TOY], quick=True, figures=False, jobs=2)
+        with pytest.raises(PiezoValueError, match="registered twice"):
+            split_experiment(TOY, "again", _toy_parts, bad_part)(lambda parts, quick=False, seed=0: None)
+    finally:
+        REGISTRY.clear()
+        REGISTRY.update(before)
+
+
+def test_the_thesis_experiments_that_are_split_name_their_parts():
+    assert get("ch4-fuzzy-orders").part_keys(True) == [f"ry{ry}_{e}" for ry in (1, 2, 3)
+                                                      for e in ("none", "uex", "both")]
+    assert get("ch4-hybrid-velocity").part_keys(False) == ["r0", "r1", "r2", "r3", "r4"]
+    assert get("ch4-hybrid-velocity").part_keys(True) == ["r0"]
+    with pytest.raises(PiezoValueError, match=r"part: expected one of \['ry1_none'"):
+        get("ch4-fuzzy-orders").run_part("ry4_none", True, 0)
+
+
+def _without_wall_times(entries):
+    for e in entries:
+        e.pop("wall_time_s")
+    return entries
+
+
+def test_fuzzy_orders_jobs_2_gives_the_results_of_jobs_1(capsys, tmp_path):
+    """The nine structures of ch4.2 Table 1 as parts in two workers: results.json equal to the serial run's
+    apart from the wall times (the fits, free runs and horizon curves, bit for bit)."""
+    runs = {}
+    for jobs in ("1", "2"):
+        out_dir = tmp_path / f"j{jobs}"
+        code = cli.main(["reproduce", "--only", "ch4-fuzzy-orders", "--quick", "--json", "--jobs", jobs,
+                         "--no-figures", "--out", str(out_dir)])
+        out, err = capsys.readouterr()
+        assert code == 0, err
+        saved = json.loads((out_dir / "results.json").read_text(encoding="utf-8"))
+        runs[jobs] = (_without_wall_times(json.loads(out)["experiments"]), _without_wall_times(saved["experiments"]))
+    assert runs["1"] == runs["2"]
+    assert runs["1"][0][0]["params"]["rules"]  # the structures' results are there
