@@ -245,3 +245,45 @@ def test_bad_data():
         subclust(np.zeros((2, 2, 2)), 0.5)
     with pytest.raises(PiezoValueError, match="data"):
         subclust(np.zeros((0, 2)), 0.5)
+
+
+def test_equal_points_get_equal_potentials_and_tiles_match_the_direct_sum():
+    """Each pair's term is computed once and serves both points (tiled sums): points that are equal get
+    exactly equal potentials wherever they sit among the tiles, and every potential is the direct double sum."""
+    from piezohybrid.ident import subclust as sc
+    rng = np.random.default_rng(8)
+    n = 3 * sc._TILE + 17  # a partial last tile
+    X = rng.uniform(size=(n, 4))
+    for a, b in ((0, 5), (3, sc._TILE + 2), (10, n - 1), (sc._TILE - 1, sc._TILE)):
+        X[b] = X[a]
+    P = potentials(X, 0.4)
+    for a, b in ((0, 5), (3, sc._TILE + 2), (10, n - 1), (sc._TILE - 1, sc._TILE)):
+        assert P[a] == P[b]
+    Z = (X - X.min(0)) / (X.max(0) - X.min(0)) / 0.4
+    d2 = ((Z[:, None, :] - Z[None, :, :]) ** 2).sum(-1)
+    np.testing.assert_allclose(P, np.exp(-4 * d2).sum(1), rtol=1e-13)
+
+
+def test_potentials_of_the_same_points_are_remembered_and_each_caller_gets_its_own_copy(monkeypatch):
+    from piezohybrid.ident import subclust as sc
+    calls = []
+    kernel = sc._potentials_kernel
+    monkeypatch.setattr(sc, "_potentials_kernel", lambda Z: calls.append(Z.shape) or kernel(Z))
+    monkeypatch.setattr(sc, "_MEMO", sc.collections.OrderedDict())
+    X = np.random.default_rng(9).normal(size=(50, 3))
+    first = potentials(X, 0.5)
+    first[:] = -1.0  # a caller's change does not reach the next caller
+    again = potentials(X, 0.5)
+    assert calls == [(50, 3)] and np.all(again > 0)
+    C1, _ = subclust(X, 0.5, accept=0.5, reject=0.15)
+    C2, _ = subclust(X, 0.5, accept=0.9, reject=0.5)  # other ratios, same points: the same potentials
+    assert calls == [(50, 3)] and len(C2) <= len(C1)
+    potentials(X, 0.6)  # other radii: other points in the scaled box
+    X2 = X.copy()
+    X2[7, 1] = np.nextafter(X2[7, 1], 1.0)  # one bit of one coordinate
+    potentials(X2, 0.5)
+    assert calls == [(50, 3)] * 3
+    rng = np.random.default_rng(10)
+    for k in range(sc._MEMO_SIZE + 2):
+        potentials(rng.normal(size=(20 + k, 3)), 0.5)
+    assert len(sc._MEMO) == sc._MEMO_SIZE  # bounded: the oldest point sets are forgotten
