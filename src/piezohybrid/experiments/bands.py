@@ -238,12 +238,12 @@ def _rows() -> list[Band]:
         "the thesis: the model-based correction removes the drift completely; eq 19 leaks the integrated offset "
         "with the time constant Ts / (1 - w_a), so the fused error is a bounded low-pass of the offset and "
         "cannot grow; 1 % of the 10 um range per minute is the slope a least-squares fit finds in that bounded "
-        "error's noise over the run", headline=True)
+        "error's noise over the run", headline=True, quick=False)
     for name in ("lpf", "leaky"):
         add(e, f"drift_um_per_min_{name}", -0.1, 0.1, "model",
             "the bias estimator and the leaky integrator remove every component below their 0.5 Hz corner, the "
             "offset's integral included: no drift (a constant error instead, the lost 5 um mean); +/- 0.1 um/min "
-            "is 1 % of the range per minute, as for the fused drive")
+            "is 1 % of the range per minute, as for the fused drive", quick=False)
     add(e, "time_to_rail_s_dca", 0.0, 120.0, "closed form",
         "the plain DCA integrates the preset's 0.5 mV ADC offset: 0.5 mV / R_T, about 9 uA, moves the charge "
         "by about 9 uC/s, some 0.8 um/s at the stack's 12 uC/um, so the 5 um offset of the sine and the "
@@ -288,12 +288,13 @@ def _rows() -> list[Band]:
     add(e, "lowest_hz_chargeamp", 0.2, 2.0, "model",
         "DC-feedback charge amplifiers are linear down to 0.8-2 Hz in the literature (Fleming & Moheimani "
         "2004, 2005; Yi & Veillette; Ru et al.); no charge amplifier is linear below its DC path's corner "
-        "(0.2 Hz here)")
+        "(0.2 Hz here)", quick=False)
 
     e = "ch6-tracking"
     add(e, "mae_pct_fused_max", None, 2.0, "model",
         "the thesis: the MAE stays between 0.5 % and 2 % of the range across its frequencies; the twin's "
-        "worst frequency must stay within the 2 %", headline=True)
+        "worst frequency must stay within the 2 % (the tests check 0.05-20 Hz on the quick run; 50 Hz is "
+        "judged in the report only)", headline=True, quick=False)
     add(e, "mae_pct_fused_min", None, 2.0, "model",
         "every frequency within the thesis's 2 %; below its 0.5 % is allowed (the best case is set by the "
         "sensor and the estimate's noise, which are the twin's own)")
