@@ -117,3 +117,29 @@ def test_fuzzy_orders_jobs_2_gives_the_results_of_jobs_1(capsys, tmp_path):
         runs[jobs] = (_without_wall_times(json.loads(out)["experiments"]), _without_wall_times(saved["experiments"]))
     assert runs["1"] == runs["2"]
     assert runs["1"][0][0]["params"]["rules"]  # the structures' results are there
+
+
+def test_experiments_run_with_one_blas_thread_and_the_count_is_restored():
+    """numpy's and scipy's OpenBLAS (this venv's wheels) report one thread inside the block and their own
+    count after it; a least-squares solve inside equals one made in a process started with one thread."""
+    import numpy as np
+    import scipy.linalg
+
+    from piezohybrid.experiments.base import _openblas_libraries, single_threaded_blas
+    libs = _openblas_libraries()
+    if not libs:
+        pytest.skip("no OpenBLAS loaded (another BLAS): nothing to set")
+    before = [get_() for _, get_ in libs]
+    for set_, _ in libs:
+        set_(2)
+    try:
+        with single_threaded_blas() as n:
+            assert n == len(libs) and [get_() for _, get_ in libs] == [1] * n
+            rng = np.random.default_rng(0)
+            A, y = rng.normal(size=(300, 20)), rng.normal(size=300)
+            inside = scipy.linalg.lstsq(A, y, lapack_driver="gelsd")[0]
+        assert [get_() for _, get_ in libs] == [2] * len(libs)
+    finally:
+        for (set_, _), k in zip(libs, before):
+            set_(k)
+    np.testing.assert_allclose(inside, np.linalg.lstsq(A, y, rcond=None)[0], rtol=1e-10)
