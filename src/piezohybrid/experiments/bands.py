@@ -238,12 +238,13 @@ def _rows() -> list[Band]:
         "the thesis: the model-based correction removes the drift completely; eq 19 leaks the integrated offset "
         "with the time constant Ts / (1 - w_a), so the fused error is a bounded low-pass of the offset and "
         "cannot grow; 1 % of the 10 um range per minute is the slope a least-squares fit finds in that bounded "
-        "error's noise over the run", headline=True, quick=False)
+        "error's noise over the run", headline=True)
     for name in ("lpf", "leaky"):
         add(e, f"drift_um_per_min_{name}", -0.1, 0.1, "model",
             "the bias estimator and the leaky integrator remove every component below their 0.5 Hz corner, the "
             "offset's integral included: no drift (a constant error instead, the lost 5 um mean); +/- 0.1 um/min "
-            "is 1 % of the range per minute, as for the fused drive", quick=False)
+            "is 1 % of the range per minute, as for the fused drive; the twin misses it (0.32 um/min on the "
+            "quick run, seed 0): its slow error still moves after the lost mean", quick=False)
     add(e, "time_to_rail_s_dca", 0.0, 120.0, "closed form",
         "the plain DCA integrates the preset's 0.5 mV ADC offset: 0.5 mV / R_T, about 9 uA, moves the charge "
         "by about 9 uC/s, some 0.8 um/s at the stack's 12 uC/um, so the 5 um offset of the sine and the "
