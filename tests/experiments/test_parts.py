@@ -107,7 +107,9 @@ def test_fuzzy_orders_jobs_2_gives_the_results_of_jobs_1(capsys, tmp_path):
     """The nine structures of ch4.2 Table 1 as parts in two workers: results.json equal to the serial run's
     apart from the wall times (the fits, free runs and horizon curves, bit for bit)."""
     runs = {}
-    for jobs in ("1", "2"):
+    # --jobs 2 first: numba's OpenMP threading layer cannot be forked once this process has run a parallel
+    # kernel (the serial run's subclust potentials), so the workers are forked before it
+    for jobs in ("2", "1"):
         out_dir = tmp_path / f"j{jobs}"
         code = cli.main(["reproduce", "--only", "ch4-fuzzy-orders", "--quick", "--json", "--jobs", jobs,
                          "--no-figures", "--out", str(out_dir)])
