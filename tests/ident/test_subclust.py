@@ -258,15 +258,60 @@ def test_potentials_in_blocks_equal_one_pass_and_report_each_block(monkeypatch, 
     reference = np.exp(-4 * d2).sum(1)
     whole = potentials(X, r)
     assert capsys.readouterr().err == ""  # a library call is silent
-    monkeypatch.setattr(sc, "PAIRS_PER_STEP", 100 * 401 * 3)  # blocks of 100 rows: 5 blocks, the last of 1 row
+    monkeypatch.setattr(sc, "PAIRS_PER_STEP", sc._TILE * 401 * 3)  # one row tile a step: 4 steps, the last of 17 rows
+    monkeypatch.setattr(sc, "_MEMO", sc.collections.OrderedDict())  # computed again, not remembered
     with fit_progress("lines"):
         blocks = potentials(X, r)
     np.testing.assert_array_equal(blocks, whole)
     np.testing.assert_allclose(blocks, reference, rtol=1e-12)
     lines = capsys.readouterr().err.splitlines()
+    B = sc._TILE
     assert [x.split(" (")[0] for x in lines] == [
-        f"subtractive clustering: [{i + 1}/5] potentials of points {100 * i}..{min(400, 100 * i + 99)} of 401"
-        for i in range(5)]
+        f"subtractive clustering: [{i + 1}/4] potentials of points {B * i}..{min(400, B * i + B - 1)} of 401"
+        for i in range(4)]
+    monkeypatch.setattr(sc, "_MEMO", sc.collections.OrderedDict())
     with fit_progress("quiet"):
         potentials(X, r)
     assert capsys.readouterr().err == ""
+
+
+def test_equal_points_get_equal_potentials_and_tiles_match_the_direct_sum():
+    """Each pair's term is computed once and serves both points (tiled sums): points that are equal get
+    exactly equal potentials wherever they sit among the tiles, and every potential is the direct double sum."""
+    from piezohybrid.ident import subclust as sc
+    rng = np.random.default_rng(8)
+    n = 3 * sc._TILE + 17  # a partial last tile
+    X = rng.uniform(size=(n, 4))
+    for a, b in ((0, 5), (3, sc._TILE + 2), (10, n - 1), (sc._TILE - 1, sc._TILE)):
+        X[b] = X[a]
+    P = potentials(X, 0.4)
+    for a, b in ((0, 5), (3, sc._TILE + 2), (10, n - 1), (sc._TILE - 1, sc._TILE)):
+        assert P[a] == P[b]
+    Z = (X - X.min(0)) / (X.max(0) - X.min(0)) / 0.4
+    d2 = ((Z[:, None, :] - Z[None, :, :]) ** 2).sum(-1)
+    np.testing.assert_allclose(P, np.exp(-4 * d2).sum(1), rtol=1e-13)
+
+
+def test_potentials_of_the_same_points_are_remembered_and_each_caller_gets_its_own_copy(monkeypatch):
+    from piezohybrid.ident import subclust as sc
+    calls = []
+    kernel = sc._potentials_kernel
+    monkeypatch.setattr(sc, "_potentials_kernel", lambda Z: calls.append(Z.shape) or kernel(Z))
+    monkeypatch.setattr(sc, "_MEMO", sc.collections.OrderedDict())
+    X = np.random.default_rng(9).normal(size=(50, 3))
+    first = potentials(X, 0.5)
+    first[:] = -1.0  # a caller's change does not reach the next caller
+    again = potentials(X, 0.5)
+    assert calls == [(50, 3)] and np.all(again > 0)
+    C1, _ = subclust(X, 0.5, accept=0.5, reject=0.15)
+    C2, _ = subclust(X, 0.5, accept=0.9, reject=0.5)  # other ratios, same points: the same potentials
+    assert calls == [(50, 3)] and len(C2) <= len(C1)
+    potentials(X, 0.6)  # other radii: other points in the scaled box
+    X2 = X.copy()
+    X2[7, 1] = np.nextafter(X2[7, 1], 1.0)  # one bit of one coordinate
+    potentials(X2, 0.5)
+    assert calls == [(50, 3)] * 3
+    rng = np.random.default_rng(10)
+    for k in range(sc._MEMO_SIZE + 2):
+        potentials(rng.normal(size=(20 + k, 3)), 0.5)
+    assert len(sc._MEMO) == sc._MEMO_SIZE  # bounded: the oldest point sets are forgotten
