@@ -1,6 +1,8 @@
 """Fit speed of the semi-linear ANN NARX model with output-error refinement (issue 15 item 2).
 
-``python benchmarks/bench_lm.py [--sizes 10000,20000,40000,100000] [--before-sizes 10000] [--json OUT]``
+``python benchmarks/bench_lm.py [--sizes 10000,20000,40000,100000] [--before-sizes 10000] [--json OUT]``;
+``python benchmarks/bench_lm.py --csv rec.csv [--csv-samples 50000]`` writes the fit record as a CSV
+for ``piezohybrid identify`` (benchmarks/README.md, identify through the command line).
 
 Data: a synthetic hysteretic system generated here, seeded: a play-type Prandtl-Ishlinskii
 sum (six operators, ``plant.hysteresis.pi_run``) followed by a lightly damped second-order
@@ -143,7 +145,15 @@ def main(argv=None) -> int:
     ap.add_argument("--before-ref", default="main")
     ap.add_argument("--starts-at", default="40000", help="sizes also fitted with n_starts=2 (15 regressors)")
     ap.add_argument("--json", default=None, help="write the results here as they come")
+    ap.add_argument("--csv", default=None, help="only write the fit record (seed 1) of --csv-samples samples to this "
+                    "CSV (columns time [s], u, y; dt 1 ms) for the identify command, and exit")
+    ap.add_argument("--csv-samples", type=int, default=50_000)
     args = ap.parse_args(argv)
+    if args.csv:
+        u, y = record(args.csv_samples, 1)
+        t = 1e-3 * np.arange(u.size)
+        np.savetxt(args.csv, np.column_stack([t, u, y]), delimiter=",", header="time,u,y", comments="", fmt="%.10g")
+        return 0
     sizes = [int(v) for v in args.sizes.split(",") if v]
     regs = [int(v) for v in args.regressors.split(",") if v]
     before_sizes = {int(v) for v in args.before_sizes.split(",") if v}

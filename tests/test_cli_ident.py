@@ -141,3 +141,22 @@ def test_identify_budget_and_predict_info_errors_name_the_option(files, capsys):
     assert code != 0 and "--budget" in err
     code, out, err = _run(capsys, "predict", "--model", str(files / "arx"))
     assert code != 0 and "--data" in err
+
+
+def test_identify_semilinear_refine_stops_on_the_fit_parts_tail_and_takes_its_budget_options(files, capsys):
+    import json
+    base = ["identify", "--data", str(files / "rec.csv"), "--time-column", "time", "--input", "volts", "--output",
+            "disp", "--model", "semilinear", "--input-lags", "1", "--output-lags", "2", "--hidden", "3", "--refine"]
+    code, out, err = _run(capsys, *base, "--max-epochs", "6", "--early-stop", "0.25", "--out", str(files / "es"))
+    assert code == 0, err
+    meta = json.loads((files / "es.json").read_text())["training"]
+    # 6000 samples, holdout 0.3: 4200 to fit, its last quarter (1050) stops the fit, the rest (3150) is fitted
+    assert meta["validation"] == 0.25 and meta["max_epochs"] == 6 and meta["n_samples"] == 3150
+    assert len(meta["refined"]["val_history"]) == sum(meta["refined"]["n_iter"])
+    code, out, err = _run(capsys, *base, "--max-epochs", "6", "--early-stop", "0", "--out", str(files / "whole"))
+    assert code == 0, err
+    meta = json.loads((files / "whole.json").read_text())["training"]
+    assert meta["n_samples"] == 4200 and meta["n_epochs"] <= 6 and "val_history" not in meta["refined"]
+    assert meta["refined"]["horizons"] == [5, 20, 100, 500, None]
+    code, _, err = _run(capsys, *base, "--early-stop", "0.02")
+    assert code == 2 and "early_stop" in err and "0.02" in err

@@ -399,7 +399,7 @@ def _identify_options(args, structure: dict):
                            threshold=args.threshold, holdout=args.holdout, radius=args.radius, accept=args.accept,
                            reject=args.reject, epochs=args.epochs, hidden=args.hidden, seed=args.seed,
                            rcond=_rcond_arg(args.rcond), refine=args.refine, operator=args.operator,
-                           operator_size=args.operator_size)
+                           operator_size=args.operator_size, early_stop=args.early_stop, max_epochs=args.max_epochs)
 
 
 def cmd_identify(args) -> int:
@@ -831,6 +831,13 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--epochs", type=int, default=30, help="ANFIS epochs")
     i.add_argument("--hidden", type=int, default=7, help="sigmoid neurons of the semi-linear ANN")
     i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--early-stop", type=float, default=0.2, metavar="FRACTION",
+                   help="semilinear: tail of the fit part held out from the fit, whose free-run error stops the "
+                        "epochs and the --refine iterations and picks the best (default 0.2; 0: fit every sample "
+                        "for --max-epochs, refine in five stages, as before)")
+    i.add_argument("--max-epochs", type=int, default=None,
+                   help="semilinear: one-step epoch budget (default: from the fit's size, rows x weights^2, at most "
+                        "200)")
     i.add_argument("--rcond", help="fuzzy/anfis consequent cutoff: a relative singular value in (0, 1), or 'auto' "
                    "(chosen by free-run cross-validation on the fit data); default plain least squares")
     i.add_argument("--refine", action="store_true",

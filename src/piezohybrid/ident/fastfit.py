@@ -182,6 +182,7 @@ def fit_semilinear(spec: NarxSpec, u, y, *, hidden: int = 20, n_linear: int = 1,
                                       "free_run_rmse_after": res.free_run_rmse_after,
                                       "val_free_run_rmse_before": res.val_rmse_before,
                                       "val_free_run_rmse_after": res.val_rmse_after,
-                                      "horizons": list(res.horizons), "n_iter": list(res.n_iter)}
+                                      "horizons": list(res.horizons), "n_iter": list(res.n_iter),
+                                      "val_history": [float(v) for v in res.val_history]}
     t2 = time.perf_counter()
     return FitResult(model, val_fit, val_ref, t1 - t0, t2 - t1, int(est.n_epochs_), int(est.best_epoch_), res)

@@ -45,7 +45,7 @@ from ..errors import PiezoValueError, require_in_range, require_int, require_pos
 from .narx import NarxModel
 from .operators import OPERATORS, OperatorModel, validate_operator_model
 from .validation import validate
-from .workflow import IdentifyOptions, identify_trace
+from .workflow import IdentifyOptions, identify_trace, refine_iterations
 
 __all__ = ["search", "SearchResult", "default_grid", "table_csv", "write_table", "table_lines", "TABLE_COLUMNS"]
 
@@ -242,7 +242,7 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
         k0 = n_train - int(round(n_train * frac))
         o = cands[i]
         o = replace(o, holdout=n_val / (n_fit - k0), epochs=max(2, int(round(o.epochs * frac))),
-                    refine_iter=max(3, int(round(o.refine_iter * frac))))
+                    refine_iter=max(3, int(round(refine_iterations(o) * frac))))
         t0 = time.perf_counter()
         try:
             model, met = identify_trace(u[k0:], y[k0:], dt, o)
