@@ -204,6 +204,7 @@ def main(argv=None) -> int:
                         "JSON files written (dataset 'all': every data set)")
     p.add_argument("--cap", type=float, default=900.0, help="long: seconds (stops launching fits after them)")
     p.add_argument("--budget", type=float, default=AUTO_BUDGET_S, help="auto: search budget [s]")
+    p.add_argument("--suffix", default="", help="auto: write search_auto_<set><suffix>.json (e.g. _before)")
     args = p.parse_args(argv)
 
     def log(line):
@@ -232,9 +233,11 @@ def main(argv=None) -> int:
         info = found.model.training_["search"]
         out = {**head, "auto": {"budget_s": args.budget, "elapsed_s": round(time.perf_counter() - t0, 1),
                                 "chosen": info["chosen"], "candidates": len(found.table), "rounds": info["rounds"],
+                                "brackets": info.get("brackets"), "time_caps_s": info.get("time_caps_s"),
+                                "stopped": sum(1 for r in found.table if r.get("stopped")),
                                 "test_free_run_rmse": _f(found.test["free_run"]["rmse"]) if found.test else None,
                                 "table": found.table}}
-        path = HERE / f"search_auto_{args.dataset}.json"
+        path = HERE / f"search_auto_{args.dataset}{args.suffix}.json"
     path.write_text(json.dumps(out, indent=1) + "\n")
     log(json.dumps({k: v for k, v in out.get("long_search", out.get("auto", {})).items() if k != "table"}))
     return 0

@@ -32,6 +32,9 @@ accepted; it is what neural-network training calls an epoch. The solver stops wh
 * ``max_iter`` iterations were run (not converged);
 * ``callback(k, p, cost)`` returned True (not converged; used for early stopping).
 
+Inside :func:`~piezohybrid.ident.fitprogress.fit_time_cap` the first iteration that ends past the
+cap raises :class:`~piezohybrid.ident.fitprogress.FitStopped` (the fit is abandoned).
+
 :func:`levenberg_marquardt` takes the residuals and the Jacobian;
 :func:`levenberg_marquardt_normal` runs the same iteration on ``A`` and ``g`` that the caller
 forms itself (blockwise in compiled code, so a fit on 100,000 samples never holds the m x n
@@ -48,7 +51,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from piezohybrid.ident.fitprogress import fit_bar
+from piezohybrid.ident.fitprogress import fit_bar, time_cap_check
 from piezohybrid.ident.normal import damped_solve
 from piezohybrid.errors import (
     PiezoTypeError,
@@ -350,6 +353,7 @@ def levenberg_marquardt_normal(
         raise PiezoValueError(f"cost_fn: expected a finite cost at p0, got {cost!r}")
     n = p.size
     t0 = time.perf_counter()
+    time_cap = time_cap_check()  # None outside ident.fitprogress.fit_time_cap
     history = [cost]
     mu = mu0
     n_fev, n_jev = 1, 0
@@ -398,6 +402,8 @@ def levenberg_marquardt_normal(
         if progress is not None:
             elapsed = time.perf_counter() - t0
             progress(LMProgress(k, max_iter, cost, elapsed, elapsed / k * (max_iter - k)))
+        if time_cap is not None:
+            time_cap()
         if callback is not None and callback(k, p.copy(), cost):
             message = f"stopped by callback at iteration {k}"
             break

@@ -58,6 +58,7 @@ import numpy as np
 from numba import njit
 
 from piezohybrid.errors import PiezoValueError, require_choice, require_int, require_signal
+from piezohybrid.ident.fitprogress import check_time_cap
 from piezohybrid.ident.narx import NarxModel
 from piezohybrid.plant.hysteresis import preisach_grid
 from piezohybrid.plant.stages import envelope_play, relay
@@ -365,6 +366,7 @@ def fit_operator(kind: str, u, y, size: int | None = None, *, mask=None, max_nfe
         return Operator(kind, p)
 
     def resid(q):
+        check_time_cap()  # a capped fit (ident.fitprogress.fit_time_cap) stops between residuals
         r = _weights_fit(with_nl(q), u, y, mask=mask)[1]
         r = r if mask is None else r[mask]
         return r if np.all(np.isfinite(r)) else np.full(r.size, 1e6 * (1.0 + float(np.ptp(y))))
@@ -396,6 +398,7 @@ def weights_through(op: Operator, u, y, linear, mask=None, u_before=None) -> Ope
     y0 = linear(z)
     A = np.empty((u.size, cols.shape[1] + 1))
     for i in range(cols.shape[1]):
+        check_time_cap()  # one free run per basis column: a capped fit stops between them
         A[:, i] = linear(np.ascontiguousarray(cols[:, i])) - y0
     A[:, -1] = linear(np.ones(u.size)) - y0
     target = y - y0
@@ -608,6 +611,7 @@ def _joint_block(op: Operator, u, y, spec, dt):
         return _solve_weights(_pole_filter(np.tanh(theta), d, cols), y, nonneg)
 
     def resid(theta):
+        check_time_cap()  # a capped fit (ident.fitprogress.fit_time_cap) stops between residuals
         r = solve(theta)[2]
         return r if np.all(np.isfinite(r)) else np.full(r.size, 1e6)
 

@@ -13,13 +13,27 @@ else and never read by the search.
 Strategy: successive halving over a coarse grid. Round 0 fits many candidates
 cheaply (on the last fraction 3^-(R-1) of the training part, with fewer ANFIS
 epochs and refinement iterations), the best third goes on to the next round
-with three times the data, until one candidate is fitted on the whole training
-part in round R-1 (each round fits three times the data of the round before,
-also after a time budget cut round 0 short; the round on the whole training
-part keeps the best two). The candidates are the grid in a seeded order (round robin
+with three times the data, up to the whole training part in round R-1, where the
+best two at least are fitted. Round 0 fits at least :data:`MIN_ROUND0_SAMPLES`
+samples, so a shorter record has fewer rounds (:func:`data_rounds`; one: every
+candidate on the whole part). The candidates are the grid in a seeded order (round robin
 over the maps, cheapest first, so a small budget still tries each map), so a search with a
-budget in candidates is deterministic for a seed; a budget in seconds stops
-launching fits when its share of the time is spent.
+budget in candidates is deterministic for a seed: one halving over them.
+
+A budget in seconds: each fit has a time cap (:func:`time_caps`: round 0's is the budget over
+R x :data:`ROUND0_CANDIDATES`, a later round's up to ETA^2 times more, at most a quarter of the
+budget); a fit that passes it is stopped (:func:`~piezohybrid.ident.fitprogress.fit_time_cap`:
+the LM iterations, ANFIS epochs, clustering blocks and operator residuals check it) and its row says
+so (``stopped``). The halving runs in brackets: a bracket's round 0 fits the next candidates of the
+list until the time left is what its later rounds are projected to take (the best third's round-0
+fit times, times the growth of the data and of the iterations), then the rounds run; time left after
+a bracket goes to a new bracket of fresh candidates, until less than one round-0 cap is left. No fit
+is launched once the budget is spent, and none runs past the budget plus the largest cap. The
+candidates fitted on the whole training part, of every bracket, compete for the choice.
+
+Operator candidates (alone, through an ARX block, as a NARX regressor) are fitted once, on the whole
+training part (a hysteresis loop is learnt from whole input cycles); they do not take the places
+of the others in the halving and meet them in the final ranking.
 
 Extrapolation: a candidate whose free run on the validation part drives its regressors
 outside the range they took on its fit data (:func:`~piezohybrid.ident.validation.extrapolation`)
@@ -33,6 +47,7 @@ Every fit goes through :func:`~piezohybrid.ident.workflow.identify_trace`
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
@@ -44,6 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import PiezoValueError, require_in_range, require_int, require_positive, require_signal
+from .fitprogress import FitStopped, fit_time_cap
 from .narx import NarxModel
 from .operators import OPERATORS, OperatorModel, validate_operator_model
 from .validation import validate
@@ -51,19 +67,31 @@ from .workflow import IdentifyOptions, identify_trace
 
 __all__ = ["search", "SearchResult", "default_grid", "table_csv", "write_table", "table_lines", "TABLE_COLUMNS"]
 
-#: Columns of the search table (errors in output units, fit time in seconds).
+#: Columns of the search table (errors in output units, fit time in seconds over all its rounds; ``round``: the
+#: round whose data the last fit used, R-1 for the whole training part; ``stopped``: that fit passed its time cap;
+#: ``bracket``: the bracket of the halving it ran in).
 TABLE_COLUMNS = ("structure", "model", "input_lags", "output_lags", "delay", "extrema", "hidden", "radius",
                  "refine", "one_step_rmse", "free_run_rmse", "free_run_nrmse", "extrapolation", "fit_s", "round",
-                 "error", "operator")
+                 "error", "operator", "stopped", "bracket")
 #: Weight of the extrapolation fraction in a candidate's score (module docstring).
 EXTRAPOLATION_PENALTY = 1.0
 #: Default number of candidates of a search without a budget.
 DEFAULT_CANDIDATES = 27
-#: Fraction of the training part fitted in the first round is at least this (the rest of the halving schedule
-#: scales by 3 per round).
-MIN_FRACTION = 1.0 / 9.0
-#: Successive halving keeps the best 1/ETA of each round.
+#: Successive halving keeps the best 1/ETA of each round, which fits ETA times the data of the round before.
 ETA = 3
+#: Round 0 fits at least this many samples of the training part: on round 0's ninth of a 2400-sample record
+#: (140-190 samples) the eventual winners of the long searches diverged or their clustering failed (the WH
+#: winner, a refined semi-linear ANN, scored a free-run RMSE of 1e50 V there; the stack's, a refined fuzzy model,
+#: 4028 um one step), so records too short for this many in round 0 get fewer rounds.
+MIN_ROUND0_SAMPLES = 400
+#: Rounds at most (round 0 on a ninth of the training part).
+MAX_ROUNDS = 3
+#: A time budget caps each candidate's round-0 fit at the budget / (rounds x this), so round 0 tries at least this
+#: many candidates before one slow fit could spend its share (a 20-neuron ANN fit of 35-137 s used to end round 0
+#: after 4-11 candidates).
+ROUND0_CANDIDATES = 10
+#: No candidate's cap exceeds this share of the time budget (a later round's fit on more data gets a larger cap).
+MAX_CAP_SHARE = 0.25
 
 
 def default_grid() -> dict:
@@ -128,6 +156,32 @@ def _candidates(grid: dict, base: IdentifyOptions, seed: int) -> list[IdentifyOp
     return out
 
 
+def data_rounds(n_train: int) -> int:
+    """Rounds of the halving for a training part of ``n_train`` samples: round 0 fits 3^-(R-1) of it, at least
+    :data:`MIN_ROUND0_SAMPLES` samples, and R <= :data:`MAX_ROUNDS` (1: every candidate on the whole part)."""
+    r = 1
+    while r < MAX_ROUNDS and n_train >= MIN_ROUND0_SAMPLES * ETA ** r:
+        r += 1
+    return r
+
+
+def time_caps(budget_s: float, rounds: int) -> list[float]:
+    """Time cap [s] of one candidate's fit in each round of a search with a time budget of ``budget_s`` [s].
+
+    Round 0: ``budget_s / (rounds * ROUND0_CANDIDATES)`` (each round's share of the budget over at least
+    :data:`ROUND0_CANDIDATES` fits). Each round after multiplies it by ETA^2 (ETA times the data, and the ANFIS
+    epochs and refinement iterations grow with the data too), up to :data:`MAX_CAP_SHARE` of the budget.
+    """
+    c0 = budget_s / (rounds * ROUND0_CANDIDATES)
+    top = max(c0, MAX_CAP_SHARE * budget_s)
+    return [min(top, c0 * float(ETA) ** (2 * r)) for r in range(rounds)]
+
+
+def _capped(cap):
+    """The time cap of one fit (:func:`~piezohybrid.ident.fitprogress.fit_time_cap`), or no cap for None."""
+    return contextlib.nullcontext() if cap is None else fit_time_cap(cap)
+
+
 def _whole_cycles(o: IdentifyOptions) -> bool:
     """True for the operator candidates fitted on the whole training part in every round: an operator alone or
     through an ARX block (cheap fits; a hysteresis loop is learnt from whole input cycles, and a ninth of a slow
@@ -151,7 +205,8 @@ def _row(o: IdentifyOptions) -> dict:
             "delay": o.delay, "extrema": o.extrema, "hidden": o.hidden if o.model == "semilinear" else None,
             "radius": o.radius if sized else None, "refine": o.refine, "one_step_rmse": None,
             "free_run_rmse": None, "free_run_nrmse": None, "extrapolation": None, "fit_s": 0.0, "round": 0,
-            "error": None, "operator": o.model if o.model in OPERATORS else (None if o.operator == "none" else o.operator)}
+            "error": None, "operator": o.model if o.model in OPERATORS else (None if o.operator == "none" else o.operator),
+            "stopped": False, "bracket": 0}
 
 
 def _finite_or_none(x):
@@ -162,7 +217,7 @@ def _finite_or_none(x):
 class SearchResult:
     """Outcome of :func:`search`.
 
-    ``model`` is the best candidate fitted in the last round it reached,
+    ``model`` is the best candidate fitted on the whole training part,
     ``options`` its settings, ``table`` one row per candidate (columns
     :data:`TABLE_COLUMNS`; errors on the validation part [output units], None
     where a fit failed or diverged) sorted by round reached and free-run error,
@@ -188,9 +243,10 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
     dt : float
         Sampling interval [s].
     budget_s : float, optional
-        Time budget [s]: round 0 stops launching fits after 1/min(R, 3) of it, the
-        rounds after all of it; the best of the highest round reached is then
-        refitted on the whole training part if it was not yet.
+        Time budget [s] (module docstring: brackets of the halving, each fit capped,
+        no fit launched once it is spent, none running past it plus the largest cap).
+        If no candidate reached the whole training part in it, the best of the
+        highest round reached is refitted on it (within the same hard end).
     max_candidates : int, optional
         Number of structures tried (rows of the table), exactly, unless the
         grid has fewer. Default: 27 without a time budget, the whole grid
@@ -208,7 +264,8 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
         Seed of the candidate order.
     log : callable, optional
         Called with one line per finished fit: ``round R: <structure>: one-step RMSE x, free-run RMSE y (t s),
-        outside the training range f`` (f: the extrapolation share, module docstring).
+        outside the training range f`` (f: the extrapolation share, module docstring), or
+        ``round R: <structure>: fit: stopped at its time cap of c s (after t s)``.
     """
     u_all = np.asarray(us, dtype=float)
     y_all = np.asarray(ys, dtype=float)
@@ -246,12 +303,21 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
             r += 1
         return r
 
-    def fraction(rnd, total):
-        """Fraction of the training part fitted in round ``rnd`` of ``total`` (1 in the last round)."""
-        # holdout of the sub-record at most 0.85 (IdentifyOptions accepts up to 0.9)
-        return min(1.0, max(MIN_FRACTION, n_val * (1.0 / 0.85 - 1.0) / n_train, float(ETA) ** -(total - 1 - rnd)))
+    # rounds of the halving: as many as the training part allows with round 0 on MIN_ROUND0_SAMPLES or more (a
+    # candidate budget: no more than halving its candidates down to one takes)
+    levels = data_rounds(n_train) if budget_s is not None else min(data_rounds(n_train), n_rounds(len(cands)))
+    # the holdout of a sub-record at most 0.85 (IdentifyOptions accepts up to 0.9)
+    f0 = min(1.0, max(float(ETA) ** -(levels - 1), n_val * (1.0 / 0.85 - 1.0) / n_train))
 
+    def fraction(rnd):
+        """Fraction of the training part fitted in round ``rnd``: three times the round before, 1 in the last."""
+        return 1.0 if rnd >= levels - 1 else min(1.0, f0 * float(ETA) ** rnd)
+
+    caps = None if budget_s is None else time_caps(budget_s, levels)
+    # no fit runs past this: the budget plus the largest cap (a fit launched just before the budget is spent)
+    hard_end = None if budget_s is None else start + budget_s + caps[-1]
     full = [False] * len(cands)  # fitted on the whole training part
+    bracket_of = [0] * len(cands)
 
     def fit(i, rnd, frac):
         if _whole_cycles(cands[i]):
@@ -261,76 +327,112 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
         o = cands[i]
         o = replace(o, holdout=n_val / (n_fit - k0), epochs=max(2, int(round(o.epochs * frac))),
                     refine_iter=max(3, int(round(o.refine_iter * frac))))
+        # the time cap of the round whose data it fits (the last round's for a fit on the whole training part),
+        # never past the hard end
+        cap = None if caps is None else max(1e-3, min(caps[levels - 1 if full[i] else rnd],
+                                                      hard_end - time.perf_counter()))
         t0 = time.perf_counter()
         try:
-            model, met = identify_trace(u[k0:], y[k0:], dt, o)
+            with _capped(cap):
+                model, met = identify_trace(u[k0:], y[k0:], dt, o)
             fr = met["free_run"]["rmse"]
             ext = met.get("extrapolation")
             outside = None if ext is None else ext["overall"]
             score = fr * (1.0 + EXTRAPOLATION_PENALTY * (outside or 0.0)) if math.isfinite(fr) else math.inf
             rows[i].update(one_step_rmse=_finite_or_none(met["one_step"]["rmse"]), free_run_rmse=_finite_or_none(fr),
                            free_run_nrmse=_finite_or_none(met["free_run"]["nrmse"]), extrapolation=outside,
-                           error=None)
-        except (PiezoValueError, ArithmeticError, np.linalg.LinAlgError, ValueError) as exc:
+                           error=None, stopped=False)
+        except (PiezoValueError, ArithmeticError, np.linalg.LinAlgError, ValueError, FitStopped) as exc:
             model, score = None, math.inf
             rows[i].update(one_step_rmse=None, free_run_rmse=None, free_run_nrmse=None, extrapolation=None,
-                           error=str(exc)[:200])
+                           error=str(exc)[:200], stopped=isinstance(exc, FitStopped))
         rows[i]["fit_s"] = round(rows[i]["fit_s"] + time.perf_counter() - t0, 4)
-        rows[i]["round"] = rnd
+        rows[i]["round"] = levels - 1 if full[i] else rnd  # the round whose data it was fitted on
+        rows[i]["bracket"] = bracket_of[i]
         scores[i], models[i] = score, model
         if log is not None:
             os_, fr = rows[i]["one_step_rmse"], rows[i]["free_run_rmse"]
             ext = rows[i]["extrapolation"]
-            log(f"round {rnd}: {rows[i]['structure']}: one-step RMSE {'failed' if os_ is None else format(os_, '.6g')}"
+            if rows[i]["stopped"]:
+                log(f"round {rows[i]['round']}: {rows[i]['structure']}: {rows[i]['error']}")
+                return
+            log(f"round {rows[i]['round']}: {rows[i]['structure']}: one-step RMSE "
+                f"{'failed' if os_ is None else format(os_, '.6g')}"
                 f", free-run RMSE {'failed' if fr is None else format(fr, '.6g')} ({rows[i]['fit_s']:.2f} s)"
                 + ("" if ext is None else f", outside the training range {ext:.6g}"))
 
-    total = n_rounds(len(cands))
-    f0 = fraction(0, total)
+    def promoted(group, rnd):
+        """The candidates of ``group`` (fitted on part of the data) that go on to round ``rnd``: the best third by
+        score, in the last round at least two (a ranking made on part of the data can turn over at the full
+        length: a refined ARX of the WH benchmark had validation RMSE 0.06 on a third, 0.36 on all of it); a
+        failed or stopped fit never goes on."""
+        ok = sorted((i for i in group if models[i] is not None), key=lambda i: (scores[i], i))
+        n_keep = -(-len(ok) // ETA)
+        if rnd == levels - 1:
+            n_keep = max(n_keep, min(2, len(ok)))
+        return ok[:n_keep]
 
-    def round_fraction(rnd):
-        """Round ``rnd``'s fraction: three times the data of the round before, whatever a time cut did to the
-        schedule (without the ETA**rnd term a floored or cut schedule refitted round 0's data in round 1)."""
-        return max(fraction(rnd, total), min(1.0, f0 * float(ETA) ** rnd))
+    def growth(i, rnd):
+        """Cost of candidate i's fit in round ``rnd`` over its fit in round 0: the data grows by fraction(rnd) /
+        fraction(0), and so do the ANFIS epochs and the refinement iterations (``fit`` scales them)."""
+        g = fraction(rnd) / fraction(0)
+        return g * g if cands[i].refine or cands[i].model == "anfis" else g
 
-    alive = []
-    for i in range(len(cands)):  # round 0
-        # each round costs about as much as round 0 (a third of the candidates on three times the data); a grid cut
-        # by time has a few rounds, so round 0 gets a third of the budget at most
-        if budget_s is not None and alive and time.perf_counter() - start > budget_s / min(total, 3):
-            break
-        fit(i, 0, f0)
-        alive.append(i)
-    if len(alive) < len(cands):  # a time budget cut the list: the table holds what was tried
-        rows, cands, scores, models = rows[:len(alive)], cands[:len(alive)], scores[:len(alive)], models[:len(alive)]
-        total = n_rounds(len(alive))
-    rnd = 0
-    while len(alive) > 1 and rnd + 1 < total and round_fraction(rnd) < 1.0:
-        # the round on the whole training part keeps two: a ranking made on part of the data can turn over at the
-        # full length (a refined ARX of the WH benchmark: validation RMSE 0.06 on a third, 0.36 on all of it)
-        last = round_fraction(rnd + 1) >= 1.0 or rnd + 2 >= total
-        n_keep = max(-(-len(alive) // ETA), min(2, len(alive)) if last else 1)
-        keep = sorted(alive, key=lambda i: (scores[i], i))[:n_keep]
-        if budget_s is not None and time.perf_counter() - start > budget_s:
-            break
-        rnd += 1
-        done = []
-        for i in keep:
-            if budget_s is not None and done and time.perf_counter() - start > budget_s:
+    def projected(group):
+        """Time [s] the later rounds of a bracket whose round 0 is ``group`` would take (each fit at most its cap)."""
+        keep, total = [i for i in group if not full[i]], 0.0
+        for rnd in range(1, levels):
+            keep = promoted(keep, rnd)
+            total += sum(min(caps[rnd], rows[i]["fit_s"] * growth(i, rnd)) for i in keep)
+        return total
+
+    def spent():
+        return time.perf_counter() - start
+
+    # Successive halving in brackets. A bracket's round 0 fits the next candidates of the list on fraction(0) of the
+    # training part; with a time budget it stops when the remaining time is what its later rounds would take
+    # (projected), so the budget is spread over the rounds and used whole: a bracket that ends early leaves its
+    # time to the next bracket of fresh candidates. Each later round refits the best third on three times the
+    # data. The candidates fitted on the whole training part, in any bracket or round, are ranked together.
+    nxt, bracket = 0, 0
+    while nxt < len(cands):
+        if budget_s is not None and nxt > 0 and budget_s - spent() < caps[0]:
+            break  # no time for a round-0 fit within its cap: the budget is used
+        group = []
+        while nxt < len(cands):
+            if budget_s is not None and group and (spent() >= budget_s or spent() + projected(group) > budget_s):
                 break
-            fit(i, rnd, round_fraction(rnd))
-            done.append(i)
-        alive = done
-    best = min(alive, key=lambda i: (scores[i], i))
-    if not full[best] and models[best] is not None:  # a time budget cut the rounds: refit the best on all of it
-        rnd += 1
-        fit(best, rnd, 1.0)
-    if models[best] is None:  # its last fit failed: the best fitted candidate of the highest round instead
-        fitted = [i for i in range(len(rows)) if models[i] is not None]
-        if not fitted:
-            raise PiezoValueError(f"search: expected at least one candidate to fit, got {len(rows)} failures; "
-                                  f"first error: {rows[0]['error']}")
+            bracket_of[nxt] = bracket
+            fit(nxt, 0, fraction(0))
+            group.append(nxt)
+            nxt += 1
+        alive = [i for i in group if not full[i]]
+        for rnd in range(1, levels):
+            done = []
+            for i in promoted(alive, rnd):
+                if budget_s is not None and spent() >= budget_s:
+                    break
+                fit(i, rnd, fraction(rnd))
+                done.append(i)
+            alive = [i for i in done if not full[i]]
+        bracket += 1
+    n_tried = nxt
+    if n_tried < len(cands):  # a time budget cut the list: the table holds what was tried
+        rows, cands, scores, models = rows[:n_tried], cands[:n_tried], scores[:n_tried], models[:n_tried]
+    pool = [i for i in range(n_tried) if full[i] and models[i] is not None]
+    fitted = [i for i in range(n_tried) if models[i] is not None]
+    if not pool and fitted:  # the budget ran out before any candidate reached the whole training part
         best = min(fitted, key=lambda i: (-rows[i]["round"], scores[i], i))
+        fit(best, levels - 1, 1.0)
+        pool = [best] if models[best] is not None else []
+        fitted = [i for i in range(n_tried) if models[i] is not None]
+    if pool:
+        best = min(pool, key=lambda i: (scores[i], i))
+    elif fitted:  # its refit failed: the best fitted candidate of the highest round instead
+        best = min(fitted, key=lambda i: (-rows[i]["round"], scores[i], i))
+    else:
+        raise PiezoValueError(f"search: expected at least one candidate to fit, got {len(rows)} failures; "
+                              f"first error: {rows[0]['error']}")
     order = sorted(range(len(rows)), key=lambda i: (-rows[i]["round"], scores[i], i))
     table = [rows[i] for i in order]
     model = models[best]
@@ -344,7 +446,8 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
             else:
                 test_metrics = validate(model, u_all[k:], y_all[k:])
     model.training_["search"] = {
-        "chosen": rows[best]["structure"], "table": table, "rounds": rnd + 1, "seed": seed,
+        "chosen": rows[best]["structure"], "table": table, "rounds": levels, "brackets": bracket, "seed": seed,
+        "time_caps_s": None if caps is None else [round(c, 4) for c in caps],
         "budget_s": budget_s, "max_candidates": max_candidates, "validation": validation, "test": test,
         "elapsed_s": round(time.perf_counter() - start, 3),
     }
@@ -382,11 +485,13 @@ def table_lines(table, unit: str = "") -> list[str]:
            "round"]
     for r in table:
         one = "failed" if r["one_step_rmse"] is None else format(r["one_step_rmse"], ".4g")
-        free = ("failed" if r.get("error") else "diverged") if r["free_run_rmse"] is None \
-            else format(r["free_run_rmse"], ".4g")
+        free = ("stopped" if r.get("stopped") else "failed" if r.get("error") else "diverged") \
+            if r["free_run_rmse"] is None else format(r["free_run_rmse"], ".4g")
+        one = "stopped" if r.get("stopped") else one
         ext = "-" if r.get("extrapolation") is None else f"{r['extrapolation']:.1%}"
         out.append(f"{r['structure']:{width}s}  {one:>13s}  {free:>13s}  {ext:>7s}  {r['fit_s']:7.2f}  "
                    f"{r['round']:5d}")
     out[0] += f"   (RMSE in {unit}; " if unit else "   ("
-    out[0] += "outside: share of the free run with a regressor beyond its training range)"
+    out[0] += "outside: share of the free run with a regressor beyond its training range"
+    out[0] += "; stopped: the fit passed its time cap)" if any(r.get("stopped") for r in table) else ")"
     return out

@@ -72,6 +72,7 @@ Total length ``4 + 2n + 2 + nL (n + 2) + nS (n + 2) + 1``.
 """
 from __future__ import annotations
 
+import contextvars
 import copy
 import math
 import os
@@ -532,13 +533,14 @@ def _run_starts(train_one, starts: list) -> list:
     """``train_one(i, theta0)`` for every start; several starts run in threads (the kernels release the GIL).
 
     Each start depends on its own initial weights only, so the results do not depend on the
-    order the threads finish in.
+    order the threads finish in. Each thread runs in a copy of the caller's context, so a time cap
+    around the fit (:func:`~piezohybrid.ident.fitprogress.fit_time_cap`) stops every start.
     """
     if len(starts) == 1:
         return [train_one(0, starts[0])]
     workers = min(len(starts), os.cpu_count() or 1)
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(train_one, i, th) for i, th in enumerate(starts)]
+        futures = [pool.submit(contextvars.copy_context().run, train_one, i, th) for i, th in enumerate(starts)]
         return [f.result() for f in futures]
 
 
