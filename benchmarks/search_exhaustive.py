@@ -22,8 +22,8 @@ Data sets:
   cycles of a 20 V sine, three blocks to fit and the fourth to test; sensor noise floor
   = RMS of the sensor record against the true displacement on the test part.
 
-The long search fits the cheap candidates first and all of them (ARX with and without refinement, fuzzy
-without), then the others in the seeded round-robin order of ``ident.search``, so a capped run covers the
+The long search fits the cheap candidates first and all of them (ARX with and without refinement and
+operator regressor, the operators alone, fuzzy and Hammerstein without refinement), then the others in the seeded round-robin order of ``ident.search``, so a capped run covers the
 cheap classes whole and samples the rest evenly over the maps.
 
 Run one data set and one phase at a time (shared machine)::
@@ -105,9 +105,11 @@ def long_search(ds: dict, cap_s: float, log) -> tuple[list, dict]:
     u, y, dt = ds["u"], ds["y"], ds["dt"]
     n_fit = int(round(u.size * (1.0 - ds["test"])))
     base = IdentifyOptions(threshold=0.01 * float(np.ptp(u[:n_fit])))  # the search's one threshold
-    # the cheap classes first and whole (ARX with and without refinement, fuzzy without), then the rest in the
-    # seeded round-robin order of ident.search, so a capped run covers the cheap classes and samples the others
-    cheap = lambda o: o.model == "arx" or (o.model == "fuzzy" and not o.refine)  # noqa: E731
+    # the cheap classes first and whole (ARX with and without refinement, with and without an operator regressor,
+    # the operators alone, fuzzy and Hammerstein without refinement), then the rest in the seeded round-robin
+    # order of ident.search, so a capped run covers the cheap classes and samples the others
+    cheap = lambda o: o.model in ("arx", "pi", "gpi", "preisach", "boucwen") or (  # noqa: E731
+        o.model in ("fuzzy", "hammerstein") and not o.refine)
     cands = sorted(_candidates(default_grid(), base, seed=0), key=lambda o: not cheap(o))
     rows = []
     start = time.perf_counter()

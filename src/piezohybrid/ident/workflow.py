@@ -47,11 +47,12 @@ SEMILINEAR_WORK = 2e11
 #: ... but never fewer epochs than this.
 SEMILINEAR_MIN_EPOCHS = 20
 #: Refinement iterations per stage when ``refine_iter`` is not given: refine_output_error's five stages
-#: (the other maps, and the semi-linear fit without early stopping) and the semi-linear fit's two stages (on
-#: the benchmark's 40,000 samples, seeds 0-2, 20 lowered the held-out free-run RMSE by 1.4 % on average
-#: against 12 for about 6 s more; benchmarks/README.md).
+#: (the other maps, and the semi-linear fit without early stopping) and the semi-linear fit's two stages. On
+#: 40,000 samples with 15 regressors and 20 neurons (benchmarks/README.md, quiet 2-core machine) 20, 40 and
+#: 80 gave held-out free-run RMSE 0.212, 0.201, 0.181 in 25, 37, 55 s (the whole-part fit: 0.172 in 131 s);
+#: 80 is the most that stays under a minute there.
 REFINE_ITER = 30
-SEMILINEAR_REFINE_ITER = 20
+SEMILINEAR_REFINE_ITER = 80
 
 
 @dataclass
