@@ -307,3 +307,20 @@ def test_bad_options_name_the_field():
         fit_semilinear(SPEC, u[:40], y[:40])
     X2, t2, _ = build_regressors(SPEC, u, y)
     assert X2.shape[1] == SPEC.n_features
+
+
+def test_the_normal_form_takes_the_residual_forms_options_and_defaults_by_keyword():
+    import inspect
+    from piezohybrid.ident.lm import LM_DEFAULTS
+    sig = inspect.signature(levenberg_marquardt).parameters
+    assert {k: sig[k].default for k in LM_DEFAULTS} == LM_DEFAULTS
+    cost = lambda p: 0.5 * float(_exp_res(p) @ _exp_res(p))  # noqa: E731
+    normal = lambda p: (_exp_jac(p).T @ _exp_jac(p), _exp_jac(p).T @ _exp_res(p))  # noqa: E731
+    a = levenberg_marquardt(_exp_res, _exp_jac, [1.0, 0.5, 0.0], max_iter=3, damping="levenberg", mu0=0.5)
+    b = levenberg_marquardt_normal(cost, normal, [1.0, 0.5, 0.0], max_iter=3, damping="levenberg", mu0=0.5)
+    assert a.n_iter == b.n_iter == 3
+    np.testing.assert_array_equal(a.p, b.p)
+    with pytest.raises(PiezoTypeError, match="max_iters: expected one of the options max_iter, mu0"):
+        levenberg_marquardt_normal(cost, normal, [1.0, 0.5, 0.0], max_iters=3)
+    with pytest.raises(PiezoValueError, match="mu_decrease: expected a value in"):
+        levenberg_marquardt_normal(cost, normal, [1.0, 0.5, 0.0], mu_decrease=2.0)

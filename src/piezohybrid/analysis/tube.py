@@ -17,7 +17,20 @@ import math
 
 import control
 
+from piezohybrid._docstrings import expand_params, parse_entries
 from piezohybrid.errors import require_positive
+
+#: The parameters of the ch6 eq 19 loop, described once for the functions below.
+_loop_params = expand_params(parse_entries("""
+rs : float
+    Sensing resistor [Ohm].
+c_load : float
+    Electrode capacitance C_L [F].
+kc : float
+    Proportional controller gain Kc [V/m], >= 0 (thesis: 230 V/um = 2.3e8 V/m).
+k : float
+    Charge-to-displacement gain K of ch6 eq 1 [m/C], >= 0.
+"""))
 
 __all__ = [
     "THESIS_WC_RAD_S",
@@ -40,19 +53,13 @@ def _validate_loop(rs, c_load, kc, k):
     return rs, c_load, kc, k
 
 
+@_loop_params
 def loop_corner_rad_s(rs: float, c_load: float, kc: float = 0.0, k: float = 0.0) -> float:
     """Corner of the GDCDE displacement loop, ``(1 + Kc K C_L) / (Rs C_L)`` (ch6 eq 20).
 
     Parameters
     ----------
-    rs : float
-        Sensing resistor [Ohm].
-    c_load : float
-        Electrode capacitance C_L [F].
-    kc : float
-        Proportional controller gain Kc [V/m], >= 0 (thesis: 230 V/um = 2.3e8 V/m).
-    k : float
-        Charge-to-displacement gain K of ch6 eq 1 [m/C], >= 0.
+    {rs, c_load, kc, k}
 
     Returns
     -------
@@ -63,19 +70,13 @@ def loop_corner_rad_s(rs: float, c_load: float, kc: float = 0.0, k: float = 0.0)
     return (1.0 + kc * k * c_load) / (rs * c_load)
 
 
+@_loop_params
 def gdcde_loop_tf(rs: float, c_load: float, kc: float, k: float) -> control.TransferFunction:
     """``d_GDCDE / d_r = Kc K C_L / (Rs C_L s + 1 + Kc K C_L)`` (ch6 eq 19), continuous.
 
     Parameters
     ----------
-    rs : float
-        Sensing resistor [Ohm].
-    c_load : float
-        Electrode capacitance C_L [F].
-    kc : float
-        Proportional controller gain Kc [V/m], >= 0.
-    k : float
-        Charge-to-displacement gain K [m/C], >= 0.
+    {rs, c_load, kc, k}
 
     Returns
     -------

@@ -32,7 +32,16 @@ import numpy as np
 from numba import njit
 from scipy import signal as sps
 
+from .._docstrings import expand_params, parse_entries
 from ..errors import PiezoValueError, require_choice, require_finite, require_int, require_positive
+
+#: The record generators' common parameters, described once.
+_record_params = expand_params(parse_entries("""
+n : int
+    Samples.
+seed : int
+    Seed of the excitation and the noise.
+"""))
 
 __all__ = ["BenchmarkRecord", "wiener_hammerstein", "duffing", "wh_filters", "filter_df2t", "duffing_rk4",
            "band_limited_noise", "WH_FS", "WH_NONLINEARITIES"]
@@ -167,6 +176,7 @@ def _static_map(x: np.ndarray, kind: str, level: float) -> np.ndarray:
     return x.copy()
 
 
+@_record_params
 def wiener_hammerstein(n: int = 6000, *, seed: int = 0, noise: float = 0.003, rms: float = 1.0,
                        bandwidth: float = 10000.0, nonlinearity: str = "tanh", level: float = 0.6,
                        fs: float = WH_FS) -> BenchmarkRecord:
@@ -174,10 +184,7 @@ def wiener_hammerstein(n: int = 6000, *, seed: int = 0, noise: float = 0.003, rm
 
     Parameters
     ----------
-    n : int
-        Samples.
-    seed : int
-        Seed of the excitation and the noise.
+    {n, seed}
     noise : float
         Standard deviation of the output noise [V].
     rms : float
@@ -208,6 +215,7 @@ def wiener_hammerstein(n: int = 6000, *, seed: int = 0, noise: float = 0.003, rm
                             "nonlinearity": nonlinearity, "level": level, "fs": fs})
 
 
+@_record_params
 def duffing(n: int = 6000, *, seed: int = 0, noise: float = 0.005, dt: float = 0.1, substeps: int = 10,
             d: float = 0.2, a: float = 1.0, b: float = 1.0, rms: float = 1.0, bandwidth: float = 0.5,
             x0: float = 0.0, v0: float = 0.0) -> BenchmarkRecord:
@@ -215,10 +223,7 @@ def duffing(n: int = 6000, *, seed: int = 0, noise: float = 0.005, dt: float = 0
 
     Parameters
     ----------
-    n : int
-        Samples.
-    seed : int
-        Seed of the excitation and the noise.
+    {n, seed}
     noise : float
         Standard deviation of the displacement noise [m].
     dt : float

@@ -53,17 +53,11 @@ import numpy as np
 
 from piezohybrid.ident.fitprogress import fit_bar, time_cap_check
 from piezohybrid.ident.normal import damped_solve
-from piezohybrid.errors import (
-    PiezoTypeError,
-    PiezoValueError,
-    require_choice,
-    require_finite,
-    require_int,
-    require_positive,
-)
+from piezohybrid.errors import (PiezoTypeError, PiezoValueError, require_choice,
+                               require_finite, require_int, require_positive)
 
 __all__ = ["LMResult", "LMProgress", "levenberg_marquardt", "levenberg_marquardt_normal", "lm_progress",
-           "DAMPING_MODES"]
+           "DAMPING_MODES", "LM_DEFAULTS"]
 
 DAMPING_MODES = ("marquardt", "levenberg")
 
@@ -210,6 +204,11 @@ def _solve_damped(A: np.ndarray, g: np.ndarray, mu: float, d: np.ndarray) -> np.
     return np.linalg.lstsq(M, -g, rcond=None)[0]
 
 
+#: The options of both forms and their defaults (:func:`levenberg_marquardt` spells them out).
+LM_DEFAULTS = {"max_iter": 200, "mu0": 1e-3, "mu_increase": 10.0, "mu_decrease": 0.1, "tol": 1e-10,
+               "callback": None, "mu_max": 1e10, "damping": "marquardt", "progress": None}
+
+
 def _validate_options(max_iter, mu0, mu_increase, mu_decrease, tol, callback, mu_max, damping):
     max_iter = require_int("max_iter", max_iter, minimum=0)
     mu0 = require_positive("mu0", mu0)
@@ -301,24 +300,16 @@ def levenberg_marquardt(
         J = _eval_jacobian(jacobian_fn, p, state["m"])
         return J.T @ J, J.T @ state["r"]
 
-    return levenberg_marquardt_normal(cost_fn, normal_fn, p0, max_iter, mu0, mu_increase, mu_decrease, tol,
-                                      callback, mu_max=mu_max, damping=damping, progress=progress)
+    return levenberg_marquardt_normal(cost_fn, normal_fn, p0, max_iter=max_iter, mu0=mu0, mu_increase=mu_increase,
+                                      mu_decrease=mu_decrease, tol=tol, callback=callback, mu_max=mu_max,
+                                      damping=damping, progress=progress)
 
 
 def levenberg_marquardt_normal(
     cost_fn: Callable[[np.ndarray], float],
     normal_fn: Callable[[np.ndarray], tuple],
     p0,
-    max_iter: int = 200,
-    mu0: float = 1e-3,
-    mu_increase: float = 10.0,
-    mu_decrease: float = 0.1,
-    tol: float = 1e-10,
-    callback: Callable[[int, np.ndarray, float], bool | None] | None = None,
-    *,
-    mu_max: float = 1e10,
-    damping: str = "marquardt",
-    progress: Callable[[LMProgress], None] | None = None,
+    **options,
 ) -> LMResult:
     """Levenberg-Marquardt on the normal equations a caller forms itself (e.g. blockwise, compiled).
 
@@ -335,16 +326,25 @@ def levenberg_marquardt_normal(
         ``normal_fn(p) -> (A, g)``, the (n, n) matrix ``J^T J`` and the (n,) vector
         ``J^T r`` at p [unit of r squared / units of p squared, unit of r squared / unit of p].
         Always called at a point where ``cost_fn`` was just called (the last accepted one).
-    p0, max_iter, mu0, mu_increase, mu_decrease, tol, callback, mu_max, damping, progress
+    p0
         As :func:`levenberg_marquardt`.
+    **options
+        ``max_iter``, ``mu0``, ``mu_increase``, ``mu_decrease``, ``tol``, ``callback``, ``mu_max``,
+        ``damping``, ``progress``, by keyword, with the meanings and defaults of
+        :func:`levenberg_marquardt`.
 
     Returns
     -------
     LMResult
     """
+    unknown = sorted(set(options) - set(LM_DEFAULTS))
+    if unknown:
+        raise PiezoTypeError(f"{unknown[0]}: expected one of the options {', '.join(LM_DEFAULTS)}, got an unknown option")
+    opts = {**LM_DEFAULTS, **options}
     max_iter, mu0, mu_increase, mu_decrease, tol, mu_max, damping = _validate_options(
-        max_iter, mu0, mu_increase, mu_decrease, tol, callback, mu_max, damping
-    )
+        opts["max_iter"], opts["mu0"], opts["mu_increase"], opts["mu_decrease"], opts["tol"], opts["callback"],
+        opts["mu_max"], opts["damping"])
+    callback, progress = opts["callback"], opts["progress"]
     if progress is not None and not callable(progress):
         raise PiezoTypeError(f"progress: expected a callable or None, got {progress!r}")
     p = _as_params(p0)

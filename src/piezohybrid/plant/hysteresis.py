@@ -38,15 +38,8 @@ import numpy as np
 from numba import njit
 
 from piezohybrid.plant.stages import play, relay, slip_element
-from piezohybrid.errors import (
-    PiezoTypeError,
-    PiezoValueError,
-    require_choice,
-    require_finite,
-    require_int,
-    require_positive,
-    require_signal,
-)
+from piezohybrid.errors import (PiezoTypeError, PiezoValueError, require_choice,
+                               require_finite, require_int, require_positive, require_signal)
 
 __all__ = [
     "play_step",
