@@ -137,3 +137,46 @@ def test_a_step_that_is_not_compiled_is_refused_when_the_class_is_made():
     with pytest.raises(ph.PiezoTypeError, match=r"step: expected a numba @njit function"):
         type("Bad", (Drive,), {"step": plain, "name": "test_bad"})
     assert "test_bad" not in DRIVES
+
+
+@njit(cache=False, inline="always")
+def bad_step(state, params, ref, vs, disp, t, out):
+    """Returns params[0] (NaN or inf) from sample params[1] on, ref before [V at the DAC]."""
+    state[0] += 1.0
+    out[layout.OUT_DAC] = params[0] if state[0] > params[1] else ref
+
+
+class BadCommand(Drive):
+    step = bad_step
+    name = "test_bad_command"
+    reference_unit = "V"
+    n_state = 1
+
+    def __init__(self, value: float, after: int):
+        self.value, self.after = float(value), int(after)
+
+    def params(self, twin, ts):
+        return np.array([self.value, self.after])
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_a_command_that_is_not_finite_is_a_one_line_error_with_its_time(value):
+    twin = ph.Twin(STACK).with_mechanisms(**{m: False for m in MECHANISMS})
+    ts = twin.sample_time
+    with pytest.raises(ph.PiezoValueError) as info:
+        ph.simulate(twin, BadCommand(value, 40), np.full(100, 1.0), seed=None)
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith("drive: expected a finite command [V] from the step of BadCommand")
+    assert repr(value) in msg and f"{40 * ts:.6g} s" in msg        # sample 40 is the first bad one
+    members = [(twin, BadCommand(value, 1000)), (twin, BadCommand(value, 40))]
+    if np.isnan(value):
+        with pytest.raises(ph.PiezoValueError, match=r"member 1: expected finite recorded signals, got nan in 'dac' "
+                                                     rf"at t = {40 * ts:.6g} s"):
+            simulate_batch(members, np.full(100, 1.0), seed=None, record=("dac", "x"))
+    else:  # the batch keeps event counts only: an infinite command is the DAC clip it causes, counted
+        batch = simulate_batch(members, np.full(100, 1.0), seed=None, record=("dac",))
+        clip = batch.event_kinds.index("dac_clip")
+        assert list(batch.event_counts[:, clip]) == [0, 60]
+        assert batch.signals["dac"][1, -1] == np.sign(value) * twin.value("dac.range")
+    ok = ph.simulate(twin, BadCommand(value, 1000), np.full(100, 1.0), seed=None)   # never reached: no error
+    assert np.isfinite(ok["dac"]).all()

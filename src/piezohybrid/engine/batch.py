@@ -79,9 +79,21 @@ def simulate_batch(members: Sequence[tuple[Twin, Drive]], reference, *, referenc
     prep = prepare_batch(members, reference, reference_kind=reference_kind, ts=ts, seed=seed, record=record,
                          stride=stride)
     rec, evc, info = run_prepared(prep, kernel, with_info=True, progress=progress, chunk=chunk)
+    _check_finite(rec, prep)
     # one recorded signal: rec[:, :, 0] is already contiguous and is kept without a copy
     return BatchResult(prep.time, {k: np.ascontiguousarray(rec[:, :, c]) for c, k in enumerate(prep.record)}, evc,
                        el.EVENT_KINDS, **info)
+
+
+def _check_finite(rec: np.ndarray, prep) -> None:
+    """Raise a one-line error naming the member, the signal and the time [s] of the first recorded value that is
+    not finite (rec: (members, rows, signals)): a drive's step that returned NaN or inf, or a diverged plant."""
+    bad = ~np.isfinite(rec)
+    if bad.any():
+        b, k, c = (int(i) for i in np.unravel_index(int(np.argmax(bad)), rec.shape))
+        raise PiezoValueError(f"member {b}: expected finite recorded signals, got {float(rec[b, k, c])!r} in "
+                              f"{prep.record[c]!r} at t = {prep.time[k]:.6g} s (a drive command that is not a "
+                              f"finite number, or a plant that diverged)")
 
 
 @dataclass

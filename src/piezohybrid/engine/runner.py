@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
+import math
+
 import numpy as np
 
 from ..drive.base import Drive
@@ -44,6 +46,23 @@ def _events(ev_count, ev_first, ev_extreme, cp: CompiledPlant) -> list[Event]:
                          message=f"{kind}: {int(ev_count[k])} samples from t = {ev_first[k]:.6g} s, "
                                  f"extreme {ev_extreme[k]:.6g} against limit {lim:.6g}"))
     return out
+
+
+def _check_command(dac: np.ndarray, ev_first: np.ndarray, ev_extreme: np.ndarray, ts: float, drive) -> None:
+    """Raise a one-line error when the drive's step returned a command that is not a finite number [V]: a NaN
+    passes the DAC as NaN (``dac``, one sample per controller period ``ts`` [s]), an infinity is clipped by
+    it and stays the extreme of its DAC-clip event."""
+    name = f"{type(drive).__name__} ({getattr(drive, 'name', '?')!r})"
+    bad = ~np.isfinite(dac)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise PiezoValueError(f"drive: expected a finite command [V] from the step of {name}, got {float(dac[k])!r} at "
+                              f"t = {k * ts:.6g} s (sample {k})")
+    for kind in (el.EV_DAC_CLIP, el.EV_DRIVE_SAT):
+        if not math.isfinite(ev_extreme[kind]):
+            raise PiezoValueError(f"drive: expected a finite command [V] from the step of {name}, got "
+                                  f"{float(ev_extreme[kind])!r} (the DAC clipped it, first at t = "
+                                  f"{float(ev_first[kind]):.6g} s)")
 
 
 def _tag(drive) -> DriveTag:
@@ -121,6 +140,7 @@ def simulate(twin: Twin, drive: Drive, reference, *, reference_kind: str = "nati
     eve = np.zeros(el.N_EV)
     run_compiled(cp, st, np.ascontiguousarray(native, dtype=np.float64), drive, dstate, dparams,
                  -1 if seed is None else seed, rec, evc, evf, eve)
+    _check_command(rec[:, el.REC_DAC], evf, eve, ts, drive)
     events = _events(evc, evf, eve, cp)
     result = _result(rec, ts, twin, drive, cp, events, ref, reference_kind, seed, params)
     if on_limit == "raise":
