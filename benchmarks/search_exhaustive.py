@@ -49,8 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from piezohybrid.ident import benchmarks as bm
-from piezohybrid.ident.search import TABLE_COLUMNS, _candidates, _row, default_grid, search
-from piezohybrid.ident.validation import validate
+from piezohybrid.ident.search import TABLE_COLUMNS, _candidates, _row, default_grid, held_out_metrics, search
 from piezohybrid.ident.workflow import IdentifyOptions, identify_trace
 
 HERE = Path(__file__).resolve().parent
@@ -123,8 +122,7 @@ def long_search(ds: dict, cap_s: float, log) -> tuple[list, dict]:
             model, met = identify_trace(u[:n_fit], y[:n_fit], dt, replace(o, holdout=VALIDATION))
             row.update(one_step_rmse=_f(met["one_step"]["rmse"]), free_run_rmse=_f(met["free_run"]["rmse"]),
                        free_run_nrmse=_f(met["free_run"]["nrmse"]))
-            k = n_fit - model.first_index
-            tm = validate(model, u[k:], y[k:])
+            tm = held_out_metrics(model, u, y, n_fit)  # as ident.search tests its choice
             row.update(test_free_run_rmse=_f(tm["free_run"]["rmse"]), test_free_run_nrmse=_f(tm["free_run"]["nrmse"]),
                        test_one_step_rmse=_f(tm["one_step"]["rmse"]))
         except Exception as exc:  # noqa: BLE001 - a failed fit is a row of the table

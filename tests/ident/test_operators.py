@@ -244,3 +244,20 @@ def test_operator_candidates_of_the_search_are_fitted_on_whole_cycles_and_win_on
     # on all of it, so it is scored on the loop it will run
     assert found.options.model == "pi"
     assert found.test["free_run"]["rmse"] < 1e-2  # noise 1e-3, range 9
+
+
+def test_the_test_part_of_an_operator_model_starts_from_the_state_its_past_inputs_leave():
+    from piezohybrid.ident.search import held_out_metrics
+    u, y = _pi_first_order(noise=1e-3)
+    n = 3000
+    alone = O.fit_operator_model(u[:n], y[:n], operator="pi", form="alone", size=10, dt=1e-3)
+    met = held_out_metrics(alone, u, y, n)
+    # the whole record run from rest, scored on the test part: the operator's state there is that of its past
+    whole = alone.predict(u, y[:alone.first_index])
+    assert met["free_run"]["rmse"] == pytest.approx(O.rmse(whole[n:] - y[n:]), rel=1e-9)
+    virgin = validate(alone, u[n - alone.first_index:], y[n - alone.first_index:])   # state reset at the part
+    assert virgin["free_run"]["rmse"] != pytest.approx(met["free_run"]["rmse"], rel=1e-3)
+    arx = NarxModel(NarxSpec(1, 1, 1), ARX(), dt=1e-3).fit(u[:n], y[:n])
+    k = n - arx.first_index
+    assert held_out_metrics(arx, u, y, n) == validate(arx, u[k:], y[k:])
+    assert held_out_metrics(arx, u, y, u.size) is None

@@ -65,7 +65,7 @@ from .operators import OPERATORS, OperatorModel, validate_operator_model
 from .validation import validate
 from .workflow import IdentifyOptions, identify_trace, refine_iterations
 
-__all__ = ["search", "SearchResult", "default_grid", "table_csv", "write_table", "table_lines", "TABLE_COLUMNS"]
+__all__ = ["search", "SearchResult", "held_out_metrics", "default_grid", "table_csv", "write_table", "table_lines", "TABLE_COLUMNS"]
 
 #: Columns of the search table (errors in output units, fit time in seconds over all its rounds; ``round``: the
 #: round whose data the last fit used, R-1 for the whole training part; ``stopped``: that fit passed its time cap;
@@ -229,6 +229,22 @@ class SearchResult:
     options: IdentifyOptions
     table: list
     test: dict | None
+
+
+
+def held_out_metrics(model, u, y, n_fit: int) -> dict | None:
+    """The metrics of ``model`` on the test part ``u[n_fit:]``, ``y[n_fit:]`` of a record, its lags (and an
+    operator's state, which follows from the inputs before the part) taken from the samples before it;
+    None when there is no test part or it is not finite."""
+    if n_fit >= u.size:
+        return None
+    ut, yt = u[n_fit:], y[n_fit:]
+    if not (np.isfinite(ut).all() and np.isfinite(yt).all() and ut.size > model.first_index):
+        return None
+    k = n_fit - model.first_index
+    if isinstance(model, OperatorModel):
+        return validate_operator_model(model, u[k:], y[k:], u_before=u[:k])
+    return validate(model, u[k:], y[k:])
 
 
 def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: int | None = None,
@@ -436,15 +452,7 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
     order = sorted(range(len(rows)), key=lambda i: (-rows[i]["round"], scores[i], i))
     table = [rows[i] for i in order]
     model = models[best]
-    test_metrics = None
-    if n_fit < u_all.size:
-        ut, yt = u_all[n_fit:], y_all[n_fit:]
-        if np.isfinite(ut).all() and np.isfinite(yt).all() and ut.size > model.first_index:
-            k = n_fit - model.first_index
-            if isinstance(model, OperatorModel):  # its state at the test part follows from the inputs before it
-                test_metrics = validate_operator_model(model, u_all[k:], y_all[k:], u_before=u_all[:k])
-            else:
-                test_metrics = validate(model, u_all[k:], y_all[k:])
+    test_metrics = held_out_metrics(model, u_all, y_all, n_fit)
     model.training_["search"] = {
         "chosen": rows[best]["structure"], "table": table, "rounds": levels, "brackets": bracket, "seed": seed,
         "time_caps_s": None if caps is None else [round(c, 4) for c in caps],
