@@ -152,6 +152,26 @@ def write_csv(rows, path: Path) -> None:
                         for c in cols])
 
 
+def read_csv(path: Path) -> list[dict]:
+    """The rows of a table written by :func:`write_csv`: numbers as floats, refine as bool, blanks as None."""
+    rows = []
+    with open(path, newline="") as fh:
+        for r in csv.DictReader(fh):
+            row = {}
+            for k, v in r.items():
+                if v == "":
+                    row[k] = None
+                elif k in ("refine", "stopped"):
+                    row[k] = v == "True"
+                else:
+                    try:
+                        row[k] = float(v) if k not in ("structure", "model", "extrema", "operator", "error") else v
+                    except ValueError:
+                        row[k] = v
+            rows.append(row)
+    return rows
+
+
 def _summary_long(ds, rows, cover) -> dict:
     fitted = [r for r in rows if r["free_run_rmse"] is not None]
     best = min(fitted, key=_score)
@@ -160,8 +180,9 @@ def _summary_long(ds, rows, cover) -> dict:
     out = {**cover, "best": best["structure"], "best_val_free_run_rmse": best["free_run_rmse"],
            "best_test_free_run_rmse": best["test_free_run_rmse"],
            "lowest_test_free_run_rmse": oracle["test_free_run_rmse"], "lowest_test_structure": oracle["structure"]}
-    for label, keep in (("arx", lambda r: r["model"] == "arx" and not r["refine"]),
-                        ("arx_refined", lambda r: r["model"] == "arx" and r["refine"])):
+    linear = lambda r: r["model"] == "arx" and r.get("operator") in (None, "", "none")  # noqa: E731 - no operator
+    for label, keep in (("arx", lambda r: linear(r) and not r["refine"]),
+                        ("arx_refined", lambda r: linear(r) and r["refine"])):
         pick = [r for r in fitted if keep(r)]
         if pick:
             b = min(pick, key=_score)
@@ -199,7 +220,7 @@ def report_lines(names) -> list[str]:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dataset", choices=("wh", "duffing", "ch4", "stack", "all"))
-    p.add_argument("phase", choices=("long", "auto", "report"),
+    p.add_argument("phase", choices=("long", "auto", "report", "summary"),
                    help="long: the long search; auto: identify --auto's search; report: the markdown table of the "
                         "JSON files written (dataset 'all': every data set)")
     p.add_argument("--cap", type=float, default=900.0, help="long: seconds (stops launching fits after them)")
@@ -210,6 +231,16 @@ def main(argv=None) -> int:
     def log(line):
         print(line, file=sys.stderr, flush=True)
 
+    if args.phase == "summary":  # the long search's summary again from its CSV table (no fit)
+        for name in ["wh", "duffing", "ch4", "stack"] if args.dataset == "all" else [args.dataset]:
+            path = HERE / f"search_exhaustive_{name}.json"
+            out = json.loads(path.read_text())
+            cover = {k: out["long_search"][k] for k in ("candidates_in_grid", "candidates_fitted", "per_map",
+                                                        "elapsed_s")}
+            rows = read_csv(HERE / f"search_exhaustive_{name}.csv")
+            out["long_search"] = _summary_long(None, rows, cover)
+            path.write_text(json.dumps(out, indent=1) + "\n")
+        return 0
     if args.phase == "report":
         print("\n".join(report_lines(["wh", "duffing", "ch4", "stack"] if args.dataset == "all" else [args.dataset])))
         return 0
