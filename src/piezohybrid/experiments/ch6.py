@@ -30,7 +30,7 @@ from ..drive import CapacitorInsertion, ChargeAmplifier, SensorlessDrive, Voltag
 from .. import signals as sg
 from ..engine.runner import simulate
 from ..plant.twin import Twin
-from .base import ExperimentResult, experiment
+from .base import ExperimentResult, experiment, split_experiment
 from .ch6_ann import records, trained_ann
 from .common import calibrated_run, window
 
@@ -192,25 +192,44 @@ def linear(r, m) -> float:
     return M.max_abs_error_pct(r["reference"][m], r["x_sensor"][m], "affine")
 
 
-@experiment("ch6-lowest-frequency", "Lowest frequency of linear operation: charge amplifier, GDCDE, ANN, fused")
-def lowest_frequency(quick: bool = False, seed: int = 0) -> ExperimentResult:
+LOWEST_SYSTEMS = ("chargeamp", "gdcde", "ann", "fused")
+
+
+def _lowest_grid(quick: bool) -> tuple:
+    """The frequencies searched downwards [Hz] and the cycles run at each."""
     grid = (5.0, 2.0, 1.0, 0.5, 0.2, 0.1, 0.05) if quick else \
         (10.0, 5.0, 2.0, 1.0, 0.5, 0.2, 0.1, 0.05, 0.04, 0.02, 0.01)
-    cycles = 1.5 if quick else 2.5
+    return grid, (1.5 if quick else 2.5)
+
+
+def lowest_part(system: str, quick: bool = False, seed: int = 0) -> dict:
+    """One system's search of the grid, downwards: its lowest passing frequency [Hz] (NaN if none) and the
+    deviation at each frequency run [% of range] (a part of ch6-lowest-frequency; the systems are independent)."""
+    grid, cycles = _lowest_grid(quick)
+    twin = Twin(TUBE)
+    lowest, dev = math.nan, {}
+    for f in grid:
+        r, m = _run(system, "sine", f, cycles, seed, twin)
+        e = linear(r, m)
+        dev[f"linear_dev_pct_{system}_{tag(f)}"] = e
+        if e > LINEAR_PCT:
+            if not math.isnan(lowest):
+                break                # the first failure below a pass ends the search
+            continue
+        lowest = f
+    return {"lowest": lowest, "dev": dev}
+
+
+@split_experiment("ch6-lowest-frequency", "Lowest frequency of linear operation: charge amplifier, GDCDE, ANN, "
+                  "fused", lambda quick: LOWEST_SYSTEMS, lowest_part)
+def lowest_frequency(parts: dict, quick: bool = False, seed: int = 0) -> ExperimentResult:
+    """The lowest linear frequency of each system from its part (:func:`lowest_part`)."""
+    grid, cycles = _lowest_grid(quick)
     twin = Twin(TUBE)
     out, dev = {}, {}
-    for system in ("chargeamp", "gdcde", "ann", "fused"):
-        lowest = math.nan
-        for f in grid:
-            r, m = _run(system, "sine", f, cycles, seed, twin)
-            e = linear(r, m)
-            dev[f"linear_dev_pct_{system}_{tag(f)}"] = e
-            if e > LINEAR_PCT:
-                if not math.isnan(lowest):
-                    break                # the first failure below a pass ends the search
-                continue
-            lowest = f
-        out[f"lowest_hz_{system}"] = lowest
+    for system in LOWEST_SYSTEMS:
+        out[f"lowest_hz_{system}"] = parts[system]["lowest"]
+        dev.update(parts[system]["dev"])
     out.update(dev)
     literature = {"fleming_moheimani_2004": 2.0, "yi_veillette_2005": 1.0, "fleming_moheimani_2005": 0.8,
                   "ru_2008": 1.0}
@@ -236,25 +255,43 @@ def lowest_frequency(quick: bool = False, seed: int = 0) -> ExperimentResult:
 FREQS = (0.05, 0.1, 0.5, 1.0, 5.0, 10.0, 20.0, 50.0)
 
 
-@experiment("ch6-tracking", "Tracking +/-6 um sines and triangles closed on the GDCDE, the ANN, the fusion; open loop")
-def tracking(quick: bool = False, seed: int = 0) -> ExperimentResult:
+def _tracking_shapes(quick: bool) -> tuple:
+    return ("sine",) if quick else ("sine", "triangle")
+
+
+def tracking_part(shape: str, quick: bool = False, seed: int = 0) -> dict:
+    """Every system at every frequency of :data:`FREQS` for one reference shape (a part of ch6-tracking): the
+    MAE [% of range] and, for sines, the traces, the open loop's gain and phase and the 5 Hz loops of the figures."""
     twin = Twin(TUBE)
-    shapes = ("sine",) if quick else ("sine", "triangle")
+    suffix = "" if shape == "sine" else "_tri"
+    out, traces, loops, bode = {}, {}, {}, {}
+    for f in FREQS:
+        cycles = (1 if f <= 0.1 else 2) if quick else (2 if f < 1 else 4)
+        for system in ESTIMATORS + ("open",):
+            r, m = _run(system, shape, f, cycles, seed, twin)
+            out[f"mae_pct_{system}_{tag(f)}{suffix}"] = mae_pct(r, m)
+            if shape == "sine":
+                traces[(system, f)] = (r.time[m], r["reference"][m], r["x_sensor"][m])
+                if system == "open":
+                    bode[f] = (M.gain_ratio(r["v_amp"][m], r["x_sensor"][m], f, TS),
+                               M.phase_lag_deg(r["v_amp"][m], r["x_sensor"][m], f, TS))
+                if f == 5.0 and system in ("open", "fused"):
+                    loops[system] = (r["v_amp"][m], r["reference"][m], r["x_sensor"][m])
+    return {"out": out, "traces": traces, "loops": loops, "bode": bode}
+
+
+@split_experiment("ch6-tracking", "Tracking +/-6 um sines and triangles closed on the GDCDE, the ANN, the fusion; "
+                  "open loop", _tracking_shapes, tracking_part)
+def tracking(parts: dict, quick: bool = False, seed: int = 0) -> ExperimentResult:
+    """ch6 section 5.3 tracking from one part per reference shape (:func:`tracking_part`)."""
+    twin = Twin(TUBE)
+    shapes = _tracking_shapes(quick)
     out, traces, loops, bode = {}, {}, {}, {}
     for shape in shapes:
-        suffix = "" if shape == "sine" else "_tri"
-        for f in FREQS:
-            cycles = (1 if f <= 0.1 else 2) if quick else (2 if f < 1 else 4)
-            for system in ESTIMATORS + ("open",):
-                r, m = _run(system, shape, f, cycles, seed, twin)
-                out[f"mae_pct_{system}_{tag(f)}{suffix}"] = mae_pct(r, m)
-                if shape == "sine":
-                    traces[(system, f)] = (r.time[m], r["reference"][m], r["x_sensor"][m])
-                    if system == "open":
-                        bode[f] = (M.gain_ratio(r["v_amp"][m], r["x_sensor"][m], f, TS),
-                                   M.phase_lag_deg(r["v_amp"][m], r["x_sensor"][m], f, TS))
-                    if f == 5.0 and system in ("open", "fused"):
-                        loops[system] = (r["v_amp"][m], r["reference"][m], r["x_sensor"][m])
+        out.update(parts[shape]["out"])
+        traces.update(parts[shape]["traces"])
+        loops.update(parts[shape]["loops"])
+        bode.update(parts[shape]["bode"])
     fused = [out[f"mae_pct_fused_{tag(f)}"] for f in FREQS]
     out["mae_pct_fused_min"] = float(min(fused))
     out["mae_pct_fused_max"] = float(max(fused))
