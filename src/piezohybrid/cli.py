@@ -39,7 +39,7 @@ def cmd_experiments(args) -> int:
 
 def cmd_reproduce(args) -> int:
     from .experiments import ExperimentResult, get, ids
-    from .experiments.base import default_jobs, run_many
+    from .experiments.base import default_jobs, run_many, task_count
     from .report.html import provenance, write_report
     from .report.progress import Progress
     chosen = args.only or ids()
@@ -50,11 +50,12 @@ def cmd_reproduce(args) -> int:
     jobs = default_jobs() if args.jobs is None else args.jobs
     if jobs < 1:
         raise PiezoValueError(f"--jobs: expected an integer >= 1, got {jobs}")
-    with Progress(len(chosen), "reproduce", "quiet" if args.quiet else "auto") as bar:
+    with Progress(task_count(chosen, args.quick), "reproduce", "quiet" if args.quiet else "auto") as bar:
         bar.start(chosen[0] if len(chosen) == 1 or jobs == 1 else f"{min(jobs, len(chosen))} jobs")
         entries = run_many(chosen, quick=args.quick, seed=args.seed, figures=bool(args.out) and not args.no_figures,
                            jobs=jobs, progress=lambda eid, e: bar.step(f"{eid} ({e['wall_time_s']:.1f} s)"),
-                           cost=_earlier_wall_times(args.out))
+                           cost=_earlier_wall_times(args.out),
+                           part_progress=lambda eid, key, wall: bar.step(f"{eid}, part {key} ({wall:.1f} s)"))
     if args.json:
         print(json.dumps({"experiments": [_public(e) for e in entries]}, indent=2))
     else:

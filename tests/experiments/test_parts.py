@@ -14,7 +14,7 @@ import pytest
 from piezohybrid import cli
 from piezohybrid.errors import PiezoValueError
 from piezohybrid.experiments import REGISTRY, ExperimentResult, get, ids
-from piezohybrid.experiments.base import run_many, split_experiment
+from piezohybrid.experiments.base import run_many, split_experiment, task_count
 
 TOY = "ch9-toy-parts"
 
@@ -75,11 +75,17 @@ def test_a_split_experiment_runs_its_parts_serially_in_order(toy):
 def test_workers_run_the_parts_and_combine_them_in_their_order(toy, request):
     if _rerun_in_a_fresh_process(request):
         return
-    seen = []
-    serial = run_many([TOY, "ch3-sensing-resistor"], quick=False, seed=3, figures=False, jobs=1)
+    seen, parts_seen, serial_parts = [], [], []
+    serial = run_many([TOY, "ch3-sensing-resistor"], quick=False, seed=3, figures=False, jobs=1,
+                      part_progress=lambda eid, key, wall: serial_parts.append((eid, key)))
     parallel = run_many([TOY, "ch3-sensing-resistor"], quick=False, seed=3, figures=False, jobs=2,
-                        progress=lambda eid, e: seen.append(eid))
-    assert sorted(seen) == sorted([TOY, "ch3-sensing-resistor"])  # one progress call per experiment, not per part
+                        progress=lambda eid, e: seen.append(eid),
+                        part_progress=lambda eid, key, wall: parts_seen.append((eid, key, wall)))
+    assert sorted(seen) == sorted([TOY, "ch3-sensing-resistor"])  # one progress call per experiment
+    assert sorted(k for _, k, _ in parts_seen) == ["a", "b", "c", "d"] and {e for e, _, _ in parts_seen} == {TOY}
+    assert dict((k, w) for _, k, w in parts_seen)["a"] >= 0.3   # its wall time: the part sleeps 0.3 s
+    assert serial_parts == [(TOY, "a"), (TOY, "b"), (TOY, "c"), (TOY, "d")]   # in their order, one after another
+    assert task_count([TOY, "ch3-sensing-resistor"]) == 6 and task_count([TOY], quick=True) == 4
     assert [e["id"] for e in parallel] == [TOY, "ch3-sensing-resistor"]
     for e in serial + parallel:
         e.pop("wall_time_s")
@@ -113,6 +119,9 @@ def test_the_thesis_experiments_that_are_split_name_their_parts():
                                                       for e in ("none", "uex", "both")]
     assert get("ch4-hybrid-velocity").part_keys(False) == ["r0", "r1", "r2", "r3", "r4"]
     assert get("ch4-hybrid-velocity").part_keys(True) == ["r0"]
+    assert get("ch6-lowest-frequency").part_keys(False) == ["chargeamp", "gdcde", "ann", "fused"]
+    assert get("ch6-tracking").part_keys(False) == ["sine", "triangle"]
+    assert get("ch6-tracking").part_keys(True) == ["sine"]
     with pytest.raises(PiezoValueError, match=r"part: expected one of \['ry1_none'"):
         get("ch4-fuzzy-orders").run_part("ry4_none", True, 0)
 

@@ -273,6 +273,11 @@ def _combine(exp_id: str, partials: dict[str, Any], part_wall: float, quick: boo
     return _entry(exp_id, res, wall, quick, seed, figures)
 
 
+def task_count(exp_ids: Sequence[str], quick: bool = False) -> int:
+    """Progress steps of :func:`run_many` with ``part_progress``: one per experiment and one per part."""
+    return sum(1 + len(get(eid).part_keys(quick) or ()) for eid in exp_ids)
+
+
 def default_jobs() -> int:
     """The cores this process may use (at least 1)."""
     try:
@@ -293,9 +298,12 @@ def fork_safe() -> bool:
 
 def run_many(exp_ids: Sequence[str], quick: bool = False, seed: int = 0, figures: bool = True, jobs: int = 1,
              progress: Callable[[str, dict[str, Any]], None] | None = None,
-             cost: dict[str, float] | None = None) -> list[dict[str, Any]]:
+             cost: dict[str, float] | None = None,
+             part_progress: Callable[[str, str, float], None] | None = None) -> list[dict[str, Any]]:
     """:func:`run_one` for each id, in ``jobs`` worker processes (1: in this process), entries in the order
-    of ``exp_ids``. ``progress(exp_id, entry)`` is called as each experiment finishes. ``cost``: expected
+    of ``exp_ids``. ``progress(exp_id, entry)`` is called as each experiment finishes, and
+    ``part_progress(exp_id, part, wall_s)`` as each part of a split experiment does (then
+    :func:`task_count` steps in all). ``cost``: expected
     wall times [s] (e.g. of an earlier run); workers take the costliest first (unknown ones before all),
     so the longest experiment does not start last. A split experiment's parts are handed out as tasks of
     their own (each costed at its share of the experiment's time), and its parts are combined in a worker
@@ -316,7 +324,17 @@ def run_many(exp_ids: Sequence[str], quick: bool = False, seed: int = 0, figures
         jobs = 1
     if jobs <= 1:
         for eid in exp_ids:
-            out[eid] = run_one(eid, quick, seed, figures)
+            keys = exps[eid].part_keys(quick)
+            if keys:  # part by part, as the workers would (the serial experiment is the same combination)
+                partials, walls = {}, 0.0
+                for key in keys:
+                    partials[key], wall = _run_part(eid, key, quick, seed)
+                    walls += wall
+                    if part_progress:
+                        part_progress(eid, key, wall)
+                out[eid] = _combine(eid, partials, walls, quick, seed, figures)
+            else:
+                out[eid] = run_one(eid, quick, seed, figures)
             if progress:
                 progress(eid, out[eid])
         return [out[eid] for eid in exp_ids]
@@ -348,6 +366,8 @@ def run_many(exp_ids: Sequence[str], quick: bool = False, seed: int = 0, figures
                     continue
                 partials[eid][key], wall = fut.result()
                 walls[eid] += wall
+                if part_progress:
+                    part_progress(eid, key, wall)
                 keys = exps[eid].part_keys(quick)
                 if len(partials[eid]) == len(keys):
                     ordered = {k: partials[eid][k] for k in keys}
