@@ -303,6 +303,8 @@ _SLOW_WRITER = textwrap.dedent("""
     from piezohybrid.cli import _on_sigterm
     from piezohybrid.io.atomic import atomic_directory, atomic_path
     signal.signal(signal.SIGTERM, _on_sigterm)
+    # Ctrl-C as in a terminal, even when the test runner was started in the background (SIGINT ignored there)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     d = Path(sys.argv[1])
     with atomic_directory(d / "out") as tmp:
         (tmp / "results.json").write_text("new")
