@@ -276,7 +276,7 @@ def tracking_figure(traces) -> Figure:
         ax.set_xlabel("time [s]")
         ax.set_ylabel("displacement [um]")
         ax.grid(True, alpha=0.3)
-    axes[0].legend(fontsize=7, loc="upper right")  # "best" searches every point: slow on long traces
+    axes[0].legend(fontsize=7, loc="lower left")  # "best" searches every point: slow on long traces
     for ax in axes[len(freqs):]:
         ax.set_visible(False)
     return fig
