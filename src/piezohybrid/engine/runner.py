@@ -8,9 +8,8 @@
 """
 from __future__ import annotations
 
-from typing import Any, Mapping
-
 import math
+from typing import Any, Mapping
 
 import numpy as np
 

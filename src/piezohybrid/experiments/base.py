@@ -275,7 +275,7 @@ def _combine(exp_id: str, partials: dict[str, Any], part_wall: float, quick: boo
 
 def task_count(exp_ids: Sequence[str], quick: bool = False) -> int:
     """Progress steps of :func:`run_many` with ``part_progress``: one per experiment and one per part."""
-    return sum(1 + len(get(eid).part_keys(quick) or ()) for eid in exp_ids)
+    return sum(1 + len(get(eid).part_keys(quick)) for eid in exp_ids)
 
 
 def default_jobs() -> int:
