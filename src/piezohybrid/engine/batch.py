@@ -39,16 +39,18 @@ from ..plant.kernels import EI_Q, EI_UVH
 from . import stack8
 from .loop import Record, Scratch, closed_loop, work_size
 from .result import BatchResult
+from .shape import shape_of
 
 _KERNELS = ("auto", "stack8", "members")
 _STRUCTURAL = (el.EL_NSUB, el.EL_TIMING, el.EL_CURRENT_MODE, el.EL_SENSE_E)
 
 
 @njit(cache=True, parallel=True)
-def _batch_kernel(drive, ref, dstate, dparams, plant, st, scratch, record):
-    """``closed_loop`` for every member (the structures' leading axis), members across threads."""
+def _batch_kernel(drive, shape, ref, dstate, dparams, plant, st, scratch, record):
+    """``closed_loop`` for every member (the structures' leading axis), members across threads; ``shape`` the
+    facts the members share (``engine.shape.shape_of``)."""
     for b in prange(ref.shape[0]):
-        closed_loop(drive, ref[b], dstate[b], dparams[b], member_arrays(plant, b), member_state(st, b),
+        closed_loop(drive, shape, ref[b], dstate[b], dparams[b], member_arrays(plant, b), member_state(st, b),
                     Scratch(scratch.work[b], scratch.hs_next[b], scratch.rng_s[b], scratch.rng_c[b], scratch.seed[b]),
                     Record(record.rec[b], record.rec_src, record.stride, record.ev_count[b], record.ev_first[b],
                            record.ev_extreme[b]))
@@ -331,7 +333,8 @@ def _run_members(st, drive, seeds, cols, rows, stride):
     scratch = Scratch(np.zeros((B, work_size(nz, E, ny))), np.zeros_like(st["hs"]), np.zeros((B, 4), dtype=np.uint64),
                       np.zeros((B, 2)), seeds)
     record = Record(rec, cols, int(stride), evc, np.zeros((B, el.N_EV)), np.zeros((B, el.N_EV)))
-    _batch_kernel(drive, st["native"], st["dstate"].copy(), st["dparams"], plant, state, scratch, record)
+    _batch_kernel(drive, shape_of(st["eidx"], st["elec"]), st["native"], st["dstate"].copy(), st["dparams"], plant, state,
+                  scratch, record)
     return rec, evc
 
 

@@ -29,10 +29,10 @@ from ..drive.registry import drive_step
 from ..plant.compiled import PlantArrays, PlantState
 from ..plant.electronics import (EL_ADC_BIAS, EL_ADC_DRIFT, EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB,
                                  EL_ADC_NOISE, EL_ADC_OFFSET, EL_ADC_RANGE, EL_AMP_NOISE, EL_AVG_ALPHA,
-                                 EL_CURRENT_MODE, EL_DAC_LSB, EL_DAC_RANGE, EL_GAIN, EL_IAVG,
-                                 EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL, EL_NSUB,
+                                 EL_DAC_LSB, EL_DAC_RANGE, EL_GAIN, EL_IAVG,
+                                 EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL,
                                  EL_RAIL_HI, EL_RAIL_LO, EL_RT, EL_SEN_NOISE,
-                                 EL_SEN_RES, EL_SENSE_E, EL_TIMING, EL_TS, EV_ADC_CLIP,
+                                 EL_SEN_RES, EL_TS, EV_ADC_CLIP,
                                  EV_AMP_INPUT, EV_CURRENT_AVG, EV_CURRENT_PEAK, EV_DAC_CLIP,
                                  EV_DRIVE_SAT, EV_NEAR_RAIL, EV_RAIL, N_EV, REC_AUX, REC_CURRENT, REC_DAC,
                                  REC_QCORE, REC_QDEL, REC_REF, REC_VAMP, REC_VPIEZO, REC_VS, REC_VS_MEAS,
@@ -42,6 +42,7 @@ from ..plant.kernels import (EI_Q, EI_UCMD, EI_UIINJ, EI_UVH, EI_VSRC_STATE, out
 from ..plant.rng import rng_normal, rng_seed
 from ..plant.stages import (adc_input, adc_output, clip, current_average, current_limit, dac_output,
                             near_rail_band, outside, sensor_reading, with_noise)
+from .shape import is_after_update, is_current_mode, n_electrodes, n_substeps, sensing_electrode
 
 
 class Scratch(NamedTuple):
@@ -125,11 +126,12 @@ def _adc(vs_true, elec, t, noisy, scratch, record):
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def closed_loop(drive, ref, dstate, dparams, plant, st, scratch, record):
+def closed_loop(drive, shape, ref, dstate, dparams, plant, st, scratch, record):
     """Run the closed loop of ``drive`` on ``plant`` over ``ref`` (one reference sample per controller sample).
 
     ``drive`` is the drive's tag (``Drive.tag()``): the loop is compiled once per step function,
-    with the step inlined. ``dstate``/``dparams`` are the drive's flat arrays; ``plant`` a
+    with the step inlined; ``shape`` the plant's :class:`~piezohybrid.engine.shape.LoopShape`
+    (``shape_of(plant.eidx, plant.elec)``): the loop is compiled once per shape, its facts constants. ``dstate``/``dparams`` are the drive's flat arrays; ``plant`` a
     :class:`~piezohybrid.plant.compiled.PlantArrays`; ``st`` its
     :class:`~piezohybrid.plant.compiled.PlantState`, updated in place (it holds the final state on
     return, so a run can be continued); ``scratch`` a :class:`Scratch` (its generator is seeded
@@ -150,14 +152,14 @@ def closed_loop(drive, ref, dstate, dparams, plant, st, scratch, record):
         rng_seed(scratch.rng_s, scratch.rng_c, scratch.seed)
     n_samples = ref.shape[0]
     ts = elec[EL_TS]
-    nsub = int(elec[EL_NSUB])
-    E = p.eidx.shape[0]
-    se = int(elec[EL_SENSE_E])
+    nsub = n_substeps(shape, elec)
+    E = n_electrodes(shape, p.eidx)
+    se = sensing_electrode(shape, elec)
     y_vpz = E
     y_qint = E + 2
     y_x = E + 3
-    current_mode = elec[EL_CURRENT_MODE] > 0.0
-    after_update = elec[EL_TIMING] > 0.0
+    current_mode = is_current_mode(shape, elec)
+    after_update = is_after_update(shape, elec)
     gain = elec[EL_GAIN]
     rail_lo = elec[EL_RAIL_LO]
     rail_hi = elec[EL_RAIL_HI]
@@ -224,23 +226,22 @@ def closed_loop(drive, ref, dstate, dparams, plant, st, scratch, record):
                     _event(record, EV_RAIL, t, v_out)
                     iinj = 0.0
                 u[p.eidx[e, EI_UIINJ]] = iinj
-        # plant sub-steps; a step whose current would exceed the limit is re-solved with a lower command
+        # plant sub-steps
         for s in range(nsub):
-            plant_substep(p, st, scratch.hs_next, znew, qsol, hslope, vh_prev)
-            outputs(p.CiT, p.DiT, znew, u, yi)
-            if not current_mode:
-                for _ in range(4):
-                    over = False
+            # the trial step, re-solved (at most four times) while a voltage-source current exceeds its limit
+            for attempt in range(5):
+                plant_substep(p, st, scratch.hs_next, znew, qsol, hslope, vh_prev)
+                outputs(p.CiT, p.DiT, znew, u, yi)
+                over = False
+                if not current_mode and attempt < 4:
                     for e in range(E):
                         if abs(yi[e]) > lim[e] * (1.0 + 1e-9):
                             over = True
                             _event(record, EV_CURRENT_PEAK if avg[e] <= elec[EL_IAVG] else EV_CURRENT_AVG, t, yi[e])
                             target = lim[e] if yi[e] > 0 else -lim[e]
                             u[p.eidx[e, EI_UCMD]] += (target - yi[e]) / p.isens[e]
-                    if not over:
-                        break
-                    plant_substep(p, st, scratch.hs_next, znew, qsol, hslope, vh_prev)
-                    outputs(p.CiT, p.DiT, znew, u, yi)
+                if not over:
+                    break
             if s == 0 and after_update:
                 # V_s just after the DAC update: the state at t_n with the command finally applied
                 for e in range(E):

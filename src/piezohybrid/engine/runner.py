@@ -21,6 +21,7 @@ from ..plant.compiled import PlantState
 from ..plant.twin import CompiledPlant, Twin
 from .loop import Record, closed_loop, scratch_for
 from .result import Event, SimulationResult
+from .shape import shape_of
 
 _REFERENCE_KINDS = ("native", "displacement")
 
@@ -85,7 +86,8 @@ def loop_arguments(cp: CompiledPlant, st: PlantState, native: np.ndarray, drive,
     """
     plant = cp.arrays
     record = Record(rec, np.arange(rec.shape[1], dtype=np.int64), 1, evc, evf, eve)
-    return (_tag(drive), native, dstate, dparams, plant, st, scratch_for(plant, seed), record)
+    return (_tag(drive), shape_of(plant.eidx, plant.elec), native, dstate, dparams, plant, st, scratch_for(plant, seed),
+            record)
 
 
 def run_compiled(cp: CompiledPlant, st: PlantState, native: np.ndarray, drive, dstate: np.ndarray,

@@ -170,6 +170,7 @@ def long_run(tw: Twin, drive, native: np.ndarray, ts: float, seed: int, stride: 
     full record of every signal would not fit in memory.
     """
     from ..engine.loop import Record, closed_loop, scratch_for
+    from ..engine.shape import shape_of
     from ..engine.runner import _events
     cp = tw.compile(ts, drive.plant_config())
     dparams = drive.params(tw, cp.ts)
@@ -183,8 +184,8 @@ def long_run(tw: Twin, drive, native: np.ndarray, ts: float, seed: int, stride: 
     evf = np.zeros(el.N_EV)
     eve = np.zeros(el.N_EV)
     record = Record(rec, src, stride, evc, evf, eve)
-    closed_loop(drive.tag(), np.ascontiguousarray(native, dtype=np.float64), dstate, dparams, cp.arrays, st,
-                scratch_for(cp.arrays, -1 if seed is None else seed), record)
+    closed_loop(drive.tag(), shape_of(cp.eidx, cp.elec), np.ascontiguousarray(native, dtype=np.float64), dstate, dparams,
+                cp.arrays, st, scratch_for(cp.arrays, -1 if seed is None else seed), record)
     out = {s: rec[:, k] for k, s in enumerate(signals)}
     out["time"] = np.arange(rows) * ts * stride
     return out, _events(evc, evf, eve, cp)

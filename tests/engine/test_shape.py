@@ -1,0 +1,123 @@
+"""Tests of the loop's shape tag (engine/shape.py): the facts a compiled loop is specialised on.
+
+Independent expectation: the loop compiled for a plant's shape (its facts constants) and the
+loop compiled for the open shape (every fact read from the arrays at run time) do the same
+arithmetic, so their records and events agree bit for bit, on every branch the facts select:
+one and several electrodes, one and several sub-steps, voltage and current source, V_s before
+and after the DAC update, the current-limit re-solve.
+"""
+import numpy as np
+import pytest
+
+from piezohybrid import Twin, signals, simulate, simulate_batch
+from piezohybrid.drive import DCA, ChargeAmplifier, VoltageDrive
+from piezohybrid.engine import loop, runner
+from piezohybrid.engine.shape import ANY_SHAPE, LoopShape, shape_of
+from piezohybrid.errors import PiezoValueError
+from piezohybrid.plant import electronics as el
+
+STACK = "nec-ae0505d44h40"
+TUBE = "pi-pt130.24"
+
+
+def _cases():
+    stack = Twin(STACK)
+    ts = stack.sample_time
+    n = 300
+    q = stack.charge_per_metre * signals.sine(n * ts, ts, 200.0, 3e-6, offset=3e-6)   # starts with a step
+    limited = Twin(STACK, overrides={"amplifier.current_peak_max": 0.05, "amplifier.current_average_max": 0.04})
+    tube = Twin(TUBE)
+    tts = tube.sample_time
+    return [
+        pytest.param(stack, DCA(), q, None, LoopShape(1, 1, False, False), id="stack-dca"),
+        pytest.param(stack, DCA(adc_timing="after_update"), q, None, LoopShape(1, 1, False, True), id="stack-dca-after"),
+        pytest.param(Twin(STACK, overrides={"controller.substeps": 3}), DCA(), q, None, LoopShape(1, None, False, False),
+                     id="stack-dca-substeps"),
+        pytest.param(limited, VoltageDrive(), np.linspace(0.0, 90.0, n), None, LoopShape(1, 1, False, False),
+                     id="stack-voltage-current-limit"),
+        pytest.param(stack, ChargeAmplifier(10e-6, r2=1e5, r1=1e5), np.linspace(0.0, 2.0, n), None,
+                     LoopShape(1, 1, True, False), id="stack-chargeamp"),
+        pytest.param(tube, DCA(), tube.charge_per_metre * signals.sine(n * tts, tts, 50.0, 3e-6), None,
+                     None, id="tube-dca"),
+    ]
+
+
+def _run(cp, drive, twin, ref, shape):
+    """The loop on a fresh state with ``shape`` in place of the plant's own; (record, events)."""
+    dp = drive.params(twin, cp.ts)
+    rec = np.zeros((ref.size, el.N_REC_BASE + len(cp.mode_names)), order="F")
+    ev = (np.zeros(el.N_EV, np.int64), np.zeros(el.N_EV), np.zeros(el.N_EV))
+    args = list(runner.loop_arguments(cp, cp.init_state(), np.ascontiguousarray(ref, dtype=float), drive,
+                                      drive.init_state(dp), dp, 3, rec, *ev))
+    own = args[1]
+    args[1] = shape
+    loop.closed_loop(*args)
+    return own, rec, ev
+
+
+@pytest.mark.parametrize("twin, drive, ref, ts, expected", _cases())
+def test_fixed_shape_equals_open_shape_bit_for_bit(twin, drive, ref, ts, expected):
+    cp = twin.compile(ts, drive.plant_config())
+    own, rec_fixed, ev_fixed = _run(cp, drive, twin, ref, shape_of(cp.eidx, cp.elec))
+    _, rec_open, ev_open = _run(cp, drive, twin, ref, ANY_SHAPE)
+    if expected is not None:
+        assert own == expected
+    else:   # the tube: its electrode count, fixed
+        assert own.electrodes == cp.eidx.shape[0] > 1
+    assert np.array_equal(rec_fixed, rec_open)
+    for a, b in zip(ev_fixed, ev_open):
+        assert np.array_equal(a, b)
+    assert np.any(rec_fixed[:, el.REC_X] != 0.0)
+
+
+def test_the_current_limit_case_reaches_the_limit():
+    """The limited case above exercises the re-solve branch (else the bit-for-bit check would not cover it)."""
+    twin = Twin(STACK, overrides={"amplifier.current_peak_max": 0.05, "amplifier.current_average_max": 0.04})
+    res = simulate(twin, VoltageDrive(), np.linspace(0.0, 90.0, 300))
+    assert any(e.kind.startswith("current") for e in res.events)
+
+
+def test_simulate_compiles_the_loop_for_the_plants_shape():
+    twin = Twin(STACK)
+    simulate(twin, DCA(adc_timing="after_update"), np.zeros(50))
+    names = [str(sig[1]) for sig in loop.closed_loop.signatures]
+    assert "LoopShape(E=1,nsub=1,voltage,after)" in names
+
+
+def test_batch_members_that_differ_leave_the_fact_open():
+    twin = Twin(STACK)
+    a = twin.compile(None, DCA().plant_config())
+    b = Twin(STACK, overrides={"controller.substeps": 3}).compile(None, DCA().plant_config())
+    c = twin.compile(None, DCA(adc_timing="after_update").plant_config())
+    same = shape_of(np.stack([a.eidx, a.eidx]), np.stack([a.elec, a.elec]))
+    assert same == LoopShape(1, 1, False, False)
+    assert shape_of(np.stack([a.eidx, b.eidx]), np.stack([a.elec, b.elec])) == LoopShape(1, None, False, False)
+    assert shape_of(np.stack([a.eidx, c.eidx]), np.stack([a.elec, c.elec])) == LoopShape(1, 1, False, None)
+
+
+def test_batch_of_mixed_timings_equals_single_runs():
+    """A batch whose members differ in ADC timing runs the loop with that fact open: each member as alone."""
+    twin = Twin(STACK)
+    ts = twin.sample_time
+    q = twin.charge_per_metre * signals.sine(200 * ts, ts, 200.0, 2e-6, offset=2e-6)
+    drives = [DCA(), DCA(adc_timing="after_update")]
+    batch = simulate_batch([(twin, d) for d in drives], q, record=("x", "vs_meas"), kernel="members")
+    for b, d in enumerate(drives):
+        single = simulate(twin, d, q, seed=b)
+        assert np.array_equal(batch.signals["x"][b], single["x"])
+        assert np.array_equal(batch.signals["vs_meas"][b], single["vs_meas"])
+
+
+@pytest.mark.parametrize("kwargs, field", [({"electrodes": 0}, "electrodes"), ({"nsub": 1.5}, "nsub"),
+                                           ({"electrodes": True}, "electrodes"), ({"current_mode": 1}, "current_mode"),
+                                           ({"after_update": "yes"}, "after_update")])
+def test_bad_facts_name_the_field(kwargs, field):
+    with pytest.raises(PiezoValueError, match=f"^{field}: expected"):
+        LoopShape(**kwargs)
+
+
+def test_shape_names_are_stable():
+    assert LoopShape(1, 1, False, True).key() == "E=1,nsub=1,voltage,after"
+    assert ANY_SHAPE.key() == "E=any,nsub=any,any-source,any-timing"
+    assert LoopShape(4, None, True, None) == LoopShape(4, None, True, None)
+    assert LoopShape(4, None, True, None) != LoopShape(4, 1, True, None)
