@@ -42,9 +42,12 @@ class DriveTagType(types.Type):
         super().__init__(name=f"DriveTag({key})")
 
 
-@register_model(DriveTagType)
-class _DriveTagModel(models.OpaqueModel):
-    pass
+def register_tag(py_class: type, nb_type: type, type_of) -> None:
+    """Make the instances of ``py_class`` numba values that carry no data: their numba type (a subclass
+    ``nb_type`` of ``types.Type``, built by ``type_of(value)``) holds all they say, as a compile-time constant."""
+    register_model(nb_type)(models.OpaqueModel)
+    typeof_impl.register(py_class)(lambda val, c: type_of(val))
+    unbox(nb_type)(lambda typ, obj, c: NativeValue(c.context.get_dummy_value()))
 
 
 class DriveTag:
@@ -59,14 +62,7 @@ class DriveTag:
         return f"DriveTag({self.key!r})"
 
 
-@typeof_impl.register(DriveTag)
-def _typeof_tag(val, c):
-    return DriveTagType(val.key)
-
-
-@unbox(DriveTagType)
-def _unbox_tag(typ, obj, c):
-    return NativeValue(c.context.get_dummy_value())
+register_tag(DriveTag, DriveTagType, lambda tag: DriveTagType(tag.key))
 
 
 #: the subpackages whose numba functions a compiled loop may inline

@@ -21,8 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 from numba import types
-from numba.core.extending import NativeValue, models, overload, register_model, typeof_impl, unbox
+from numba.core.extending import overload
 
+from ..drive.registry import register_tag
 from ..errors import PiezoValueError
 from ..plant.electronics import EL_CURRENT_MODE, EL_NSUB, EL_SENSE_E, EL_TIMING
 
@@ -98,19 +99,7 @@ class LoopShapeType(types.Type):
         super().__init__(name=f"LoopShape({LoopShape(*facts).key()})")
 
 
-@register_model(LoopShapeType)
-class _LoopShapeModel(models.OpaqueModel):
-    pass
-
-
-@typeof_impl.register(LoopShape)
-def _typeof_shape(val, c):
-    return LoopShapeType(val.facts())
-
-
-@unbox(LoopShapeType)
-def _unbox_shape(typ, obj, c):
-    return NativeValue(c.context.get_dummy_value())
+register_tag(LoopShape, LoopShapeType, lambda shape: LoopShapeType(shape.facts()))
 
 
 # The loop asks for each fact through these four functions: in compiled code an overload returns the
