@@ -70,6 +70,23 @@ def test_fixed_shape_equals_open_shape_bit_for_bit(twin, drive, ref, ts, expecte
     assert np.any(rec_fixed[:, el.REC_X] != 0.0)
 
 
+def test_a_sensing_electrode_other_than_the_first_is_read_from_the_arrays():
+    """Every preset senses electrode 0; a plant that senses electrode 2 runs the same with its shape fixed
+    (E = 4) as open: the sensing electrode is a constant only where E = 1."""
+    twin = Twin(TUBE)
+    drive = DCA()
+    cp = twin.compile(None, drive.plant_config())
+    cp.elec[el.EL_SENSE_E] = 2.0
+    ts = cp.ts
+    ref = twin.charge_per_metre * signals.sine(300 * ts, ts, 50.0, 3e-6)
+    own, rec_fixed, _ = _run(cp, drive, twin, ref, shape_of(cp.eidx, cp.elec))
+    _, rec_open, _ = _run(cp, drive, twin, ref, ANY_SHAPE)
+    _, rec_first, _ = _run(twin.compile(None, drive.plant_config()), drive, twin, ref, ANY_SHAPE)
+    assert own.electrodes == 4
+    assert np.array_equal(rec_fixed, rec_open)
+    assert not np.array_equal(rec_open[:, el.REC_CURRENT], rec_first[:, el.REC_CURRENT])  # another electrode's current
+
+
 def test_the_current_limit_case_reaches_the_limit():
     """The limited case above exercises the re-solve branch (else the bit-for-bit check would not cover it)."""
     twin = Twin(STACK, overrides={"amplifier.current_peak_max": 0.05, "amplifier.current_average_max": 0.04})
