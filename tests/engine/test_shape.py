@@ -10,36 +10,31 @@ import numpy as np
 import pytest
 
 from piezohybrid import Twin, signals, simulate, simulate_batch
-from piezohybrid.drive import DCA, ChargeAmplifier, VoltageDrive
+from piezohybrid.drive import DCA
 from piezohybrid.engine import loop, runner
 from piezohybrid.engine.shape import ANY_SHAPE, LoopShape, shape_of
 from piezohybrid.errors import PiezoValueError
 from piezohybrid.plant import electronics as el
+from test_loop import _cases as loop_cases
 
 STACK = "nec-ae0505d44h40"
 TUBE = "pi-pt130.24"
 
 
+#: the shape each of the loop tests' cases gets (None: the tube, whose electrode count is checked below)
+_EXPECTED = {"stack-dca": LoopShape(1, 1, False, False), "stack-dca-after": LoopShape(1, 1, False, True),
+             "stack-voltage-current-limit": LoopShape(1, 1, False, False),
+             "stack-chargeamp": LoopShape(1, 1, True, False), "tube-dca": None}
+
+
 def _cases():
-    stack = Twin(STACK)
-    ts = stack.sample_time
-    n = 300
-    q = stack.charge_per_metre * signals.sine(n * ts, ts, 200.0, 3e-6, offset=3e-6)   # starts with a step
-    limited = Twin(STACK, overrides={"amplifier.current_peak_max": 0.05, "amplifier.current_average_max": 0.04})
-    tube = Twin(TUBE)
-    tts = tube.sample_time
-    return [
-        pytest.param(stack, DCA(), q, None, LoopShape(1, 1, False, False), id="stack-dca"),
-        pytest.param(stack, DCA(adc_timing="after_update"), q, None, LoopShape(1, 1, False, True), id="stack-dca-after"),
-        pytest.param(Twin(STACK, overrides={"controller.substeps": 3}), DCA(), q, None, LoopShape(1, None, False, False),
-                     id="stack-dca-substeps"),
-        pytest.param(limited, VoltageDrive(), np.linspace(0.0, 90.0, n), None, LoopShape(1, 1, False, False),
-                     id="stack-voltage-current-limit"),
-        pytest.param(stack, ChargeAmplifier(10e-6, r2=1e5, r1=1e5), np.linspace(0.0, 2.0, n), None,
-                     LoopShape(1, 1, True, False), id="stack-chargeamp"),
-        pytest.param(tube, DCA(), tube.charge_per_metre * signals.sine(n * tts, tts, 50.0, 3e-6), None,
-                     None, id="tube-dca"),
-    ]
+    """test_loop's cases (stack DCA at both timings, the current-limit re-solve, the charge amplifier, the tube)
+    with their expected shapes, and the stack with 3 sub-steps."""
+    cases = {p.id: p for p in loop_cases()}
+    q = cases["stack-dca"].values[2]
+    substeps = Twin(STACK, overrides={"controller.substeps": 3})
+    return ([pytest.param(*p.values, _EXPECTED[k], id=k) for k, p in cases.items()]
+            + [pytest.param(substeps, DCA(), q, LoopShape(1, None, False, False), id="stack-dca-substeps")])
 
 
 def _run(cp, drive, twin, ref, shape):
@@ -55,9 +50,9 @@ def _run(cp, drive, twin, ref, shape):
     return own, rec, ev
 
 
-@pytest.mark.parametrize("twin, drive, ref, ts, expected", _cases())
-def test_fixed_shape_equals_open_shape_bit_for_bit(twin, drive, ref, ts, expected):
-    cp = twin.compile(ts, drive.plant_config())
+@pytest.mark.parametrize("twin, drive, ref, expected", _cases())
+def test_fixed_shape_equals_open_shape_bit_for_bit(twin, drive, ref, expected):
+    cp = twin.compile(None, drive.plant_config())
     own, rec_fixed, ev_fixed = _run(cp, drive, twin, ref, shape_of(cp.eidx, cp.elec))
     _, rec_open, ev_open = _run(cp, drive, twin, ref, ANY_SHAPE)
     if expected is not None:
@@ -89,8 +84,8 @@ def test_a_sensing_electrode_other_than_the_first_is_read_from_the_arrays():
 
 def test_the_current_limit_case_reaches_the_limit():
     """The limited case above exercises the re-solve branch (else the bit-for-bit check would not cover it)."""
-    twin = Twin(STACK, overrides={"amplifier.current_peak_max": 0.05, "amplifier.current_average_max": 0.04})
-    res = simulate(twin, VoltageDrive(), np.linspace(0.0, 90.0, 300))
+    twin, drive, ref = next(p for p in loop_cases() if p.id == "stack-voltage-current-limit").values
+    res = simulate(twin, drive, ref)
     assert any(e.kind.startswith("current") for e in res.events)
 
 

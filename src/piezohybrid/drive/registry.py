@@ -34,19 +34,28 @@ from ..errors import PiezoTypeError
 _STEPS: dict[str, CPUDispatcher] = {}
 
 
-class DriveTagType(types.Type):
-    """The numba type of a drive tag: one type per step function (its name is the key)."""
+class TagType(types.Type):
+    """The numba type of a tag, a value that carries no data: ``value`` is what a loop is compiled for, as a
+    compile-time constant, and the type's name ``<kind>(<label>)`` is the same in every process."""
 
-    def __init__(self, key: str):
-        self.key_name = key
-        super().__init__(name=f"DriveTag({key})")
+    kind = "Tag"
+
+    def __init__(self, value, label: str):
+        self.value = value
+        super().__init__(name=f"{self.kind}({label})")
 
 
-def register_tag(py_class: type, nb_type: type, type_of) -> None:
-    """Make the instances of ``py_class`` numba values that carry no data: their numba type (a subclass
-    ``nb_type`` of ``types.Type``, built by ``type_of(value)``) holds all they say, as a compile-time constant."""
+class DriveTagType(TagType):
+    """The numba type of a drive tag: one type per step function (its value is the step's key)."""
+
+    kind = "DriveTag"
+
+
+def register_tag(py_class: type, nb_type: type, value_and_label) -> None:
+    """Make the instances of ``py_class`` numba values of type ``nb_type`` (a :class:`TagType`), built from
+    ``value_and_label(instance)`` = (value, label)."""
     register_model(nb_type)(models.OpaqueModel)
-    typeof_impl.register(py_class)(lambda val, c: type_of(val))
+    typeof_impl.register(py_class)(lambda val, c: nb_type(*value_and_label(val)))
     unbox(nb_type)(lambda typ, obj, c: NativeValue(c.context.get_dummy_value()))
 
 
@@ -62,7 +71,7 @@ class DriveTag:
         return f"DriveTag({self.key!r})"
 
 
-register_tag(DriveTag, DriveTagType, lambda tag: DriveTagType(tag.key))
+register_tag(DriveTag, DriveTagType, lambda tag: (tag.key, tag.key))
 
 
 #: the subpackages whose numba functions a compiled loop may inline
@@ -125,7 +134,7 @@ def drive_step(tag, state, params, ref, vs, disp, t, out):
 def _drive_step_impl(tag, state, params, ref, vs, disp, t, out):
     if not isinstance(tag, DriveTagType):
         return None
-    step = _STEPS[tag.key_name]
+    step = _STEPS[tag.value]
 
     def impl(tag, state, params, ref, vs, disp, t, out):
         step(state, params, ref, vs, disp, t, out)

@@ -20,10 +20,9 @@ the same in every process, so numba caches each compiled shape.
 from __future__ import annotations
 
 import numpy as np
-from numba import types
 from numba.core.extending import overload
 
-from ..drive.registry import register_tag
+from ..drive.registry import TagType, register_tag
 from ..errors import PiezoValueError
 from ..plant.electronics import EL_CURRENT_MODE, EL_NSUB, EL_SENSE_E, EL_TIMING
 
@@ -91,15 +90,13 @@ def shape_of(eidx: np.ndarray, elec: np.ndarray) -> LoopShape:
 ANY_SHAPE = LoopShape()
 
 
-class LoopShapeType(types.Type):
-    """The numba type of a shape tag: one type per set of facts."""
+class LoopShapeType(TagType):
+    """The numba type of a shape tag: one type per set of facts (its value, the tuple of :meth:`LoopShape.facts`)."""
 
-    def __init__(self, facts: tuple):
-        self.facts = facts
-        super().__init__(name=f"LoopShape({LoopShape(*facts).key()})")
+    kind = "LoopShape"
 
 
-register_tag(LoopShape, LoopShapeType, lambda shape: LoopShapeType(shape.facts()))
+register_tag(LoopShape, LoopShapeType, lambda shape: (shape.facts(), shape.key()))
 
 
 # The loop asks for each fact through these four functions: in compiled code an overload returns the
@@ -140,29 +137,29 @@ def _fixed(fact, read):
 @overload(n_electrodes, inline="always")
 def _n_electrodes(shape, arr):
     if isinstance(shape, LoopShapeType):
-        return _fixed(shape.facts[0], lambda shape, arr: arr.shape[0])
+        return _fixed(shape.value[0], lambda shape, arr: arr.shape[0])
 
 
 @overload(sensing_electrode, inline="always")
 def _sensing_electrode(shape, arr):
     if isinstance(shape, LoopShapeType):
-        return _fixed(0 if shape.facts[0] == 1 else None, lambda shape, arr: int(arr[EL_SENSE_E]))
+        return _fixed(0 if shape.value[0] == 1 else None, lambda shape, arr: int(arr[EL_SENSE_E]))
 
 
 @overload(n_substeps, inline="always")
 def _n_substeps(shape, arr):
     if isinstance(shape, LoopShapeType):
-        return _fixed(shape.facts[1], lambda shape, arr: int(arr[EL_NSUB]))
+        return _fixed(shape.value[1], lambda shape, arr: int(arr[EL_NSUB]))
 
 
 @overload(is_current_mode, inline="always")
 def _is_current_mode(shape, arr):
     if isinstance(shape, LoopShapeType):
-        return _fixed(shape.facts[2], lambda shape, arr: arr[EL_CURRENT_MODE] > 0.0)
+        return _fixed(shape.value[2], lambda shape, arr: arr[EL_CURRENT_MODE] > 0.0)
 
 
 @overload(is_after_update, inline="always")
 def _is_after_update(shape, arr):
     if isinstance(shape, LoopShapeType):
-        return _fixed(shape.facts[3], lambda shape, arr: arr[EL_TIMING] > 0.0)
+        return _fixed(shape.value[3], lambda shape, arr: arr[EL_TIMING] > 0.0)
 
