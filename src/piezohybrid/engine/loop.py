@@ -26,14 +26,12 @@ import numpy as np
 from numba import njit
 
 from ..drive.registry import drive_step
-from ..plant.compiled import PlantArrays, PlantState
+from ..plant.compiled import PlantArrays
 from ..plant.electronics import (EL_ADC_BIAS, EL_ADC_DRIFT, EL_ADC_GAIN, EL_ADC_GAIN_NOM, EL_ADC_LSB,
                                  EL_ADC_NOISE, EL_ADC_OFFSET, EL_ADC_RANGE, EL_AMP_NOISE, EL_AVG_ALPHA,
-                                 EL_DAC_LSB, EL_DAC_RANGE, EL_GAIN, EL_IAVG,
-                                 EL_IN_HI, EL_IN_LO, EL_IPEAK, EL_NEAR_RAIL,
-                                 EL_RAIL_HI, EL_RAIL_LO, EL_RT, EL_SEN_NOISE,
-                                 EL_SEN_RES, EL_TS, EV_ADC_CLIP,
-                                 EV_AMP_INPUT, EV_CURRENT_AVG, EV_CURRENT_PEAK, EV_DAC_CLIP,
+                                 EL_DAC_LSB, EL_DAC_RANGE, EL_GAIN, EL_IAVG, EL_IN_HI, EL_IN_LO, EL_IPEAK,
+                                 EL_NEAR_RAIL, EL_RAIL_HI, EL_RAIL_LO, EL_RT, EL_SEN_NOISE, EL_SEN_RES, EL_TS,
+                                 EV_ADC_CLIP, EV_AMP_INPUT, EV_CURRENT_AVG, EV_CURRENT_PEAK, EV_DAC_CLIP,
                                  EV_DRIVE_SAT, EV_NEAR_RAIL, EV_RAIL, N_EV, REC_AUX, REC_CURRENT, REC_DAC,
                                  REC_QCORE, REC_QDEL, REC_REF, REC_VAMP, REC_VPIEZO, REC_VS, REC_VS_MEAS,
                                  REC_VSENSE, REC_X, REC_XSENSOR, N_REC_BASE)
@@ -131,7 +129,8 @@ def closed_loop(drive, shape, ref, dstate, dparams, plant, st, scratch, record):
 
     ``drive`` is the drive's tag (``Drive.tag()``): the loop is compiled once per step function,
     with the step inlined; ``shape`` the plant's :class:`~piezohybrid.engine.shape.LoopShape`
-    (``shape_of(plant.eidx, plant.elec)``): the loop is compiled once per shape, its facts constants. ``dstate``/``dparams`` are the drive's flat arrays; ``plant`` a
+    (``shape_of(plant.eidx, plant.elec)``): the loop is compiled once per shape, its facts
+    constants. ``dstate``/``dparams`` are the drive's flat arrays; ``plant`` a
     :class:`~piezohybrid.plant.compiled.PlantArrays`; ``st`` its
     :class:`~piezohybrid.plant.compiled.PlantState`, updated in place (it holds the final state on
     return, so a run can be continued); ``scratch`` a :class:`Scratch` (its generator is seeded

@@ -65,7 +65,8 @@ from .operators import OPERATORS, OperatorModel, validate_operator_model
 from .validation import validate
 from .workflow import IdentifyOptions, identify_trace, refine_iterations
 
-__all__ = ["search", "SearchResult", "held_out_metrics", "default_grid", "table_csv", "write_table", "table_lines", "TABLE_COLUMNS"]
+__all__ = ["search", "SearchResult", "held_out_metrics", "default_grid", "table_csv", "write_table", "table_lines",
+           "TABLE_COLUMNS"]
 
 #: Columns of the search table (errors in output units, fit time in seconds over all its rounds; ``round``: the
 #: round whose data the last fit used, R-1 for the whole training part; ``stopped``: that fit passed its time cap;
@@ -229,7 +230,6 @@ class SearchResult:
     options: IdentifyOptions
     table: list
     test: dict | None
-
 
 
 def held_out_metrics(model, u, y, n_fit: int) -> dict | None:
