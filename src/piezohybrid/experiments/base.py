@@ -296,6 +296,12 @@ def fork_safe() -> bool:
     return numba.threading_layer() != "omp"
 
 
+def _one_fit_thread() -> None:
+    """A worker process's fits run on one thread (``ident.normal.fit_threads``): the parallelism is the workers,
+    and a fit's second thread would compete with the other worker for its core (the results do not change)."""
+    os.environ.setdefault("PIEZOHYBRID_FIT_THREADS", "1")
+
+
 def run_many(exp_ids: Sequence[str], quick: bool = False, seed: int = 0, figures: bool = True, jobs: int = 1,
              progress: Callable[[str, dict[str, Any]], None] | None = None,
              cost: dict[str, float] | None = None,
@@ -347,7 +353,7 @@ def run_many(exp_ids: Sequence[str], quick: bool = False, seed: int = 0, figures
         n = len(exps[eid].part_keys(quick)) or 1
         return known.get(eid, math.inf) / n
     ctx = mp.get_context("fork")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_one_fit_thread) as pool:
         futures = {}
         for eid, key in sorted(tasks, key=lambda t: -expected(t)):  # stable: equal costs keep their order
             fut = (pool.submit(run_one, eid, quick, seed, figures) if key is None

@@ -52,7 +52,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from piezohybrid.ident.fitprogress import fit_bar, time_cap_check
-from piezohybrid.ident.normal import damped_solve
+from piezohybrid.ident.normal import damped_solve, fit_threads, worker_thread
 from piezohybrid.errors import (PiezoTypeError, PiezoValueError, require_choice,
                                require_finite, require_int, require_positive)
 
@@ -190,6 +190,14 @@ def _damping_diagonal(A: np.ndarray, damping: str) -> np.ndarray:
     dmax = float(d.max()) if d.size else 0.0
     floor = _DIAG_FLOOR * dmax if dmax > 0.0 else 1.0
     return np.maximum(d, floor)
+
+
+def _trial(cost_fn, p, A, g, mu, d):
+    """A trial step at damping ``mu``: (step, p + step, its cost, inf where not finite)."""
+    step = _solve_damped(A, g, mu, d)
+    p_new = p + step
+    cost_new = float(cost_fn(p_new))
+    return step, p_new, cost_new if math.isfinite(cost_new) else np.inf
 
 
 def _solve_damped(A: np.ndarray, g: np.ndarray, mu: float, d: np.ndarray) -> np.ndarray:
@@ -331,16 +339,25 @@ def levenberg_marquardt_normal(
     **options
         ``max_iter``, ``mu0``, ``mu_increase``, ``mu_decrease``, ``tol``, ``callback``, ``mu_max``,
         ``damping``, ``progress``, by keyword, with the meanings and defaults of
-        :func:`levenberg_marquardt`.
+        :func:`levenberg_marquardt`; and ``parallel_trials`` (default False): with two fit threads
+        (:func:`~piezohybrid.ident.normal.fit_threads`) each trial step is evaluated beside the one a
+        rejection would try next (damping times ``mu_increase``), on the worker thread. The steps taken
+        and the result are those of one trial at a time; ``n_fev`` counts both. ``cost_fn`` must then be
+        safe to call from two threads at once (no shared scratch).
 
     Returns
     -------
     LMResult
     """
+    parallel = options.pop("parallel_trials", False)
+    if not isinstance(parallel, bool):
+        raise PiezoTypeError(f"parallel_trials: expected True or False, got {parallel!r}")
     unknown = sorted(set(options) - set(LM_DEFAULTS))
     if unknown:
-        raise PiezoTypeError(f"{unknown[0]}: expected one of the options {', '.join(LM_DEFAULTS)}, got an unknown option")
+        raise PiezoTypeError(f"{unknown[0]}: expected one of the options {', '.join(LM_DEFAULTS)}, "
+                             "parallel_trials, got an unknown option")
     opts = {**LM_DEFAULTS, **options}
+    pool = worker_thread() if parallel and fit_threads() > 1 else None
     max_iter, mu0, mu_increase, mu_decrease, tol, mu_max, damping = _validate_options(
         opts["max_iter"], opts["mu0"], opts["mu_increase"], opts["mu_decrease"], opts["tol"], opts["callback"],
         opts["mu_max"], opts["damping"])
@@ -379,12 +396,22 @@ def levenberg_marquardt_normal(
         d = _damping_diagonal(A, damping)
         accepted = False
         while mu <= mu_max:
-            step = _solve_damped(A, g, mu, d)
-            p_new = p + step
-            cost_new = float(cost_fn(p_new))
-            n_fev += 1
-            if not math.isfinite(cost_new):
-                cost_new = np.inf
+            if pool is not None and mu * mu_increase <= mu_max:
+                # the trial a rejection would take next, on the worker meanwhile (the same steps either way)
+                ahead = pool.submit(_trial, cost_fn, p, A, g, mu * mu_increase, d)
+                try:
+                    step, p_new, cost_new = _trial(cost_fn, p, A, g, mu, d)
+                finally:
+                    nxt = ahead.result()
+                n_fev += 2
+                if cost_new < cost:
+                    accepted = True
+                    break
+                mu *= mu_increase
+                step, p_new, cost_new = nxt
+            else:
+                step, p_new, cost_new = _trial(cost_fn, p, A, g, mu, d)
+                n_fev += 1
             if cost_new < cost:
                 accepted = True
                 break

@@ -13,7 +13,7 @@ run), so a one-step fit whose free run diverges is a valid starting point
 (multiple shooting).
 
 The Jacobian comes from forward sensitivities carried along the prediction in
-one compiled pass (:func:`_sensitivity_pass`: the NARX step of
+one compiled pass (:func:`_sensitivity_rows`, a chunk of rows at a time: the NARX step of
 :mod:`piezohybrid.ident.kernel` with the map's gradient,
 :func:`~piezohybrid.ident.kernel.map_gradient`, in place of the map), or by
 forward differences, one compiled simulation per parameter (parallel over
@@ -27,17 +27,17 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Mapping, NamedTuple, Sequence
 
 import numpy as np
 from numba import njit, prange
 
 from piezohybrid.errors import PiezoValueError, require_choice, require_int, require_positive
-from piezohybrid.ident.kernel import (PAR_BOX, PAR_FSPEC, PAR_MAP, PAR_SPEC, PAR_XNORM, PAR_YNORM, box_clip,
-                                      map_gradient, measured_history, measured_push, narx_regressor, narx_run,
-                                      pack_params)
+from piezohybrid.ident.kernel import (PAR_BOX, PAR_FSPEC, PAR_MAP, PAR_SPEC, PAR_STATE_SIZE, PAR_XNORM, PAR_YNORM,
+                                      box_clip, map_gradient, measured_history, measured_push, narx_regressor,
+                                      narx_run, pack_params)
 from piezohybrid.ident.lm import LMProgress, levenberg_marquardt_normal, lm_progress
-from piezohybrid.ident.normal import normal_add_block, symmetrize
+from piezohybrid.ident.normal import TILE_ROWS, NormalPipeline, chunk_flush, chunk_store
 from piezohybrid.ident.narx import NarxModel, fitted_model, record_lists
 from piezohybrid.ident.regressors import build_regressors, normaliser_apply, regressor_push_output, stack_exog
 
@@ -83,16 +83,51 @@ def _fd_jacobian_kernel(params, idx, steps, r0, U, Y, E, starts, first, horizon,
             J[m, c] = (col[m] - r0[m]) / steps[c]
 
 
-@njit(cache=True, nogil=True)
-def _sensitivity_pass(params, U, Y, E, starts, first, horizon, J, A, Jr, JT, rb):
-    """d res / d theta of :func:`_residuals_kernel` by forward sensitivities, one pass (every map).
+class SensitivityData(NamedTuple):
+    """The records of a refinement as one sensitivity pass reads them: ``U``, ``Y`` (n,), ``E`` (n, n_exog)
+    concatenated, record r at ``starts[r]:starts[r + 1]``, ``first`` initial samples each [their units],
+    the reset interval ``horizon`` [samples] (0: free run)."""
 
-    Where the rows go: with ``J`` of shape (n_res, n_theta) every row is stored there (the
-    dense Jacobian, for tests and small problems); otherwise (``J`` of shape (0, n_theta))
-    the rows are gathered ``JT.shape[1]`` at a time, transposed, in ``JT`` with their
-    residuals in ``rb`` and added to the normal equations ``A = J^T J``, ``Jr = J^T res``
-    (:func:`~piezohybrid.ident.normal.normal_add_block`), so the Jacobian is never held.
-    Returns the cost ``0.5 * sum(res^2)`` of the pass [output units squared].
+    U: np.ndarray
+    Y: np.ndarray
+    E: np.ndarray
+    starts: np.ndarray
+    first: int
+    horizon: int
+
+
+class SensitivityState(NamedTuple):
+    """Where a sensitivity pass stands between two chunks of rows (:func:`_sensitivity_rows`).
+
+    ``pos`` int64 (4,): record, next sample, head of the output ring, whether the record has started;
+    ``cost`` (1,): sum of squared residuals so far [output units squared]; ``S`` (ly, P): the
+    sensitivities of the output ring; ``s_cand``, ``s_yex``, ``snew``, ``dfdq`` (P,); ``dfdphi``,
+    ``inside`` (n_features,); ``sim``, ``true_state`` (state size,): the simulated and measured NARX states;
+    ``tile`` (TILE_ROWS, P): the rows :func:`~piezohybrid.ident.normal.chunk_store` stages.
+    """
+
+    pos: np.ndarray
+    cost: np.ndarray
+    S: np.ndarray
+    s_cand: np.ndarray
+    s_yex: np.ndarray
+    snew: np.ndarray
+    dfdq: np.ndarray
+    dfdphi: np.ndarray
+    inside: np.ndarray
+    sim: np.ndarray
+    true_state: np.ndarray
+    tile: np.ndarray
+
+
+@njit(cache=True, nogil=True)
+def _sensitivity_rows(params, data, st, JTs, rs):
+    """The next rows of d res / d theta of :func:`_residuals_kernel` by forward sensitivities (every map).
+
+    Writes up to ``JTs.shape[0] * JTs.shape[2]`` rows: row q of the chunk, transposed, in
+    ``JTs[q // B, :, q % B]`` and its residual in ``rs[q // B, q % B]`` (B = ``JTs.shape[2]``), as
+    :func:`~piezohybrid.ident.normal.normal_add_chunk` reads them; continues the pass where ``st``
+    (:class:`SensitivityState`) stands and returns the rows written (fewer only at its end).
 
     Along the prediction the sensitivity of every fed-back output is carried:
     d y^(k) / d theta = (d f / d theta + sum_i d f / d phi_i * scale_i * S_i) / a,
@@ -115,36 +150,29 @@ def _sensitivity_pass(params, U, Y, E, starts, first, horizon, J, A, Jr, JT, rb)
     ry = int(ispec[1])
     use_uex = int(ispec[3]) != 0
     use_yex = int(ispec[4]) != 0
-    nf = int(ispec[6])
     e = int(ispec[7])
     ly = int(ispec[9])
     off_ext = int(ispec[10])
     j_yex = n_u + ry + (1 if use_uex else 0)
-    P = J.shape[1]
-    dense = J.shape[0] > 0
-    B = JT.shape[1]
-    if not dense:
-        A[:, :] = 0.0
-        Jr[:] = 0.0
+    U, Y, E, starts, first, horizon = data.U, data.Y, data.E, data.starts, data.first, data.horizon
+    S, s_cand, s_yex, snew, dfdq = st.S, st.s_cand, st.s_yex, st.snew, st.dfdq
+    dfdphi, inside, sim, true_state = st.dfdphi, st.inside, st.sim, st.true_state
+    P = snew.shape[0]
+    cap = JTs.shape[0] * JTs.shape[2]
+    rec, k, head = st.pos[0], st.pos[1], st.pos[2]
+    cost = st.cost[0]
     nb = 0
-    cost = 0.0
-    S = np.zeros((ly, P))  # sensitivities of the output buffer: lag i (0 newest) in row (head + i) % ly
-    head = 0
-    s_cand = np.zeros(P)
-    s_yex = np.zeros(P)
-    snew = np.empty(P)
-    dfdphi = np.empty(nf)
-    dfdq = np.empty(P)
-    inside = np.ones(nf)
-    row = 0
-    for rec in range(starts.shape[0] - 1):
+    while rec < starts.shape[0] - 1 and nb < cap:
         a0, b0 = starts[rec], starts[rec + 1]
-        true_state = measured_history(params, U[a0:b0], Y[a0:b0], E[a0:b0], first)
-        sim = true_state.copy()
-        S[:, :] = 0.0
-        s_cand[:] = 0.0
-        s_yex[:] = 0.0
-        for k in range(a0 + first, b0):
+        if st.pos[3] == 0:  # the record starts: its measured initial samples, no sensitivity yet
+            true_state[:] = measured_history(params, U[a0:b0], Y[a0:b0], E[a0:b0], first)
+            sim[:] = true_state
+            S[:, :] = 0.0
+            s_cand[:] = 0.0
+            s_yex[:] = 0.0
+            k = a0 + first
+            st.pos[3] = 1
+        while k < b0 and nb < cap:
             if horizon > 0 and (k - a0 - first) % horizon == 0:
                 sim[:] = true_state
                 S[:, :] = 0.0
@@ -172,18 +200,8 @@ def _sensitivity_pass(params, U, Y, E, starts, first, horizon, J, A, Jr, JT, rb)
             cost += r * r
             for c in range(P):
                 S[head, c] = snew[c]
-            if dense:
-                for c in range(P):
-                    J[row, c] = snew[c]
-            else:
-                for c in range(P):
-                    JT[c, nb] = snew[c]
-                rb[nb] = r
-                nb += 1
-                if nb == B:
-                    normal_add_block(JT, rb, nb, A, Jr)
-                    nb = 0
-            row += 1
+            chunk_store(JTs, rs, st.tile, nb, snew, r)
+            nb += 1
             ext = sim[off_ext:off_ext + 10]
             was_started = ext[0]
             cand_at = ext[4]
@@ -200,11 +218,14 @@ def _sensitivity_pass(params, U, Y, E, starts, first, horizon, J, A, Jr, JT, rb)
                     s_cand[:] = S[(head + e - 1) % ly]
             if horizon > 0:
                 measured_push(params, true_state, U[k], Y[k], E[k])
-    if not dense:
-        if nb > 0:
-            normal_add_block(JT, rb, nb, A, Jr)
-        symmetrize(A)
-    return 0.5 * cost
+            k += 1
+        if k >= b0:
+            rec += 1
+            st.pos[3] = 0
+    chunk_flush(JTs, st.tile, nb)
+    st.pos[0], st.pos[1], st.pos[2] = rec, k, head
+    st.cost[0] = cost
+    return nb
 
 
 # ---------------------------------------------------------------------------
@@ -252,28 +273,42 @@ class _Problem:
         self.first = first
         self.n_res = int(self.U.size - first * (len(starts) - 1))
         self.params0 = pack_params(model, None if lo is None else (lo, hi))
-        self.scratch = np.empty(self.U.size)
         self.n_theta = int(model.estimator_.refinable_indices().size)
+        self._pipe = None  # (block, threads), NormalPipeline: its buffers and thread balance kept between passes
 
     def residuals(self, flat: np.ndarray, horizon: int) -> np.ndarray:
+        """The simulation errors at the packed parameters ``flat`` (safe to call from two threads at once)."""
         res = np.empty(self.n_res)
-        _residuals_kernel(flat, self.U, self.Y, self.E, self.starts, self.first, horizon, self.scratch, res)
+        _residuals_kernel(flat, self.U, self.Y, self.E, self.starts, self.first, horizon, np.empty(self.U.size), res)
         return res
+
+    def _pass(self, flat, horizon):
+        """A sensitivity pass at the packed parameters ``flat``: ``produce(JTs, rs)`` for a chunk at a time, and
+        its state (:class:`SensitivityState`, holding the pass's cost when it is done)."""
+        P, ly = self.n_theta, int(flat[int(flat[PAR_SPEC]) + 9])
+        nf, ns = int(flat[int(flat[PAR_SPEC]) + 6]), int(flat[PAR_STATE_SIZE])
+        st = SensitivityState(np.zeros(4, dtype=np.int64), np.zeros(1), np.zeros((ly, P)), np.zeros(P), np.zeros(P),
+                              np.empty(P), np.empty(P), np.empty(nf), np.ones(nf), np.zeros(ns), np.zeros(ns),
+                              np.empty((TILE_ROWS, P)))
+        data = SensitivityData(self.U, self.Y, self.E, self.starts, int(self.first), int(horizon))
+        return (lambda JTs, rs: _sensitivity_rows(flat, data, st, JTs, rs)), st
 
     def sensitivity_jacobian(self, flat, horizon):
         """d res / d theta by forward sensitivities (every map), the dense (n_res, n_theta) matrix."""
-        J = np.zeros((self.n_res, self.n_theta))
-        e2, e1 = np.empty((0, 0)), np.empty(0)
-        _sensitivity_pass(flat, self.U, self.Y, self.E, self.starts, self.first, horizon, J, e2, e1, e2, e1)
-        return J
+        produce, _ = self._pass(flat, horizon)
+        JTs, rs = np.zeros((1, self.n_theta, max(self.n_res, 1))), np.zeros((1, max(self.n_res, 1)))
+        produce(JTs, rs)
+        return np.ascontiguousarray(JTs[0, :, :self.n_res].T)
 
-    def sensitivity_normal(self, flat, horizon, block=NORMAL_BLOCK):
-        """``(A, g, cost)``: J^T J, J^T res and 0.5 sum res^2 by forward sensitivities, formed blockwise."""
-        P = self.n_theta
-        A, g = np.empty((P, P)), np.empty(P)
-        cost = _sensitivity_pass(flat, self.U, self.Y, self.E, self.starts, self.first, horizon,
-                                 np.empty((0, P)), A, g, np.empty((P, block)), np.empty(block))
-        return A, g, cost
+    def sensitivity_normal(self, flat, horizon, block=NORMAL_BLOCK, threads=None):
+        """``(A, g, cost)``: J^T J, J^T res and 0.5 sum res^2 by forward sensitivities, formed blockwise
+        (:class:`~piezohybrid.ident.normal.NormalPipeline`: on one or two threads, the same bits)."""
+        key = (int(block), threads)
+        if self._pipe is None or self._pipe[0] != key:
+            self._pipe = (key, NormalPipeline(self.n_theta, block, threads=threads))
+        produce, st = self._pass(flat, horizon)
+        A, g = self._pipe[1].run(produce)
+        return A, g, 0.5 * float(st.cost[0])
 
     def jacobian(self, flat, idx, r0, horizon, rel_step):
         steps = rel_step * np.maximum(np.abs(flat[idx]), 1.0)
@@ -558,7 +593,7 @@ def refine_output_error(model: NarxModel, u, y, exog=None, *, horizons: Sequence
                 report(LMProgress(k, total, info.cost, el, el / k * (total - k)))
 
             res = levenberg_marquardt_normal(cost_fn, normal_fn, flat[idx], max_iter=max_iter, tol=tol,
-                                             callback=callback, progress=stage_report)
+                                             callback=callback, progress=stage_report, parallel_trials=use_sens)
             done["iters"] += int(res.n_iter)
             flat[idx] = res.p
             r_start.append(c0)

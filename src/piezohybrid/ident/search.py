@@ -93,6 +93,10 @@ MAX_ROUNDS = 3
 ROUND0_CANDIDATES = 10
 #: No candidate's cap exceeds this share of the time budget (a later round's fit on more data gets a larger cap).
 MAX_CAP_SHARE = 0.25
+#: Refinement iterations per stage of a candidate, at most (scaled by its share of the data in the early rounds):
+#: half of a semi-linear ``identify``'s default (workflow.SEMILINEAR_REFINE_ITER), for the search ranks hundreds of
+#: structures within its budget and a refined fit is its costliest candidate; the other maps' 30 are kept.
+SEARCH_REFINE_ITER = 80
 
 
 def default_grid() -> dict:
@@ -342,7 +346,7 @@ def search(us, ys, *, dt: float, budget_s: float | None = None, max_candidates: 
         k0 = n_train - int(round(n_train * frac))
         o = cands[i]
         o = replace(o, holdout=n_val / (n_fit - k0), epochs=max(2, int(round(o.epochs * frac))),
-                    refine_iter=max(3, int(round(refine_iterations(o) * frac))))
+                    refine_iter=max(3, int(round(min(refine_iterations(o), SEARCH_REFINE_ITER) * frac))))
         # the time cap of the round whose data it fits (the last round's for a fit on the whole training part),
         # never past the hard end
         cap = None if caps is None else max(1e-3, min(caps[levels - 1 if full[i] else rnd],

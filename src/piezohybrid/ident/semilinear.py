@@ -38,8 +38,8 @@ Training: Levenberg-Marquardt batch training on the normalised mean-square error
 exact Jacobian, ``damping="levenberg"`` (``mu I``, as MATLAB's ``trainlm``). One LM iteration
 is one epoch. The normal equations ``J^T J``, ``J^T r`` are formed in compiled code, 128 rows
 of the Jacobian at a time (:func:`semilinear_normal`: :func:`semilinear_gradient`, the one
-network kernel, on the unit flat layout of :func:`unit_flat`, then
-:func:`~piezohybrid.ident.normal.normal_add_block`), so the (n_samples, n_theta) Jacobian is
+network kernel, on the unit flat layout of :func:`unit_flat`, a chunk of blocks at a time
+through :class:`~piezohybrid.ident.normal.NormalPipeline`), so the (n_samples, n_theta) Jacobian is
 never held (:func:`semilinear_jacobian` stays as the dense NumPy reference). With validation
 data (or a held-out tail, ``validation_fraction``, or a ``monitor`` such as the NARX model's
 free-run error on held-out records), training stops after ``patience`` epochs without a new
@@ -78,6 +78,7 @@ import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -91,7 +92,7 @@ from piezohybrid.errors import (
 )
 from piezohybrid.ident.arx import check_matrix, check_target
 from piezohybrid.ident.lm import levenberg_marquardt_normal, lm_progress
-from piezohybrid.ident.normal import normal_add_block, symmetrize
+from piezohybrid.ident.normal import TILE_ROWS, NormalPipeline, chunk_flush, chunk_store
 
 __all__ = [
     "SEMILINEAR_KIND",
@@ -405,36 +406,57 @@ def semilinear_cost(params_flat, X, t):
     return 0.5 * c
 
 
+class OneStepPass(NamedTuple):
+    """Where a pass over the rows of the one-step Jacobian stands between chunks (:func:`semilinear_rows`):
+    ``pos`` int64 (1,) the next row, ``cost`` (1,) the sum of squared residuals so far [unit of y squared],
+    ``dfdphi`` (n_features,) and ``dfdq`` (n_theta,) scratch, ``tile`` (TILE_ROWS, n_theta) the rows
+    :func:`~piezohybrid.ident.normal.chunk_store` stages."""
+
+    pos: np.ndarray
+    cost: np.ndarray
+    dfdphi: np.ndarray
+    dfdq: np.ndarray
+    tile: np.ndarray
+
+
 @njit(cache=True, nogil=True)
-def semilinear_normal(params_flat, X, t, A, g, block):
-    """Normal equations of the one-step fit, blockwise: ``A = J^T J``, ``g = J^T r``; returns the cost.
+def semilinear_rows(params_flat, X, t, st, JTs, rs):
+    """The next rows of the one-step fit's Jacobian and residuals, in the chunk layout of
+    :func:`~piezohybrid.ident.normal.normal_add_chunk` (row q: ``JTs[q // B, :, q % B]``, ``rs[q // B, q % B]``).
 
     ``r_k = f(X_k) - t_k`` and ``J_kc = d f(X_k) / d theta_c`` (theta the network weights,
-    :func:`semilinear_gradient`'s ``dfdq``) [unit of y per unit of theta]. The Jacobian is
-    formed ``block`` rows at a time and each block is added to ``A`` and ``g``
-    (:func:`~piezohybrid.ident.normal.normal_add_block`), so the full (n_samples, n_theta)
-    matrix is never held.
+    :func:`semilinear_gradient`'s ``dfdq``) [unit of y per unit of theta]. Continues from ``st``
+    (:class:`OneStepPass`); returns the rows written (fewer than the chunk holds only at the end).
     """
-    nq = A.shape[0]
-    N = X.shape[0]
-    JT = np.empty((nq, block))
-    rb = np.empty(block)
-    dfdq = np.empty(nq)
-    dfdphi = np.empty(X.shape[1])
-    A[:, :] = 0.0
-    g[:] = 0.0
-    cost = 0.0
-    for a in range(0, N, block):
-        m = min(block, N - a)
-        for i in range(m):
-            r = semilinear_gradient(params_flat, X[a + i], dfdphi, dfdq) - t[a + i]
-            rb[i] = r
-            cost += r * r
-            for c in range(nq):
-                JT[c, i] = dfdq[c]
-        normal_add_block(JT, rb, m, A, g)
-    symmetrize(A)
-    return 0.5 * cost
+    B = JTs.shape[2]
+    a = st.pos[0]
+    m = min(JTs.shape[0] * B, X.shape[0] - a)
+    cost = st.cost[0]
+    for q in range(m):
+        r = semilinear_gradient(params_flat, X[a + q], st.dfdphi, st.dfdq) - t[a + q]
+        cost += r * r
+        chunk_store(JTs, rs, st.tile, q, st.dfdq, r)
+    chunk_flush(JTs, st.tile, m)
+    st.pos[0] = a + m
+    st.cost[0] = cost
+    return m
+
+
+def semilinear_normal(params_flat, X, t, A, g, block, pipeline: NormalPipeline | None = None) -> float:
+    """Normal equations of the one-step fit, blockwise: ``A = J^T J``, ``g = J^T r`` written in place; returns
+    the cost ``0.5 sum r^2`` [unit of y squared].
+
+    The Jacobian (:func:`semilinear_rows`) is formed and added ``block`` rows at a time
+    (:class:`~piezohybrid.ident.normal.NormalPipeline`, one given to keep its buffers between calls, on one or
+    two threads with the same bits), so the full (n_samples, n_theta) matrix is never held.
+    """
+    pipe = NormalPipeline(A.shape[0], block) if pipeline is None else pipeline
+    st = OneStepPass(np.zeros(1, dtype=np.int64), np.zeros(1), np.empty(X.shape[1]), np.empty(A.shape[0]),
+                     np.empty((TILE_ROWS, A.shape[0])))
+    An, gn = pipe.run(lambda JTs, rs: semilinear_rows(params_flat, X, t, st, JTs, rs))
+    A[:, :] = An
+    g[:] = gn
+    return 0.5 * float(st.cost[0])
 
 
 # ----------------------------------------------------------------------------- early stopping
@@ -487,10 +509,14 @@ def _train(theta0, Xn, yn, val_fn, nl, ns, max_epochs, patience, mu0, y_half, pr
         return flat
 
     def cost_fn(theta):
-        return semilinear_cost(at(theta), Xn, yn)
+        f = flat.copy()  # its own copy: two trial steps may run at once (parallel_trials)
+        f[off:] = theta
+        return semilinear_cost(f, Xn, yn)
+
+    pipe = NormalPipeline(nq, NORMAL_BLOCK)
 
     def normal_fn(theta):
-        semilinear_normal(at(theta), Xn, yn, A, g, NORMAL_BLOCK)
+        semilinear_normal(at(theta), Xn, yn, A, g, NORMAL_BLOCK, pipe)
         return A, g
 
     def val_rmse(theta):
@@ -517,7 +543,7 @@ def _train(theta0, Xn, yn, val_fn, nl, ns, max_epochs, patience, mu0, y_half, pr
         return False
 
     res = levenberg_marquardt_normal(cost_fn, normal_fn, theta0, max_iter=max_epochs, mu0=mu0,
-                                     callback=callback, damping="levenberg", progress=progress)
+                                     callback=callback, damping="levenberg", progress=progress, parallel_trials=True)
     return {
         "params": stopper.best_params if has_val else res.p,
         "best_epoch": stopper.best_epoch if has_val else res.n_iter,

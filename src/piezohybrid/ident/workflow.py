@@ -47,12 +47,13 @@ SEMILINEAR_WORK = 2e11
 #: ... but never fewer epochs than this.
 SEMILINEAR_MIN_EPOCHS = 20
 #: Refinement iterations per stage when ``refine_iter`` is not given: refine_output_error's five stages
-#: (the other maps, and the semi-linear fit without early stopping) and the semi-linear fit's two stages. On
-#: 40,000 samples with 15 regressors and 20 neurons (benchmarks/README.md, quiet 2-core machine) 20, 40 and
-#: 80 gave held-out free-run RMSE 0.212, 0.201, 0.181 in 25, 37, 55 s (the whole-part fit: 0.172 in 131 s);
-#: 80 is the most that stays under a minute there.
+#: (the other maps, and the semi-linear fit without early stopping) and the semi-linear fit's two stages (each
+#: ends sooner when the held-out free run stops improving). On 40,000 samples with 15 regressors and 20 neurons
+#: (benchmarks/README.md, quiet 2-core machine, two fit threads) 80, 140 and 160 gave held-out free-run RMSE
+#: 0.181, 0.172, 0.171 (the whole-part fit: 0.172); 160 is the fewest that matches the whole-part fit there,
+#: and stays under a minute.
 REFINE_ITER = 30
-SEMILINEAR_REFINE_ITER = 80
+SEMILINEAR_REFINE_ITER = 160
 
 
 @dataclass
