@@ -49,8 +49,9 @@ from pathlib import Path
 import numpy as np
 
 from piezohybrid.ident import benchmarks as bm
-from piezohybrid.ident.search import TABLE_COLUMNS, _candidates, _row, default_grid, held_out_metrics, search
-from piezohybrid.ident.workflow import IdentifyOptions, identify_trace
+from piezohybrid.ident.search import (SEARCH_REFINE_ITER, TABLE_COLUMNS, _candidates, _row, default_grid,
+                                     held_out_metrics, search)
+from piezohybrid.ident.workflow import IdentifyOptions, identify_trace, refine_iterations
 
 HERE = Path(__file__).resolve().parent
 VALIDATION = 0.3  # ident.search's default
@@ -119,7 +120,9 @@ def long_search(ds: dict, cap_s: float, log) -> tuple[list, dict]:
         row["round"] = 0
         t0 = time.perf_counter()
         try:
-            model, met = identify_trace(u[:n_fit], y[:n_fit], dt, replace(o, holdout=VALIDATION))
+            # the refinement iterations of the search's last round (ident.search.SEARCH_REFINE_ITER)
+            o = replace(o, holdout=VALIDATION, refine_iter=min(refine_iterations(o), SEARCH_REFINE_ITER))
+            model, met = identify_trace(u[:n_fit], y[:n_fit], dt, o)
             row.update(one_step_rmse=_f(met["one_step"]["rmse"]), free_run_rmse=_f(met["free_run"]["rmse"]),
                        free_run_nrmse=_f(met["free_run"]["nrmse"]))
             tm = held_out_metrics(model, u, y, n_fit)  # as ident.search tests its choice

@@ -2,6 +2,7 @@
 threads must have the bits of one thread, and both must equal the dense products computed by NumPy."""
 import math
 import multiprocessing as mp
+import threading
 
 import numpy as np
 import pytest
@@ -164,3 +165,27 @@ def test_a_forked_child_gets_its_own_worker_thread():
         proc.kill()
         pytest.fail("the forked child's pipeline did not finish")
     assert proc.exitcode == 0 and math.isclose(parent.recv(), float((J[:, 0] ** 2).sum()), rel_tol=1e-12)
+
+
+def _main_thread_only(cost):
+    """A cost that fails when called from any thread but the main one (the trial evaluated ahead)."""
+    def fn(p):
+        if threading.current_thread() is not threading.main_thread():
+            raise RuntimeError("trial ahead")
+        return cost(p)
+    return fn
+
+
+def test_an_error_of_a_trial_ahead_is_raised_only_if_that_trial_is_reached(monkeypatch):
+    monkeypatch.setenv("PIEZOHYBRID_FIT_THREADS", "2")
+    cost = lambda p: 0.5 * float(p @ p)  # noqa: E731
+    # exact normal equations: every first trial lowers the cost, the trial ahead is never needed
+    exact = lambda p: (np.eye(1), p.copy())  # noqa: E731
+    a = levenberg_marquardt_normal(cost, exact, [3.0], max_iter=6)
+    b = levenberg_marquardt_normal(_main_thread_only(cost), exact, [3.0], max_iter=6, parallel_trials=True)
+    np.testing.assert_array_equal(a.history, b.history)
+    # a curvature 100 times too small: the first trials overshoot and are rejected, the trial ahead is needed
+    flat = lambda p: (0.01 * np.eye(1), p.copy())  # noqa: E731
+    assert levenberg_marquardt_normal(cost, flat, [3.0], max_iter=3).n_fev > 4
+    with pytest.raises(RuntimeError, match="trial ahead"):
+        levenberg_marquardt_normal(_main_thread_only(cost), flat, [3.0], max_iter=3, parallel_trials=True)

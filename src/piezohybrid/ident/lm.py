@@ -200,6 +200,14 @@ def _trial(cost_fn, p, A, g, mu, d):
     return step, p_new, cost_new if math.isfinite(cost_new) else np.inf
 
 
+def _trial_or_error(cost_fn, p, A, g, mu, d):
+    """:func:`_trial`, or the exception it raised (a trial evaluated ahead that may never be needed)."""
+    try:
+        return _trial(cost_fn, p, A, g, mu, d)
+    except Exception as exc:  # noqa: BLE001 - handed to the caller, raised if the trial is reached
+        return exc
+
+
 def _solve_damped(A: np.ndarray, g: np.ndarray, mu: float, d: np.ndarray) -> np.ndarray:
     """Solve ``(A + mu diag(d)) dp = -g`` (compiled Cholesky, falling back to lstsq)."""
     A = np.ascontiguousarray(A)
@@ -398,7 +406,7 @@ def levenberg_marquardt_normal(
         while mu <= mu_max:
             if pool is not None and mu * mu_increase <= mu_max:
                 # the trial a rejection would take next, on the worker meanwhile (the same steps either way)
-                ahead = pool.submit(_trial, cost_fn, p, A, g, mu * mu_increase, d)
+                ahead = pool.submit(_trial_or_error, cost_fn, p, A, g, mu * mu_increase, d)
                 try:
                     step, p_new, cost_new = _trial(cost_fn, p, A, g, mu, d)
                 finally:
@@ -408,6 +416,8 @@ def levenberg_marquardt_normal(
                     accepted = True
                     break
                 mu *= mu_increase
+                if isinstance(nxt, BaseException):  # raised only now that one trial at a time would reach it
+                    raise nxt
                 step, p_new, cost_new = nxt
             else:
                 step, p_new, cost_new = _trial(cost_fn, p, A, g, mu, d)
