@@ -189,3 +189,12 @@ def test_an_error_of_a_trial_ahead_is_raised_only_if_that_trial_is_reached(monke
     assert levenberg_marquardt_normal(cost, flat, [3.0], max_iter=3).n_fev > 4
     with pytest.raises(RuntimeError, match="trial ahead"):
         levenberg_marquardt_normal(_main_thread_only(cost), flat, [3.0], max_iter=3, parallel_trials=True)
+
+
+def test_pipeline_sizes_its_chunks_and_threads_from_the_pass(monkeypatch):
+    monkeypatch.setenv("PIEZOHYBRID_FIT_THREADS", "2")
+    small, large = NormalPipeline(4, 8, rows=100), NormalPipeline(300, 128, rows=32000)
+    assert small.threads == 1 and small.capacity == 2 * 8  # ceil(100 / 64) blocks; too little work to share
+    assert large.threads == 2 and large.capacity == 32 * 128  # an eighth of the rows, at most CHUNK_BLOCKS blocks
+    assert NormalPipeline(300, 128, rows=3000).capacity == 3 * 128
+    assert NormalPipeline(4, 8, rows=100, threads=2).threads == 2  # an explicit count is kept

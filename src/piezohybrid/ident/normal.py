@@ -38,12 +38,16 @@ from numba import njit
 from piezohybrid.errors import PiezoValueError
 
 __all__ = ["normal_add_block", "normal_add_chunk", "symmetrize", "damped_solve", "NormalPipeline", "fit_threads", "worker_thread",
-           "chunk_store", "chunk_flush", "CHUNK_BLOCKS", "TILE_ROWS"]
+           "chunk_store", "chunk_flush", "CHUNK_BLOCKS", "TILE_ROWS",
+           "MIN_SHARED_WORK"]
 
 #: Blocks per chunk of a :class:`NormalPipeline` (32 blocks of 128 rows: 4096 rows, 11.7 MB at 358 parameters).
 CHUNK_BLOCKS = 32
 #: Rows a producer stages before writing them into a chunk (:func:`chunk_store`).
 TILE_ROWS = 8
+#: Passes of fewer rows x parameters^2 run on one thread (one-step passes, chunks of an eighth of the rows:
+#: 600 rows of 43 parameters took 0.30 ms on one thread and 0.43 ms on two; 1,800 rows of 133, 2.75 and 2.42 ms).
+MIN_SHARED_WORK = 5e6
 
 
 @njit(cache=True, nogil=True, fastmath=True)
@@ -278,8 +282,13 @@ class NormalPipeline:
         Parameters (columns of J).
     block : int
         Rows per block (:func:`normal_add_block`); a chunk is ``chunk_blocks`` blocks.
+    chunk_blocks : int, optional
+        Blocks per chunk; default: about an eighth of ``rows``, at most :data:`CHUNK_BLOCKS`.
     threads : int, optional
-        1 or 2 (default :func:`fit_threads`). The result does not depend on it (module docstring).
+        1 or 2 (default :func:`fit_threads`, or 1 for a pass of fewer than :data:`MIN_SHARED_WORK`
+        rows x n^2). The result does not depend on it (module docstring).
+    rows : int, optional
+        Rows of a pass, if known (sizes the chunks).
 
     :meth:`run` calls ``produce(JTs, rs)``, which writes the next rows of J (``JTs`` (chunk_blocks, n, block),
     transposed per block, as :func:`normal_add_chunk` reads them) and their residuals (``rs``) and returns how
@@ -287,11 +296,18 @@ class NormalPipeline:
     chunk's row pairs follows the times of the pass before, so the producer and the worker finish together.
     """
 
-    def __init__(self, n: int, block: int, chunk_blocks: int = CHUNK_BLOCKS, threads: int | None = None):
+    def __init__(self, n: int, block: int, chunk_blocks: int | None = None, threads: int | None = None,
+                 rows: int | None = None):
         self.n, self.block = int(n), int(block)
-        self.threads = fit_threads() if threads is None else int(threads)
-        if self.threads not in (1, 2):
+        if threads is not None and int(threads) not in (1, 2):
             raise PiezoValueError(f"threads: expected 1 or 2, got {threads!r}")
+        if threads is None:
+            # a pass too small to share: the threads' hand-overs would cost more than they save
+            small = rows is not None and float(rows) * self.n * self.n < MIN_SHARED_WORK
+            threads = 1 if small else fit_threads()
+        self.threads = int(threads)
+        if chunk_blocks is None:  # about 8 chunks a pass, so filling and adding overlap, at most CHUNK_BLOCKS
+            chunk_blocks = CHUNK_BLOCKS if rows is None else min(CHUNK_BLOCKS, max(1, -(-int(rows) // (8 * block))))
         shape = (int(chunk_blocks), self.n, self.block)
         self.bufs = [(np.empty(shape), np.empty(shape[::2])) for _ in range(self.threads)]
         self.capacity = shape[0] * self.block

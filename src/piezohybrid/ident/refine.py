@@ -305,7 +305,7 @@ class _Problem:
         (:class:`~piezohybrid.ident.normal.NormalPipeline`: on one or two threads, the same bits)."""
         key = (int(block), threads)
         if self._pipe is None or self._pipe[0] != key:
-            self._pipe = (key, NormalPipeline(self.n_theta, block, threads=threads))
+            self._pipe = (key, NormalPipeline(self.n_theta, block, threads=threads, rows=self.n_res))
         produce, st = self._pass(flat, horizon)
         A, g = self._pipe[1].run(produce)
         return A, g, 0.5 * float(st.cost[0])

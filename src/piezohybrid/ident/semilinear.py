@@ -450,7 +450,7 @@ def semilinear_normal(params_flat, X, t, A, g, block, pipeline: NormalPipeline |
     (:class:`~piezohybrid.ident.normal.NormalPipeline`, one given to keep its buffers between calls, on one or
     two threads with the same bits), so the full (n_samples, n_theta) matrix is never held.
     """
-    pipe = NormalPipeline(A.shape[0], block) if pipeline is None else pipeline
+    pipe = NormalPipeline(A.shape[0], block, rows=X.shape[0]) if pipeline is None else pipeline
     st = OneStepPass(np.zeros(1, dtype=np.int64), np.zeros(1), np.empty(X.shape[1]), np.empty(A.shape[0]),
                      np.empty((TILE_ROWS, A.shape[0])))
     An, gn = pipe.run(lambda JTs, rs: semilinear_rows(params_flat, X, t, st, JTs, rs))
@@ -513,7 +513,7 @@ def _train(theta0, Xn, yn, val_fn, nl, ns, max_epochs, patience, mu0, y_half, pr
         f[off:] = theta
         return semilinear_cost(f, Xn, yn)
 
-    pipe = NormalPipeline(nq, NORMAL_BLOCK)
+    pipe = NormalPipeline(nq, NORMAL_BLOCK, rows=Xn.shape[0])
 
     def normal_fn(theta):
         semilinear_normal(at(theta), Xn, yn, A, g, NORMAL_BLOCK, pipe)
