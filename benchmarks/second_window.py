@@ -3,9 +3,11 @@
 For the best ``top`` rows of ``search_exhaustive_<set>.csv`` (by the validation part, the last 30 % of the fit
 part), fit the candidate again on the first 50 % of the fit part and score its free run on the next 20 %
 (the training part's last two sevenths), with the search's refinement iterations. Prints both scores, their
-mean and the test error, and which candidate each rule chooses::
+mean and the test error, and which candidate each rule chooses (the validation part alone, the mean of
+both windows, the worse of them). With ``--front`` the second window is the
+first 30 % of the fit part instead, scored from rest after a fit on the rest of the fit part (95 % of it fitted)::
 
-    NUMBA_NUM_THREADS=1 PYTHONPATH=src python benchmarks/second_window.py duffing 12
+    NUMBA_NUM_THREADS=1 PYTHONPATH=src python benchmarks/second_window.py duffing 12 [--front]
 """
 from __future__ import annotations
 
@@ -17,14 +19,25 @@ from pathlib import Path
 
 import numpy as np
 
+from piezohybrid.ident.operators import OperatorModel, validate_operator_model
 from piezohybrid.ident.search import SEARCH_REFINE_ITER, _candidates, _structure, default_grid
+from piezohybrid.ident.validation import validate
 from piezohybrid.ident.workflow import IdentifyOptions, identify_trace, refine_iterations
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from search_exhaustive import HERE, dataset  # noqa: E402
 
 
-def main(name: str, top: int) -> None:
+def _front(o, u, y, dt, n_fit):
+    """The front window: fitted on the fit part after its first 30 %, scored on that first 30 % (from rest)."""
+    n_w = int(round(0.3 * n_fit))
+    model, _ = identify_trace(u[n_w:n_fit], y[n_w:n_fit], dt, replace(o, holdout=0.05))
+    if isinstance(model, OperatorModel):
+        return validate_operator_model(model, u[:n_w], y[:n_w])["free_run"]["rmse"]
+    return validate(model, u[:n_w], y[:n_w])["free_run"]["rmse"]
+
+
+def main(name: str, top: int, front: bool = False) -> None:
     ds = dataset(name)
     u, y, dt = ds["u"], ds["y"], ds["dt"]
     n_fit = int(round(u.size * (1.0 - ds["test"])))
@@ -38,8 +51,11 @@ def main(name: str, top: int) -> None:
         o = cands[r["structure"]]
         o = replace(o, holdout=0.2 / 0.7, refine_iter=min(refine_iterations(o), SEARCH_REFINE_ITER))
         try:
-            _, met = identify_trace(u[:n2], y[:n2], dt, o)
-            v2 = met["free_run"]["rmse"]
+            if front:
+                v2 = _front(o, u, y, dt, n_fit)
+            else:
+                _, met = identify_trace(u[:n2], y[:n2], dt, o)
+                v2 = met["free_run"]["rmse"]
         except Exception:  # noqa: BLE001 - a failed fit scores inf
             v2 = math.inf
         v1, te = float(r["free_run_rmse"]), float(r["test_free_run_rmse"])
@@ -48,9 +64,11 @@ def main(name: str, top: int) -> None:
               f"test {te:.5g}", flush=True)
     one = min(out, key=lambda t: t[1])
     two = min(out, key=lambda t: (t[1] + t[2]) / 2)
+    worst = min(out, key=lambda t: max(t[1], t[2]))
     print(f"by the validation part: {one[0]} (test {one[3]:.5g})")
     print(f"by the mean of both windows: {two[0]} (test {two[3]:.5g})")
+    print(f"by the worse of both windows: {worst[0]} (test {worst[3]:.5g})")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 12)
+    main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 12, "--front" in sys.argv[3:])
