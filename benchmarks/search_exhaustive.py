@@ -49,8 +49,8 @@ from pathlib import Path
 import numpy as np
 
 from piezohybrid.ident import benchmarks as bm
-from piezohybrid.ident.search import (SEARCH_REFINE_ITER, TABLE_COLUMNS, _candidates, _row, default_grid,
-                                     held_out_metrics, search)
+from piezohybrid.ident.search import (FINALISTS, SEARCH_REFINE_ITER, TABLE_COLUMNS, _candidates, _row, _structure,
+                                     default_grid, front_window_rmse, held_out_metrics, search)
 from piezohybrid.ident.workflow import IdentifyOptions, identify_trace, refine_iterations
 
 HERE = Path(__file__).resolve().parent
@@ -200,7 +200,7 @@ def _g(x, unit=""):
 
 def report_lines(names) -> list[str]:
     """Markdown rows: long search (coverage, best, its test error), auto (choice, test error), ratio, floor."""
-    out = ["| set | long search: fitted / grid (s) | best by validation | test RMSE | lowest test RMSE of the table | "
+    out = ["| set | long search: fitted / grid (s) | best (the search's rule) | test RMSE | lowest test RMSE of the table | "
            "auto: candidates (s) | auto's choice | test RMSE | auto / best | noise floor | best ARX test RMSE |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name in names:
@@ -223,9 +223,10 @@ def report_lines(names) -> list[str]:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dataset", choices=("wh", "duffing", "ch4", "stack", "all"))
-    p.add_argument("phase", choices=("long", "auto", "report", "summary"),
+    p.add_argument("phase", choices=("long", "auto", "report", "summary", "finalists"),
                    help="long: the long search; auto: identify --auto's search; report: the markdown table of the "
-                        "JSON files written (dataset 'all': every data set)")
+                        "JSON files written (dataset 'all': every data set); finalists: the long search's best "
+                        "FINALISTS by validation on the front window, and its best under the search's rule")
     p.add_argument("--cap", type=float, default=900.0, help="long: seconds (stops launching fits after them)")
     p.add_argument("--budget", type=float, default=AUTO_BUDGET_S, help="auto: search budget [s]")
     p.add_argument("--suffix", default="", help="auto: write search_auto_<set><suffix>.json (e.g. _before)")
@@ -242,6 +243,30 @@ def main(argv=None) -> int:
                                                         "elapsed_s")}
             rows = read_csv(HERE / f"search_exhaustive_{name}.csv")
             out["long_search"] = _summary_long(None, rows, cover)
+            path.write_text(json.dumps(out, indent=1) + "\n")
+        return 0
+    if args.phase == "finalists":  # the long search's choice under ident.search's rule (its front window)
+        for name in ["wh", "duffing", "ch4", "stack"] if args.dataset == "all" else [args.dataset]:
+            ds = dataset(name)
+            u, y = ds["u"], ds["y"]
+            n_fit = int(round(u.size * (1.0 - ds["test"])))
+            n_val = int(round(n_fit * VALIDATION))
+            base = IdentifyOptions(threshold=0.01 * float(np.ptp(u[:n_fit])))  # the search's one threshold
+            opts = {_structure(o): o for o in _candidates(default_grid(), base, seed=0)}
+            rows = [r for r in read_csv(HERE / f"search_exhaustive_{name}.csv") if r["free_run_rmse"] is not None]
+            finals = sorted(rows, key=_score)[:FINALISTS]
+            for r in finals:
+                r["front_window_rmse"] = front_window_rmse(opts[r["structure"]], u[:n_fit], y[:n_fit], ds["dt"], n_val)
+                log(f"{name}: front window: {r['structure']}: {r['front_window_rmse']:.6g}")
+            best = min(finals, key=lambda r: max(_score(r), r["front_window_rmse"]))
+            path = HERE / f"search_exhaustive_{name}.json"
+            out = json.loads(path.read_text())
+            ls = out["long_search"]
+            ls["front_window"] = {r["structure"]: _f(r["front_window_rmse"]) for r in finals}
+            ls["best_by_validation"], ls["best_by_validation_test_free_run_rmse"] = finals[0]["structure"], \
+                finals[0]["test_free_run_rmse"]
+            ls["best"], ls["best_val_free_run_rmse"] = best["structure"], best["free_run_rmse"]
+            ls["best_test_free_run_rmse"] = best["test_free_run_rmse"]
             path.write_text(json.dumps(out, indent=1) + "\n")
         return 0
     if args.phase == "report":

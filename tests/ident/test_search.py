@@ -1,4 +1,6 @@
 """ident.search: successive-halving structure search scored by free-run error on held-out validation data."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -110,7 +112,7 @@ def test_each_round_keeps_the_best_third_by_free_run_error_not_one_step():
     grid = dict(ARX_GRID, input_lags=(0, 1, 3, 7), output_lags=(1, 2, 4, 8))
     from piezohybrid.ident.search import EXTRAPOLATION_PENALTY
     lines = []
-    search(u, y, dt=DT, max_candidates=27, test=0.3, grid=grid, log=lines.append)
+    search(u, y, dt=DT, max_candidates=27, test=0.3, grid=grid, log=lines.append, front_window=False)
     pat = re.compile(r"round (\d+): (.+): one-step RMSE (\S+), free-run RMSE (\S+) \([^)]*\)"
                      r"(?:, outside the training range (\S+))?$")
     fits = [pat.match(x).groups() for x in lines]
@@ -157,7 +159,7 @@ def test_candidates_report_their_extrapolation_and_are_ranked_with_its_penalty()
     y = y + 0.05 * rng.standard_normal(u.size)
     grid = dict(ARX_GRID, input_lags=(0, 1, 3, 7), output_lags=(1, 2, 4, 8))
     lines = []
-    r = search(u, y, dt=DT, max_candidates=27, grid=grid, log=lines.append)
+    r = search(u, y, dt=DT, max_candidates=27, grid=grid, log=lines.append, front_window=False)
     pat = re.compile(r"round (\d+): (.+): one-step RMSE \S+, free-run RMSE (\S+) \(.*\), outside the training "
                      r"range (\S+)$")
     fits = [pat.match(x).groups() for x in lines]
@@ -186,7 +188,7 @@ def test_each_round_fits_three_times_the_data_of_the_one_before_up_to_the_whole_
     monkeypatch.setattr(sr, "identify_trace", spy)
     u, y, _ = _arx22(n=8000)  # 3920 training samples: three rounds, round 0 on a ninth (436 samples)
     grid = dict(ARX_GRID, input_lags=(0, 1, 3, 7), output_lags=(1, 2, 4, 8))
-    search(u, y, dt=DT, max_candidates=27, test=0.3, grid=grid,
+    search(u, y, dt=DT, max_candidates=27, test=0.3, grid=grid, front_window=False,
            log=lambda line: rounds.append(int(line.split(":")[0].split()[1])))
     # 27 candidates: 27 -> 9 -> 3, the data growing by 3 per round up to the whole training part in round 2
     per_round = {}
@@ -267,7 +269,7 @@ def test_round_0_fits_at_least_the_minimum_of_samples_and_short_records_get_fewe
     for n, rounds in ((1400, 1), (2100, 2)):  # training parts of 980 and 1470 samples (validation 0.3)
         sizes.clear()
         u, y, _ = _arx22(n=n)
-        r = search(u, y, dt=DT, max_candidates=27, grid=grid)
+        r = search(u, y, dt=DT, max_candidates=27, grid=grid, front_window=False)
         n_fit = n
         n_val = int(round(n_fit * 0.3))
         trained = sorted({size - n_val for size, _ in sizes})
@@ -350,7 +352,7 @@ def test_a_time_budget_is_used_whole_and_overrun_by_no_more_than_one_cap(monkeyp
 
     monkeypatch.setattr(sr, "identify_trace", stub)
     u = np.random.default_rng(0).standard_normal(1800)  # the stub never reads the data
-    r = search(u, u.copy(), dt=DT, budget_s=budget)  # 1260 training samples: two rounds
+    r = search(u, u.copy(), dt=DT, budget_s=budget, front_window=False)  # 1260 training samples: two rounds
     elapsed = clock.now() - t0
     info = r.model.training_["search"]
     caps = info["time_caps_s"]
@@ -428,3 +430,61 @@ def test_a_time_cap_stops_every_start_of_a_multistart_fit():
     # each start: its initial weights are monitored, then the cap stops it at the end of its first epoch (a start
     # the cap missed would monitor its 50 epochs too)
     assert len(calls) == 2
+
+
+def test_the_choice_is_the_finalist_whose_worse_window_is_lowest():
+    """The best FINALISTS by the validation part are refitted on the fit part less its front window and run on it
+    from rest; the chosen one has the lowest max(validation score, front-window RMSE). Recomputed here by hand."""
+    import piezohybrid.ident.search as sr
+    from piezohybrid.ident.validation import validate
+    from piezohybrid.ident.workflow import IdentifyOptions, identify_trace
+    rng = np.random.default_rng(3)
+    u, _, clean = _arx22(n=2000)
+    y = clean + 0.05 * rng.standard_normal(u.size)
+    grid = dict(ARX_GRID, input_lags=(0, 1, 3, 7), output_lags=(1, 2, 4, 8))
+    lines = []
+    r = search(u, y, dt=DT, max_candidates=12, test=0.3, grid=grid, log=lines.append)
+    info = r.model.training_["search"]
+    full = [row for row in r.table if row["round"] == info["rounds"] - 1 and row["free_run_rmse"] is not None]
+    finalists = [row["structure"] for row in full[:sr.FINALISTS]]
+    assert info["front_window"] == {"finalists": finalists, "used": True} and len(finalists) == sr.FINALISTS
+    assert sum(line.startswith("front window: ") for line in lines) == sr.FINALISTS
+    n_fit = int(round(u.size * 0.7))
+    n_val = int(round(n_fit * 0.3))
+    base = IdentifyOptions(threshold=0.01 * float(np.ptp(u[:n_fit])))
+    opts = {sr._structure(o): o for o in sr._candidates(grid, base, 0)}
+    worse = {}
+    for row in full[:sr.FINALISTS]:
+        o = opts[row["structure"]]
+        model, _ = identify_trace(u[n_val:n_fit], y[n_val:n_fit], DT, replace(o, holdout=0.05))
+        front = validate(model, u[:n_val], y[:n_val])["free_run"]["rmse"]
+        assert row["front_window_rmse"] == pytest.approx(front, rel=1e-12)
+        score = row["free_run_rmse"] * (1.0 + sr.EXTRAPOLATION_PENALTY * (row["extrapolation"] or 0.0))
+        worse[row["structure"]] = max(score, front)
+    assert info["chosen"] == min(worse, key=worse.get)
+    assert all(row["front_window_rmse"] is None for row in r.table if row["structure"] not in finalists)
+    # off: the best by the validation part, as before
+    r0 = search(u, y, dt=DT, max_candidates=12, test=0.3, grid=grid, front_window=False)
+    assert r0.model.training_["search"]["chosen"] == full[0]["structure"]
+    assert r0.model.training_["search"]["front_window"] == {"finalists": [], "used": False}
+
+
+def test_without_time_for_the_front_window_the_choice_is_by_the_validation_part():
+    u, y, _ = _arx22(n=3000)
+    r = search(u, y, dt=DT, budget_s=1e-9, test=0.3, grid=ARX_GRID)
+    assert r.model.training_["search"]["front_window"]["used"] is False
+
+
+def test_the_worse_window_decides_not_the_better_one_nor_the_validation_part_alone(monkeypatch):
+    """Front-window values set by hand so that the three rules choose three different finalists."""
+    import piezohybrid.ident.search as sr
+    u, y, _ = _arx22(n=2000)
+    grid = dict(ARX_GRID, input_lags=(0, 1, 3, 7), output_lags=(1, 2, 4, 8))
+    plain = search(u, y, dt=DT, max_candidates=12, test=0.3, grid=grid, front_window=False)
+    ranked = [row for row in plain.table if row["free_run_rmse"] is not None][:3]
+    s2 = ranked[1]["free_run_rmse"]
+    front = {ranked[0]["structure"]: 10.0 * s2, ranked[1]["structure"]: s2, ranked[2]["structure"]: 0.0}
+    monkeypatch.setattr(sr, "front_window_rmse", lambda o, u, y, dt, n: front.get(sr._structure(o), 1e3))
+    r = search(u, y, dt=DT, max_candidates=12, test=0.3, grid=grid)
+    # validation alone: the first; the better window: the third (0); the worse window: the second
+    assert r.model.training_["search"]["chosen"] == ranked[1]["structure"]
