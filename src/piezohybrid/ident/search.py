@@ -549,17 +549,19 @@ def write_table(table, path) -> Path:
 def table_lines(table, unit: str = "") -> list[str]:
     """The search table as aligned text lines (validation errors in ``unit``)."""
     width = max([len("structure")] + [len(r["structure"]) for r in table])
-    out = [f"{'structure':{width}s}  {'one-step RMSE':>13s}  {'free-run RMSE':>13s}  {'outside':>7s}  {'fit s':>7s}  "
-           "round"]
+    out = [f"{'structure':{width}s}  {'one-step RMSE':>13s}  {'free-run RMSE':>13s}  {'front window':>12s}  "
+           f"{'outside':>7s}  {'fit s':>7s}  round"]
     for r in table:
         one = "failed" if r["one_step_rmse"] is None else format(r["one_step_rmse"], ".4g")
         free = ("stopped" if r.get("stopped") else "failed" if r.get("error") else "diverged") \
             if r["free_run_rmse"] is None else format(r["free_run_rmse"], ".4g")
         one = "stopped" if r.get("stopped") else one
         ext = "-" if r.get("extrapolation") is None else f"{r['extrapolation']:.1%}"
-        out.append(f"{r['structure']:{width}s}  {one:>13s}  {free:>13s}  {ext:>7s}  {r['fit_s']:7.2f}  "
+        front = "-" if r.get("front_window_rmse") is None else format(r["front_window_rmse"], ".4g")
+        out.append(f"{r['structure']:{width}s}  {one:>13s}  {free:>13s}  {front:>12s}  {ext:>7s}  {r['fit_s']:7.2f}  "
                    f"{r['round']:5d}")
     out[0] += f"   (RMSE in {unit}; " if unit else "   ("
+    out[0] += "front window: a finalist's free run on the fit part's first 30 %, the choice by the worse of its two; "
     out[0] += "outside: share of the free run with a regressor beyond its training range"
     out[0] += "; stopped: the fit passed its time cap)" if any(r.get("stopped") for r in table) else ")"
     return out
