@@ -19,22 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from piezohybrid.ident.operators import OperatorModel, validate_operator_model
-from piezohybrid.ident.search import SEARCH_REFINE_ITER, _candidates, _structure, default_grid
-from piezohybrid.ident.validation import validate
+from piezohybrid.ident.search import SEARCH_REFINE_ITER, _candidates, _structure, default_grid, front_window_rmse
 from piezohybrid.ident.workflow import IdentifyOptions, identify_trace, refine_iterations
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from search_exhaustive import HERE, dataset  # noqa: E402
-
-
-def _front(o, u, y, dt, n_fit):
-    """The front window: fitted on the fit part after its first 30 %, scored on that first 30 % (from rest)."""
-    n_w = int(round(0.3 * n_fit))
-    model, _ = identify_trace(u[n_w:n_fit], y[n_w:n_fit], dt, replace(o, holdout=0.05))
-    if isinstance(model, OperatorModel):
-        return validate_operator_model(model, u[:n_w], y[:n_w])["free_run"]["rmse"]
-    return validate(model, u[:n_w], y[:n_w])["free_run"]["rmse"]
 
 
 def main(name: str, top: int, front: bool = False) -> None:
@@ -51,8 +40,8 @@ def main(name: str, top: int, front: bool = False) -> None:
         o = cands[r["structure"]]
         o = replace(o, holdout=0.2 / 0.7, refine_iter=min(refine_iterations(o), SEARCH_REFINE_ITER))
         try:
-            if front:
-                v2 = _front(o, u, y, dt, n_fit)
+            if front:  # the search's own front window (ident.search.front_window_rmse)
+                v2 = front_window_rmse(o, u[:n_fit], y[:n_fit], dt, int(round(0.3 * n_fit)))
             else:
                 _, met = identify_trace(u[:n2], y[:n2], dt, o)
                 v2 = met["free_run"]["rmse"]
